@@ -1,0 +1,1 @@
+"""mapf_gpt_core."""

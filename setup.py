@@ -1,0 +1,27 @@
+"""Installs the three Python packages of the suite and its console scripts.
+
+The ROS interface package (msg_schemas/) is built separately with CMake by
+scripts/setup.sh, because rosidl code generation is not a setuptools job.
+"""
+from setuptools import find_packages, setup
+
+setup(
+    name="mapf_gpt_ros",
+    version="0.1.0",
+    description="MAPF-GPT-DDG as a ROS 2 fleet suite: simulator, policy nodes, training",
+    python_requires=">=3.11",
+    packages=find_packages(include=["mapf_gpt_core*", "mapf_gpt_ros*", "training*"]),
+    package_data={"": ["*.xml", "*.json"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/mapf_gpt_ros"]),
+        ("share/mapf_gpt_ros", ["package.xml"]),
+    ],
+    entry_points={
+        "console_scripts": [
+            "mapf-gpt = mapf_gpt_core.cli:main",
+            "mapf-gpt-simulator-node = mapf_gpt_ros.simulator_node:main",
+            "mapf-gpt-policy-node = mapf_gpt_ros.policy_node:main",
+            "mapf-gpt-recorder-node = mapf_gpt_ros.recorder_node:main",
+        ]
+    },
+)
