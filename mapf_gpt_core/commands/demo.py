@@ -1,0 +1,36 @@
+"""`mapf-gpt demo`: the README's main job in one command.
+
+A fleet simulation on the default map with the shipped default weights, through the ROS 2
+launcher (simulator node, policy nodes, recorder), writing out/demo.json (metrics and every
+trajectory) and out/demo.rrd (a Rerun recording). `--in-process` runs the same episode
+without ROS.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from mapf_gpt_core import cli
+
+DESCRIPTION = __doc__
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_WEIGHTS = REPO / "weights" / "default.pt"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--map", default="random:20x20:0.2", help="map spec or file (see `mapf-gpt run --help`)")
+    parser.add_argument("--agents", type=int, default=16, help="number of agents")
+    parser.add_argument("--seed", type=int, default=0, help="instance and sampling seed")
+    parser.add_argument("--out", default="out", help="folder for demo.json and demo.rrd")
+    parser.add_argument("--in-process", action="store_true", help="skip ROS: run the same episode in-process")
+
+
+def main(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    common = ["--map", args.map, "--agents", str(args.agents), "--seed", str(args.seed),
+              "--output", str(out / "demo.json"), "--record", str(out / "demo.rrd")]
+    if DEFAULT_WEIGHTS.exists():
+        common += ["--weights", str(DEFAULT_WEIGHTS)]
+    command = "run" if args.in_process else "fleet"
+    print(f"[demo] mapf-gpt {command} {' '.join(common)}", flush=True)
+    return cli.main([command, *common])
