@@ -1,0 +1,7 @@
+# Decisions of one shard of agents for one simulator step (topic /shard_<k>/action).
+uint32 shard_id
+uint32 step
+uint32[] agent_ids
+# One action per agent id, POGEMA order (0 wait, 1 up, 2 down, 3 left, 4 right).
+uint8[] actions
+string checkpoint_id

@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>mapf_gpt_msgs</name>
+  <version>0.1.0</version>
+  <description>ROS 2 interfaces of the MAPF-GPT-DDG fleet suite: per-agent and sharded
+    observations and actions, the fleet state, episode results and weight hot-reload.</description>
+  <maintainer email="maintainers@mapf-gpt-ros.invalid">MAPF-GPT-ROS maintainers</maintainer>
+  <license>MIT</license>
+
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+  <exec_depend>rosidl_default_runtime</exec_depend>
+  <member_of_group>rosidl_interface_packages</member_of_group>
+
+  <export>
+    <build_type>ament_cmake</build_type>
+  </export>
+</package>
