@@ -1,0 +1,421 @@
+"""MAPF instances: a grid plus one start and one goal per agent.
+
+`generate_instance` samples distinct starts and distinct goals, each goal in its start's
+connected component (optionally within a BFS distance), honouring a MapData's start / goal
+masks and fixed POGEMA letters. Everything is vectorized: a million agents on an empty
+2048 x 2048 map take about a second.
+
+MovingAI `.scen` files (`version 1`, then one tab-separated line per agent: bucket, map, map
+width, map height, start_x, start_y, goal_x, goal_y, optimal length) are read and written;
+x is the column and y the row.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .maps import MapData, connected_components, load_map
+
+_MAX_ROUNDS = 64
+
+
+@dataclass
+class Instance:
+    """grid (H, W) bool, True = obstacle; starts / goals (N, 2) int64 (row, col). Validated on
+    construction: starts distinct, goals distinct, all on free cells inside the map, and each
+    goal in the connected component of its start."""
+    grid: np.ndarray
+    starts: np.ndarray
+    goals: np.ndarray
+    name: str = ""
+
+    def __post_init__(self):
+        self.grid = np.ascontiguousarray(np.asarray(self.grid, dtype=bool))
+        if self.grid.ndim != 2 or 0 in self.grid.shape:
+            raise ValueError(f"grid must be a non-empty 2-D array, got shape {self.grid.shape}")
+        self.starts = _as_cells(self.starts, "starts")
+        self.goals = _as_cells(self.goals, "goals")
+        if len(self.starts) != len(self.goals):
+            raise ValueError(f"{len(self.starts)} starts but {len(self.goals)} goals")
+        check_cells(self.grid, self.starts, "start")
+        check_cells(self.grid, self.goals, "goal")
+        check_distinct(self.grid.shape, self.starts, "start")
+        check_distinct(self.grid.shape, self.goals, "goal")
+        labels, _ = connected_components(self.grid)
+        ls = labels[self.starts[:, 0], self.starts[:, 1]]
+        lg = labels[self.goals[:, 0], self.goals[:, 1]]
+        bad = np.flatnonzero(ls != lg)
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"agent {i}: goal {tuple(self.goals[i])} is not reachable from start "
+                             f"{tuple(self.starts[i])} (different connected components)")
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.starts)
+
+
+@dataclass
+class ScenData:
+    """What a `.scen` file holds: the map file named in it, starts / goals (N, 2) (row, col),
+    the optimal lengths (N,) float, plus the bucket and map size columns."""
+    map_file: str
+    starts: np.ndarray
+    goals: np.ndarray
+    optimal: np.ndarray
+    buckets: np.ndarray = field(default=None, repr=False)
+    map_width: int = 0
+    map_height: int = 0
+
+
+def _as_cells(cells, what: str) -> np.ndarray:
+    a = np.asarray(cells)
+    if a.size == 0:
+        return np.zeros((0, 2), np.int64)
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise ValueError(f"{what} must have shape (N, 2), got {a.shape}")
+    if not np.issubdtype(a.dtype, np.integer):
+        if not np.all(np.isfinite(a)) or not np.all(a == np.round(a)):
+            raise ValueError(f"{what} must be integer (row, col) cells")
+    return np.ascontiguousarray(a.astype(np.int64))
+
+
+def check_cells(grid: np.ndarray, cells: np.ndarray, what: str) -> None:
+    """ValueError naming the first agent whose cell is off the map or on an obstacle."""
+    h, w = grid.shape
+    off = (cells[:, 0] < 0) | (cells[:, 0] >= h) | (cells[:, 1] < 0) | (cells[:, 1] >= w)
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise ValueError(f"agent {i}: {what} {tuple(int(v) for v in cells[i])} is off the {h}x{w} map")
+    blocked = grid[cells[:, 0], cells[:, 1]]
+    if blocked.any():
+        i = int(np.flatnonzero(blocked)[0])
+        raise ValueError(f"agent {i}: {what} {tuple(int(v) for v in cells[i])} is an obstacle")
+
+
+def check_distinct(shape, cells: np.ndarray, what: str) -> None:
+    """ValueError naming two agents that share a cell (O(N + H*W), no sort)."""
+    flat = cells[:, 0] * shape[1] + cells[:, 1]
+    counts = np.bincount(flat, minlength=shape[0] * shape[1])
+    if cells.shape[0] and counts.max() > 1:
+        cell = int(np.argmax(counts > 1))
+        i, j = np.flatnonzero(flat == cell)[:2]
+        raise ValueError(f"agents {i} and {j} share the {what} {divmod(cell, shape[1])}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Generation
+
+def generate_instance(map_or_grid, num_agents: int, seed: int = 0, max_distance: int | None = None,
+                      name: str = "") -> Instance:
+    """Sample an Instance of `num_agents` agents.
+
+    Agents with fixed POGEMA letters come first (sorted by letter); the others get distinct
+    random starts from `start_mask` and distinct random goals from `goal_mask` (never a fixed
+    agent's cells, never their own start), each goal reachable from its start and, when
+    `max_distance` is given, at BFS distance <= max_distance. `map_or_grid` is a MapData, a grid
+    or a map spec for `load_map`."""
+    md = map_or_grid if isinstance(map_or_grid, MapData) else load_map(map_or_grid, seed)
+    n = int(num_agents)
+    if n != num_agents or n < 1:
+        raise ValueError(f"num_agents must be a positive integer, got {num_agents!r}")
+    if max_distance is not None and int(max_distance) < 1:
+        raise ValueError(f"max_distance must be >= 1, got {max_distance}")
+    rng = np.random.default_rng(seed)
+    grid = md.grid
+    h, w = grid.shape
+    letters = sorted(md.fixed_starts)[:n]
+    fixed_s = np.array([md.fixed_starts[k] for k in letters], np.int64).reshape(-1, 2)
+    fixed_g = np.array([md.fixed_goals[k] for k in letters], np.int64).reshape(-1, 2)
+    start_ok = md.start_mask.ravel().copy()
+    goal_ok = md.goal_mask.ravel().copy()
+    for cells in list(md.fixed_starts.values()) + list(md.fixed_goals.values()):
+        start_ok[cells[0] * w + cells[1]] = False
+        goal_ok[cells[0] * w + cells[1]] = False
+    k = n - len(letters)
+    if k > 0:
+        if max_distance is None:
+            s, g = _sample_anywhere(grid, start_ok, goal_ok, k, rng)
+        else:
+            s, g = _sample_near(grid, start_ok, goal_ok, k, int(max_distance), rng)
+        starts = np.concatenate([fixed_s, np.stack(np.divmod(s, w), 1)])
+        goals = np.concatenate([fixed_g, np.stack(np.divmod(g, w), 1)])
+    else:
+        starts, goals = fixed_s, fixed_g
+    return Instance(grid, starts, goals, name=name or md.name)
+
+
+def _too_few(k: int, placed: int, why: str) -> ValueError:
+    return ValueError(f"cannot place {k} agents: only {placed} fit ({why})")
+
+
+def _sample_anywhere(grid, start_ok, goal_ok, k, rng):
+    """Distinct starts and goals, goal in the start's component, goal != start."""
+    labels, count = connected_components(grid)
+    flat_labels = labels.ravel()
+    starts = np.empty(0, np.int64)
+    goals = np.empty(0, np.int64)
+    start_ok = start_ok.copy()
+    goal_ok = goal_ok.copy()
+    for _ in range(_MAX_ROUNDS):
+        need = k - len(starts)
+        if need == 0:
+            break
+        # Only components that still have a free goal cell can take a start.
+        goal_cells = np.flatnonzero(goal_ok)
+        capacity = np.bincount(flat_labels[goal_cells], minlength=count)
+        usable = start_ok & (flat_labels >= 0)
+        usable[usable] = capacity[flat_labels[usable]] > 0
+        cand = np.flatnonzero(usable)
+        if cand.size == 0:
+            break
+        s = rng.choice(cand, size=min(need, cand.size), replace=False)
+        # Rank goal candidates randomly inside each component; the j-th agent of a component
+        # gets its component's j-th goal.
+        order = np.lexsort((rng.random(goal_cells.size), flat_labels[goal_cells]))
+        goal_sorted = goal_cells[order]
+        first_goal = np.concatenate([[0], np.cumsum(capacity)[:-1]])
+        ls = flat_labels[s]
+        agent_order = np.lexsort((rng.random(s.size), ls))
+        ls_sorted = ls[agent_order]
+        first_agent = np.searchsorted(ls_sorted, ls_sorted, side="left")
+        rank = np.empty(s.size, np.int64)
+        rank[agent_order] = np.arange(s.size) - first_agent
+        ok = rank < capacity[ls]
+        g = np.full(s.size, -1, np.int64)
+        g[ok] = goal_sorted[first_goal[ls[ok]] + rank[ok]]
+        ok &= g != s
+        s, g = s[ok], g[ok]
+        starts = np.concatenate([starts, s])
+        goals = np.concatenate([goals, g])
+        start_ok[s] = False
+        goal_ok[g] = False
+    if len(starts) < k:
+        raise _too_few(k, len(starts), "not enough free start / goal cells in shared components")
+    return starts, goals
+
+
+@njit(cache=True)
+def _within_distance(free, starts, goals, limit, stamp, dist, queue, out):
+    """out[i] = BFS distance start->goal if <= limit, else -1. Early-exit BFS per pair; the
+    stamp array avoids clearing the grid between searches."""
+    h, w = free.shape
+    for i in range(starts.shape[0]):
+        s, g = starts[i], goals[i]
+        out[i] = -1
+        mark = stamp[0] + 1
+        stamp[0] = mark
+        if s == g:
+            out[i] = 0
+            continue
+        gr, gc = g // w, g % w
+        sr, sc = s // w, s % w
+        if abs(gr - sr) + abs(gc - sc) > limit:
+            continue
+        stamp[s + 1] = mark
+        dist[s] = 0
+        queue[0] = s
+        head, tail = 0, 1
+        found = False
+        while head < tail and not found:
+            cell = queue[head]
+            head += 1
+            d = dist[cell] + 1
+            r, c = cell // w, cell % w
+            # Prune cells that cannot reach the goal within the limit.
+            for k in range(4):
+                if k == 0:
+                    if r == 0:
+                        continue
+                    nxt = cell - w
+                elif k == 1:
+                    if r + 1 >= h:
+                        continue
+                    nxt = cell + w
+                elif k == 2:
+                    if c == 0:
+                        continue
+                    nxt = cell - 1
+                else:
+                    if c + 1 >= w:
+                        continue
+                    nxt = cell + 1
+                if stamp[nxt + 1] == mark or not free[nxt // w, nxt % w]:
+                    continue
+                stamp[nxt + 1] = mark
+                if nxt == g:
+                    out[i] = d
+                    found = True
+                    break
+                nr, nc = nxt // w, nxt % w
+                if d + abs(gr - nr) + abs(gc - nc) > limit:
+                    continue
+                dist[nxt] = d
+                queue[tail] = nxt
+                tail += 1
+
+
+def pair_distances(grid: np.ndarray, starts: np.ndarray, goals: np.ndarray, limit: int | None = None) -> np.ndarray:
+    """BFS distance from each start to its own goal ((N,) int64; -1 if unreachable or above
+    `limit`). Each search stops at the goal, so short pairs are cheap."""
+    grid = np.ascontiguousarray(np.asarray(grid, bool))
+    h, w = grid.shape
+    s = np.asarray(starts, np.int64).reshape(-1, 2)
+    g = np.asarray(goals, np.int64).reshape(-1, 2)
+    out = np.empty(len(s), np.int64)
+    _within_distance(~grid, s[:, 0] * w + s[:, 1], g[:, 0] * w + g[:, 1],
+                     h * w if limit is None else int(limit), np.zeros(h * w + 1, np.int64),
+                     np.empty(h * w, np.int64), np.empty(h * w, np.int64), out)
+    return out
+
+
+def _sample_near(grid, start_ok, goal_ok, k, limit, rng):
+    """Distinct starts; goals sampled uniformly in the (2*limit+1)^2 box around the start and
+    kept when free, allowed, unused and within BFS distance `limit`. The exact BFS runs only
+    for pairs whose bounding rectangle contains an obstacle (otherwise distance = Manhattan)."""
+    h, w = grid.shape
+    free = ~grid
+    # Prefix sums of obstacles for O(1) "is this rectangle obstacle-free" tests.
+    csum = np.zeros((h + 1, w + 1), np.int32)
+    csum[1:, 1:] = np.cumsum(np.cumsum(grid, 0, dtype=np.int32), 1, dtype=np.int32)
+    scratch = (np.zeros(h * w + 1, np.int64), np.empty(h * w, np.int64), np.empty(h * w, np.int64))
+    goal_ok = goal_ok.copy()
+    start_free = start_ok.copy()
+    starts = np.empty(0, np.int64)
+    goals = np.empty(0, np.int64)
+    for _ in range(8):
+        need = k - len(starts)
+        if need == 0:
+            break
+        cand = np.flatnonzero(start_free)
+        if cand.size == 0:
+            break
+        pending = rng.choice(cand, size=min(need, cand.size), replace=False)
+        start_free[pending] = False
+        pr, pc = np.divmod(pending, w)
+        got = np.full(pending.size, -1, np.int64)
+        todo = np.arange(pending.size)
+        for _ in range(_MAX_ROUNDS):
+            if todo.size == 0:
+                break
+            r = pr[todo] + rng.integers(-limit, limit + 1, todo.size)
+            c = pc[todo] + rng.integers(-limit, limit + 1, todo.size)
+            ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+            ok &= np.abs(r - pr[todo]) + np.abs(c - pc[todo]) <= limit
+            cell = np.where(ok, r * w + c, 0)
+            ok &= goal_ok[cell] & (cell != pending[todo])
+            # Exact distance: rectangle obstacle-free -> Manhattan; else bounded BFS.
+            r0 = np.minimum(r, pr[todo]).clip(0, h - 1)
+            r1 = np.maximum(r, pr[todo]).clip(0, h - 1) + 1
+            c0 = np.minimum(c, pc[todo]).clip(0, w - 1)
+            c1 = np.maximum(c, pc[todo]).clip(0, w - 1) + 1
+            blocked = (csum[r1, c1] - csum[r0, c1] - csum[r1, c0] + csum[r0, c0]) > 0
+            check = np.flatnonzero(ok & blocked)
+            if check.size:
+                d = np.empty(check.size, np.int64)
+                _within_distance(free, pending[todo[check]], cell[check], limit, *scratch, d)
+                ok[check] = d >= 0
+            # Distinct goals: the first taker of a cell keeps it.
+            idx = np.flatnonzero(ok)
+            _, first = np.unique(cell[idx], return_index=True)
+            winners = idx[first]
+            got[todo[winners]] = cell[winners]
+            goal_ok[cell[winners]] = False
+            keep = np.ones(todo.size, bool)
+            keep[winners] = False
+            todo = todo[keep]
+        placed = got >= 0
+        starts = np.concatenate([starts, pending[placed]])
+        goals = np.concatenate([goals, got[placed]])
+    if len(starts) < k:
+        raise _too_few(k, len(starts), f"no free goal within distance {limit} of enough starts")
+    return starts, goals
+
+
+# ---------------------------------------------------------------------------------------------
+# MovingAI .scen
+
+def read_scen(path, num_agents: int | None = None) -> ScenData:
+    """Read a MovingAI `.scen`; with `num_agents`, only its first N agent lines."""
+    path = os.fspath(path)
+    try:
+        with open(path) as f:
+            lines = f.read().splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"cannot read scen file {path!r}: {e}") from e
+    body = [(i + 1, line) for i, line in enumerate(lines) if line.strip()]
+    if body and body[0][1].strip().lower().startswith("version"):
+        body = body[1:]
+    if num_agents is not None:
+        if num_agents < 1:
+            raise ValueError(f"num_agents must be positive, got {num_agents}")
+        if num_agents > len(body):
+            raise ValueError(f"{path}: asked for {num_agents} agents but the scen has only {len(body)}")
+        body = body[:num_agents]
+    if not body:
+        raise ValueError(f"{path}: the scen has no agent lines")
+    rows = np.empty((len(body), 8), np.float64)
+    map_file, size = None, None
+    for k, (lineno, line) in enumerate(body):
+        parts = line.split("\t") if "\t" in line else line.split()
+        if len(parts) != 9:
+            raise ValueError(f"{path}:{lineno}: expected 9 columns (bucket, map, width, height, "
+                             f"start_x, start_y, goal_x, goal_y, optimal), got {len(parts)}")
+        try:
+            vals = [float(parts[0])] + [float(p) for p in parts[2:]]
+        except ValueError:
+            raise ValueError(f"{path}:{lineno}: non-numeric column in {line!r}") from None
+        if any(v != int(v) for v in vals[1:7]):
+            raise ValueError(f"{path}:{lineno}: size and coordinates must be integers")
+        if map_file is None:
+            map_file, size = parts[1], (int(vals[1]), int(vals[2]))
+        elif (int(vals[1]), int(vals[2])) != size:
+            raise ValueError(f"{path}:{lineno}: map size {int(vals[1])}x{int(vals[2])} differs "
+                             f"from the first line's {size[0]}x{size[1]}")
+        rows[k] = vals
+    starts = rows[:, [4, 3]].astype(np.int64)   # (row, col) = (y, x)
+    goals = rows[:, [6, 5]].astype(np.int64)
+    return ScenData(map_file, starts, goals, rows[:, 7].copy(), rows[:, 0].astype(np.int64),
+                    size[0], size[1])
+
+
+def write_scen(path, instance: Instance, map_file: str, optimal=None, bucket_size: int = 10) -> None:
+    """Write a MovingAI `.scen` (`version 1`). `optimal` defaults to each agent's single-agent
+    BFS distance; the bucket of agent i is i // bucket_size."""
+    h, w = instance.grid.shape
+    if optimal is None:
+        optimal = pair_distances(instance.grid, instance.starts, instance.goals)
+    optimal = np.asarray(optimal, dtype=np.float64)
+    lines = ["version 1"]
+    name = os.path.basename(os.fspath(map_file))
+    for i, ((sr, sc), (gr, gc), opt) in enumerate(zip(instance.starts.tolist(), instance.goals.tolist(),
+                                                      optimal.tolist())):
+        opt_s = str(int(opt)) if opt == int(opt) else repr(opt)
+        lines.append(f"{i // bucket_size}\t{name}\t{w}\t{h}\t{sc}\t{sr}\t{gc}\t{gr}\t{opt_s}")
+    with open(os.fspath(path), "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_distance: int | None = None) -> Instance:
+    """What every CLI uses for --map / --scen / --agents / --seed.
+
+    With `scen`, the first `num_agents` agents of that file on `map_spec` (or, when `map_spec`
+    is None, on the map file the scen names, looked up beside the scen). Without, a generated
+    instance on `load_map(map_spec, seed)`."""
+    if scen is not None:
+        data = read_scen(scen, num_agents)
+        if map_spec is None:
+            map_spec = os.path.join(os.path.dirname(os.fspath(scen)), data.map_file)
+        md = load_map(map_spec, seed)
+        h, w = md.grid.shape
+        if (data.map_width, data.map_height) != (w, h):
+            raise ValueError(f"scen {os.fspath(scen)!r} is for a {data.map_width}x{data.map_height} "
+                             f"(width x height) map but the map is {w}x{h}")
+        return Instance(md.grid, data.starts, data.goals, name=os.path.basename(os.fspath(scen)))
+    if map_spec is None:
+        raise ValueError("need a map spec or a scen file")
+    md = load_map(map_spec, seed)
+    return generate_instance(md, num_agents, seed, max_distance=max_distance)

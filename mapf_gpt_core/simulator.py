@@ -1,0 +1,343 @@
+"""The grid world: POGEMA's `soft` collision system with `on_target="nothing"`, exactly.
+
+One joint step is decided from the positions at its start (see the fixtures' README):
+a wait, a move off the map or into an obstacle stays; an edge swap stays (both agents);
+in a vertex conflict only the lowest-index mover may take the cell; an agent whose target
+is occupied by an agent that stays also stays (chains propagate); everything else moves,
+following and rotations of 3 or more included. Agents on their goals stay active.
+
+The kernel is linear in N with no Python loop per agent: a compiled pass over the agents
+with a cell table over the grid (occupant, claimant) allocated once per simulator. The
+occupant column is kept up to date incrementally and the claimant column is reset only at
+the cells a step touched, so a step costs O(N), never O(H*W).
+
+Metrics follow POGEMA's wrappers: ISR, CSR, SoC, makespan, ep_length, with the SoC quirk
+of its bookkeeping (README "on_target='nothing'").
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .instances import check_cells, check_distinct
+
+# Agent states inside one step.
+_UNRESOLVED, _MOVES, _STAYS, _VISITING = 0, 1, 2, 3
+_NO_AGENT = -1
+
+
+@njit(cache=True, inline="always")
+def _targets(free, pos, actions, target, state, table):
+    """Pass 1: each agent's target cell; claim targets (lowest index first). Returns -1, or the
+    index of the first agent with an action outside 0..4 (then every claim is undone)."""
+    h, w = free.shape
+    n = pos.shape[0]
+    for i in range(n):
+        a = actions[i]
+        r = pos[i, 0]
+        c = pos[i, 1]
+        if a == 0:
+            nr, nc = r, c
+        elif a == 1:
+            nr, nc = r - 1, c
+        elif a == 2:
+            nr, nc = r + 1, c
+        elif a == 3:
+            nr, nc = r, c - 1
+        elif a == 4:
+            nr, nc = r, c + 1
+        else:
+            for j in range(i):
+                if target[j] >= 0:
+                    table[target[j], 1] = _NO_AGENT
+            return i
+        if a == 0 or nr < 0 or nr >= h or nc < 0 or nc >= w or not free[nr, nc]:
+            target[i] = -1
+            state[i] = _STAYS
+            continue
+        t = nr * w + nc
+        target[i] = t
+        if table[t, 1] == _NO_AGENT:
+            table[t, 1] = i
+            state[i] = _UNRESOLVED
+        else:
+            # A lower index already claims this cell: vertex conflict lost.
+            state[i] = _STAYS
+    return -1
+
+
+@njit(cache=True, inline="always")
+def _resolve(pos, target, state, table, stack, w):
+    """Passes 2-3: edge swaps stay; then each mover follows its target's occupant (the
+    occupant moves -> it moves; stays -> it stays; a cycle of candidates all move)."""
+    n = pos.shape[0]
+    for i in range(n):
+        t = target[i]
+        if t < 0:
+            continue
+        j = table[t, 0]
+        if j >= 0 and target[j] == pos[i, 0] * w + pos[i, 1]:
+            state[i] = _STAYS
+            state[j] = _STAYS
+    for i in range(n):
+        if state[i] != _UNRESOLVED:
+            continue
+        top = 0
+        k = i
+        result = _MOVES
+        while True:
+            s = state[k]
+            if s == _MOVES or s == _STAYS:
+                result = s
+                break
+            if s == _VISITING:      # closed a rotation: all candidates on it move
+                result = _MOVES
+                break
+            state[k] = _VISITING
+            stack[top] = k
+            top += 1
+            j = table[target[k], 0]
+            if j < 0:               # target cell empty
+                result = _MOVES
+                break
+            k = j
+        for m in range(top):
+            state[stack[m]] = result
+
+
+@njit(cache=True, inline="always")
+def _apply(pos, actions, target, state, table, executed, w):
+    """Pass 4: vacate the movers' cells, then occupy their targets; release every claim."""
+    n = pos.shape[0]
+    for i in range(n):
+        if state[i] == _MOVES:
+            table[pos[i, 0] * w + pos[i, 1], 0] = _NO_AGENT
+    for i in range(n):
+        t = target[i]
+        if t >= 0:
+            table[t, 1] = _NO_AGENT
+        if state[i] == _MOVES:
+            table[t, 0] = i
+            pos[i, 0] = t // w
+            pos[i, 1] = t - (t // w) * w
+            executed[i] = actions[i]
+        else:
+            executed[i] = 0
+
+
+@njit(cache=True)
+def _soft_step_kernel(free, pos, actions, table, target, state, stack, executed):
+    """One soft-collision step in place. `table[:, 0]` must hold the current occupants and
+    `table[:, 1]` be all -1; both invariants hold again on return. Returns -1 or the index
+    of an agent with a bad action (nothing applied)."""
+    w = free.shape[1]
+    bad = _targets(free, pos, actions, target, state, table)
+    if bad >= 0:
+        return bad
+    _resolve(pos, target, state, table, stack, w)
+    _apply(pos, actions, target, state, table, executed, w)
+    return -1
+
+
+@njit(cache=True)
+def _step_and_account(free, pos, actions, table, target, state, stack, executed,
+                      goals, on_goal, arrival, step_index):
+    """A soft step plus POGEMA's on-goal bookkeeping, in one pass over the agents.
+
+    `arrival[i]` is POGEMA's per-agent step index k_i (-1 = unset) under the non-final rule.
+    Returns (bad_agent, agents_on_goal, soc_if_final, makespan_if_final): the last two are
+    what POGEMA would report if this step ended the episode."""
+    w = free.shape[1]
+    bad = _targets(free, pos, actions, target, state, table)
+    if bad >= 0:
+        return bad, 0, 0, 0
+    _resolve(pos, target, state, table, stack, w)
+    _apply(pos, actions, target, state, table, executed, w)
+    n_on = 0
+    soc = 0
+    makespan = 0
+    for i in range(pos.shape[0]):
+        now = pos[i, 0] == goals[i, 0] and pos[i, 1] == goals[i, 1]
+        on_goal[i] = now
+        k = arrival[i]
+        # Final rule: keep k if set (even if the agent just left), else this step.
+        cost = (k if k >= 0 else step_index) + 1
+        soc += cost
+        if cost > makespan:
+            makespan = cost
+        # Non-final rule: set on arrival, unset when off the goal.
+        if now:
+            n_on += 1
+            if k < 0:
+                arrival[i] = step_index
+        else:
+            arrival[i] = -1
+    return -1, n_on, soc, makespan
+
+
+@njit(cache=True)
+def _fill_occupants(pos, table, w):
+    """Write the occupants; returns -1 or the index of an agent on an already-taken cell."""
+    for i in range(pos.shape[0]):
+        cell = pos[i, 0] * w + pos[i, 1]
+        if table[cell, 0] != _NO_AGENT:
+            return i
+        table[cell, 0] = i
+    return -1
+
+
+def _as_grid(grid) -> np.ndarray:
+    g = np.asarray(grid)
+    if g.ndim != 2 or 0 in g.shape:
+        raise ValueError(f"grid must be a non-empty 2-D array, got shape {g.shape}")
+    return np.ascontiguousarray(g.astype(bool, copy=False))
+
+
+def _as_positions(cells, what: str) -> np.ndarray:
+    a = np.asarray(cells)
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise ValueError(f"{what} must have shape (N, 2), got {a.shape}")
+    if not np.issubdtype(a.dtype, np.integer):
+        if a.dtype == bool or not np.all(a == np.round(a)):
+            raise ValueError(f"{what} must be integer (row, col) cells, got dtype {a.dtype}")
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+def _as_actions(actions, n: int) -> np.ndarray:
+    a = np.asarray(actions)
+    if a.ndim != 1 or a.shape[0] != n:
+        raise ValueError(f"actions must be a vector of {n} entries (one per agent), got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.integer):
+        if a.dtype == bool or not np.all(np.isfinite(a)) or not np.all(a == np.round(a)):
+            raise ValueError(f"actions must be integers 0..4, got dtype {a.dtype}")
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
+class Simulator:
+    """N agents on a grid under POGEMA's soft collisions and on_target="nothing".
+
+    `positions`, `goals`, `on_goal` and `executed_actions` are read-only views of live state.
+    The episode terminates when all agents are on their goals at once and truncates when
+    `step_count` reaches `max_episode_steps`; stepping after that raises ValueError. A bad
+    step (wrong length, action outside 0..4) raises before anything changes."""
+
+    def __init__(self, grid, starts, goals, max_episode_steps: int = 256, keep_history: bool = True):
+        self.grid = _as_grid(grid)
+        self._free = ~self.grid
+        h, w = self.grid.shape
+        starts = _as_positions(starts, "starts")
+        goals = _as_positions(goals, "goals")
+        if len(starts) == 0:
+            raise ValueError("need at least one agent")
+        if len(starts) != len(goals):
+            raise ValueError(f"{len(starts)} starts but {len(goals)} goals")
+        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
+        check_cells(self.grid, starts, "start")
+        check_cells(self.grid, goals, "goal")
+        n = len(starts)
+        self.num_agents = n
+        self.max_episode_steps = int(max_episode_steps)
+        self._table = np.full((h * w, 2), _NO_AGENT, dtype=np.int32)
+        self._pos = starts.copy()
+        dup = _fill_occupants(self._pos, self._table, w)
+        if dup >= 0:
+            check_distinct(self.grid.shape, starts, "start")  # names both agents
+            raise ValueError(f"agent {dup} starts on an occupied cell")
+        self._goals = goals.copy()
+        self._target = np.empty(n, np.int64)
+        self._state = np.empty(n, np.int8)
+        self._stack = np.empty(n, np.int64)
+        self._executed = np.zeros(n, np.int64)
+        self._on_goal = np.all(self._pos == self._goals, axis=1)
+        self._arrival = np.full(n, -1, np.int64)
+        self._n_on = int(self._on_goal.sum())
+        self._soc = 0
+        self._makespan = 0
+        self.step_count = 0
+        self.terminated = False
+        self.truncated = False
+        self.positions = _read_only(self._pos)
+        self.goals = _read_only(self._goals)
+        self.on_goal = _read_only(self._on_goal)
+        self.executed_actions = _read_only(self._executed)
+        self.keep_history = bool(keep_history)
+        if self.keep_history:
+            cap = min(self.max_episode_steps + 1, 64)
+            self._history = np.empty((cap, n, 2), np.int64)
+            self._history[0] = self._pos
+        else:
+            self._history = None
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+    @property
+    def history(self):
+        """(step_count + 1, N, 2) positions so far (a view), or None without keep_history."""
+        if self._history is None:
+            return None
+        return _read_only(self._history[: self.step_count + 1])
+
+    def step(self, actions) -> None:
+        """Apply one joint action (N,) of 0..4 (0 wait, 1 up, 2 down, 3 left, 4 right)."""
+        if self.done:
+            raise ValueError(f"the episode is over (step {self.step_count}, "
+                             f"{'terminated' if self.terminated else 'truncated'}); make a new Simulator")
+        acts = _as_actions(actions, self.num_agents)
+        bad, n_on, soc, makespan = _step_and_account(
+            self._free, self._pos, acts, self._table, self._target, self._state, self._stack,
+            self._executed, self._goals, self._on_goal, self._arrival, self.step_count)
+        if bad >= 0:
+            raise ValueError(f"agent {bad}: action {int(acts[bad])} is not one of 0..4")
+        self.step_count += 1
+        self._n_on, self._soc, self._makespan = int(n_on), int(soc), int(makespan)
+        self.terminated = self._n_on == self.num_agents
+        self.truncated = self.step_count >= self.max_episode_steps
+        if self._history is not None:
+            if self.step_count >= len(self._history):
+                grown = np.empty((min(2 * len(self._history), self.max_episode_steps + 1),
+                                  self.num_agents, 2), np.int64)
+                grown[: len(self._history)] = self._history
+                self._history = grown
+            self._history[self.step_count] = self._pos
+
+    def metrics(self) -> dict:
+        """POGEMA's metrics: ISR, CSR, SoC, makespan, ep_length. Exact at the end of the episode;
+        before it, what POGEMA would report if the episode were cut at this step."""
+        return {
+            "ISR": self._n_on / self.num_agents,
+            "CSR": float(self._n_on == self.num_agents),
+            "SoC": self._soc,
+            "makespan": self._makespan,
+            "ep_length": self.step_count,
+        }
+
+
+
+def soft_step(grid, positions, actions, return_executed: bool = False):
+    """One soft-collision step as a pure function: new (N, 2) positions (and, with
+    `return_executed`, the executed actions, blocked moves as 0). Same kernel as Simulator."""
+    g = _as_grid(grid)
+    pos = _as_positions(positions, "positions").copy()
+    check_cells(g, pos, "position")
+    acts = _as_actions(actions, len(pos))
+    h, w = g.shape
+    table = np.full((h * w, 2), _NO_AGENT, dtype=np.int32)
+    dup = _fill_occupants(pos, table, w)
+    if dup >= 0:
+        check_distinct(g.shape, pos, "position")
+    n = len(pos)
+    executed = np.zeros(n, np.int64)
+    bad = _soft_step_kernel(~g, pos, acts, table, np.empty(n, np.int64), np.empty(n, np.int8),
+                            np.empty(n, np.int64), executed)
+    if bad >= 0:
+        raise ValueError(f"agent {bad}: action {int(acts[bad])} is not one of 0..4")
+    return (pos, executed) if return_executed else pos
