@@ -1,0 +1,9 @@
+"""Expert solvers: PIBT, LaCAM and anytime LaCAM* (compiled with Numba), plus a plan validator.
+
+    from mapf_gpt_core.expert import solve, Solution, validate_plan, PlanError, paths_to_actions
+"""
+from .api import ALGORITHMS, Solution, literature_costs, pogema_costs, solve
+from .validate import PlanError, paths_to_actions, validate_plan
+
+__all__ = ["solve", "Solution", "validate_plan", "PlanError", "paths_to_actions", "ALGORITHMS",
+           "literature_costs", "pogema_costs"]

@@ -1,0 +1,255 @@
+"""`solve`: the expert's one entry point (PIBT, LaCAM, LaCAM*), from t=0 or from mid-episode.
+
+Cost conventions reported on a Solution:
+- `soc`: MAPF literature sum of costs; agent i costs t_i, the last time it arrives at its goal
+  and stays (0 for an agent that rests on its goal throughout).
+- `pogema_soc`: what POGEMA's metrics (on_target='nothing') report when the plan is executed
+  as the rest of an episode of which `steps_taken` steps are already done: c_i = k_i + 1 with
+  POGEMA's per-agent step index k_i (set when the agent is on its goal, unset when it leaves,
+  except at the final step). An agent already resting on its goal at the start of the plan is
+  assumed to have arrived at step `steps_taken` (the history is unknown here; the true value
+  can only be smaller). From t=0 a solved plan gives sum(max(t_i, 1)).
+- `makespan`: T, the number of steps of the plan; `lower_bound`: sum of shortest distances.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mapf_gpt_core.distances import UNREACHABLE
+
+from .grid import build_neighbors, goal_distance_table, to_cells, to_positions
+from .lacam import (ST_EXHAUSTED, ST_FIRST_SOC, ST_FOUND, ST_IMPROVEMENTS, ST_ITERS,
+                    ST_LLNODES, ST_NODES, ST_OUT_OF_MEMORY, ST_T_FIRST, lacam_search)
+from .pibt import initial_priorities, make_rng, pibt_rollout
+
+ALGORITHMS = ("lacam*", "lacam", "pibt")
+STATUSES = ("solved", "timeout", "infeasible")
+
+# memory the high-level search may address (virtual; pages are only touched as it grows)
+_NODE_BYTES_BUDGET = 400e6
+_LL_BYTES_BUDGET = 200e6
+
+
+@dataclass
+class Solution:
+    status: str
+    paths: np.ndarray  # (T+1, N, 2) int64 (row, col)
+    soc: int
+    pogema_soc: int
+    makespan: int
+    lower_bound: int
+    runtime: float
+    time_to_first_solution: float | None
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+    def to_dict(self) -> dict:
+        return {
+            "status": self.status, "soc": int(self.soc), "pogema_soc": int(self.pogema_soc),
+            "makespan": int(self.makespan), "lower_bound": int(self.lower_bound),
+            "time_to_first_solution": self.time_to_first_solution, "runtime": self.runtime,
+            "paths": np.asarray(self.paths).transpose(1, 0, 2).tolist(),
+            "stats": self.stats,
+        }
+
+
+def literature_costs(on_goal: np.ndarray) -> np.ndarray:
+    """(T+1, N) bool -> (N,) last arrival times (0 for agents on their goal throughout)."""
+    t_len = on_goal.shape[0]
+    off = ~on_goal
+    any_off = off.any(axis=0)
+    last_off = t_len - 1 - np.argmax(off[::-1], axis=0)
+    return np.where(any_off, last_off + 1, 0).astype(np.int64)
+
+
+def pogema_costs(on_goal: np.ndarray, steps_taken: int = 0) -> np.ndarray:
+    """POGEMA's per-agent costs c_i = k_i + 1 for a plan run as steps steps_taken+1 ... of an
+    episode that ends with the plan (see the module docstring)."""
+    t_len, n = on_goal.shape
+    s = int(steps_taken)
+    if t_len == 1:  # nothing left to execute
+        return np.full(n, max(s, 1), dtype=np.int64)
+    unset = np.iinfo(np.int64).min
+    k = np.where(on_goal[0] & (s > 0), s - 1, unset).astype(np.int64)
+    last = t_len - 1
+    for t in range(1, last):
+        idx = s + t - 1
+        k = np.where(on_goal[t], np.where(k == unset, idx, k), unset)
+    k = np.where(k == unset, s + last - 1, k)
+    return k + 1
+
+
+def _validate_input(grid, starts, goals):
+    grid = np.asarray(grid)
+    if grid.ndim != 2 or grid.size == 0:
+        raise ValueError(f"grid must be a non-empty 2-D array, got shape {grid.shape}")
+    grid = grid.astype(bool)
+    h, w = grid.shape
+    starts = np.asarray(starts, dtype=np.int64)
+    goals = np.asarray(goals, dtype=np.int64)
+    if starts.ndim != 2 or starts.shape[1] != 2:
+        raise ValueError(f"starts must have shape (N, 2), got {starts.shape}")
+    if goals.shape != starts.shape:
+        raise ValueError(f"goals must have the shape of starts {starts.shape}, got {goals.shape}")
+    for name, pos in (("start", starts), ("goal", goals)):
+        out = (pos[:, 0] < 0) | (pos[:, 0] >= h) | (pos[:, 1] < 0) | (pos[:, 1] >= w)
+        if out.any():
+            i = int(np.argmax(out))
+            raise ValueError(f"agent {i}: {name} {pos[i].tolist()} is outside the {h}x{w} map")
+        on_obstacle = grid[pos[:, 0], pos[:, 1]]
+        if on_obstacle.any():
+            i = int(np.argmax(on_obstacle))
+            raise ValueError(f"agent {i}: {name} {pos[i].tolist()} is an obstacle")
+    cells = starts[:, 0] * w + starts[:, 1]
+    uniq, first, counts = np.unique(cells, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        c = uniq[np.argmax(counts > 1)]
+        who = np.nonzero(cells == c)[0][:2].tolist()
+        raise ValueError(f"agents {who[0]} and {who[1]} share the start {starts[who[0]].tolist()}")
+    return grid, starts, goals
+
+
+def _infeasible_reason(starts, goals, dist, start_cells):
+    w_cells = goals[:, 0] * (10 ** 9) + goals[:, 1]
+    uniq, counts = np.unique(w_cells, return_counts=True)
+    if (counts > 1).any():
+        c = uniq[np.argmax(counts > 1)]
+        who = np.nonzero(w_cells == c)[0][:2].tolist()
+        return f"agents {who[0]} and {who[1]} share the goal {goals[who[0]].tolist()}"
+    d0 = dist[np.arange(len(starts)), start_cells]
+    bad = np.nonzero(d0 == UNREACHABLE)[0]
+    if len(bad):
+        i = int(bad[0])
+        return (f"agent {i}: goal {goals[i].tolist()} is not reachable from its start "
+                f"{starts[i].tolist()} (different connected components)")
+    return None
+
+
+def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
+          algorithm: str = "lacam*", max_steps: int | None = None,
+          steps_taken: int = 0) -> Solution:
+    """Plan collision-free paths from `starts` to `goals` (both (N, 2) (row, col)).
+
+    `time_limit` (seconds) bounds the whole call; LaCAM* returns its best plan at the limit
+    (or earlier when it proves the plan optimal for its objective). `max_steps` is the episode
+    length limit and `steps_taken` the steps of that episode already done: a plan may use at
+    most max_steps - steps_taken steps (longer ones are cut there, status "timeout")."""
+    t0 = time.perf_counter()
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+    if not time_limit > 0:
+        raise ValueError(f"time_limit must be positive, got {time_limit}")
+    if steps_taken < 0:
+        raise ValueError(f"steps_taken must be >= 0, got {steps_taken}")
+    grid, starts, goals = _validate_input(grid, starts, goals)
+    h, w = grid.shape
+    n = len(starts)
+    horizon = None
+    if max_steps is not None:
+        horizon = int(max_steps) - int(steps_taken)
+        if horizon < 0:
+            raise ValueError(f"steps_taken={steps_taken} exceeds max_steps={max_steps}")
+
+    stats: dict = {"algorithm": algorithm, "seed": int(seed), "num_agents": n,
+                   "steps_taken": int(steps_taken)}
+    if n == 0:
+        return _finish("solved", np.zeros((1, 0, 2), np.int64), goals, 0, t0, 0.0, stats,
+                       steps_taken)
+    nbr = build_neighbors(grid)
+    start_cells = to_cells(starts, w)
+    goal_cells = to_cells(goals, w)
+    dist = goal_distance_table(grid, goals)
+    reason = _infeasible_reason(starts, goals, dist, start_cells)
+    if reason is not None:
+        stats["reason"] = reason
+        return _finish("infeasible", starts[None].copy(), goals, 0, t0, None, stats,
+                       steps_taken)
+    lower_bound = int(dist[np.arange(n), start_cells].astype(np.int64).sum())
+    rng = make_rng(seed)
+    remaining = max(time_limit - (time.perf_counter() - t0), 1e-3)
+    default_horizon = max(256, h * w)
+    first_time = None
+
+    if algorithm == "pibt":
+        prio = np.empty(n, dtype=np.float64)
+        initial_priorities(start_cells, dist, prio)
+        limit = horizon if horizon is not None else default_horizon
+        plan, done = pibt_rollout(start_cells, goal_cells, nbr, dist, limit, remaining, rng, prio)
+        status = "solved" if done else "timeout"
+        if done:
+            first_time = time.perf_counter() - t0
+        else:
+            stats["reason"] = "PIBT did not bring every agent to its goal within the limits"
+    else:
+        anytime = algorithm == "lacam*"
+        node_cap = int(np.clip(_NODE_BYTES_BUDGET / (16 * n + 64), 1000, 2_000_000))
+        ll_cap = int(np.clip(_LL_BYTES_BUDGET / 28, 10_000, 8_000_000))
+        t_search = time.perf_counter()
+        plan, st = lacam_search(nbr, dist, start_cells, goal_cells, rng, remaining, anytime,
+                                node_cap, ll_cap, 0.001)
+        stats.update(iterations=int(st[ST_ITERS]), nodes=int(st[ST_NODES]),
+                     low_level_nodes=int(st[ST_LLNODES]),
+                     improvements=int(st[ST_IMPROVEMENTS]),
+                     out_of_memory=bool(st[ST_OUT_OF_MEMORY]))
+        if st[ST_FOUND]:
+            status = "solved"
+            first_time = (t_search - t0) + float(st[ST_T_FIRST])
+            stats["first_soc"] = int(st[ST_FIRST_SOC])
+            stats["optimal_loss"] = bool(st[ST_EXHAUSTED]) and anytime
+        elif st[ST_EXHAUSTED]:
+            stats["reason"] = ("LaCAM explored every reachable configuration without reaching "
+                               "the goals: no plan exists")
+            return _finish("infeasible", starts[None].copy(), goals, lower_bound, t0, None,
+                           stats, steps_taken)
+        else:
+            # best effort: the path to the configuration closest to the goals, then PIBT
+            stats["reason"] = ("out of memory" if st[ST_OUT_OF_MEMORY] else "time limit") + \
+                " before LaCAM found a plan; returning a partial plan"
+            status = "timeout"
+            last = plan[-1].copy()
+            prio = np.empty(n, dtype=np.float64)
+            initial_priorities(last, dist, prio)
+            limit = (horizon if horizon is not None else default_horizon) - (len(plan) - 1)
+            if limit > 0:
+                tail, done = pibt_rollout(last, goal_cells, nbr, dist, limit,
+                                          max(0.05, 0.1 * time_limit), rng, prio)
+                plan = np.concatenate([plan, tail[1:]], axis=0)
+                if done:
+                    status = "solved"
+                    first_time = time.perf_counter() - t0
+                    stats["reason"] = "LaCAM timed out; the PIBT continuation reached the goals"
+
+    if horizon is not None and len(plan) - 1 > horizon:
+        plan = plan[: horizon + 1]
+        if status == "solved":
+            status = "timeout"
+            stats["reason"] = f"the plan needs more than max_steps - steps_taken = {horizon} steps"
+    paths = to_positions(plan, w)
+    return _finish(status, paths, goals, lower_bound, t0, first_time, stats, steps_taken)
+
+
+def _finish(status, paths, goals, lower_bound, t0, first_time, stats, steps_taken):
+    paths = np.asarray(paths, dtype=np.int64)
+    on_goal = np.all(paths == goals[None], axis=2)
+    if status == "solved":
+        # drop trailing steps where every agent already rests on its goal
+        all_on = on_goal.all(axis=1)
+        not_all = np.nonzero(~all_on)[0]
+        t_end = int(not_all[-1]) + 1 if len(not_all) else 0
+        paths = paths[: t_end + 1]
+        on_goal = on_goal[: t_end + 1]
+    soc = int(literature_costs(on_goal).sum())
+    costs = pogema_costs(on_goal, steps_taken)
+    pogema = int(costs.sum())
+    stats["pogema_makespan"] = int(costs.max()) if len(costs) else 0
+    return Solution(status=status, paths=paths, soc=soc, pogema_soc=pogema,
+                    makespan=len(paths) - 1, lower_bound=int(lower_bound or 0),
+                    runtime=time.perf_counter() - t0,
+                    time_to_first_solution=None if first_time is None else float(first_time),
+                    stats=stats)

@@ -1,0 +1,246 @@
+"""PIBT: Priority Inheritance with Backtracking (Okumura et al., 2019/2022), compiled.
+
+One call of `pibt_config` turns a configuration (one cell per agent) into the next one:
+agents are visited in priority order; each takes its best free neighbouring cell (by distance
+to its goal, random tie-break); if that cell holds an agent that has not moved yet, that agent
+inherits the priority and must move away first, and if it cannot, the first agent tries its
+next candidate (backtracking). The result never has vertex conflicts or edge swaps; following
+and rotations of 3+ agents happen naturally, which is exactly what POGEMA's `soft` rule lets
+through, so a PIBT/LaCAM plan executes unchanged in the simulator.
+
+The recursion of the published algorithm is written with an explicit stack (each agent is on
+it at most once), so Numba compiles it without recursive typing. Cells are flat indices
+`row * W + col` of the full grid; `nbr[cell]` lists up to 4 free neighbours (-1 = none).
+The same kernel is the configuration generator of LaCAM (it honours pre-set constraints).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numba import njit, objmode
+
+_MULT = np.uint64(2685821657736338717)
+_INV53 = 1.0 / 9007199254740992.0
+
+
+@njit(cache=True, inline="always")
+def rand_u64(rng):
+    """xorshift64*: tiny, deterministic, independent of NumPy's global state."""
+    x = rng[0]
+    x ^= x >> np.uint64(12)
+    x ^= x << np.uint64(25)
+    x ^= x >> np.uint64(27)
+    rng[0] = x
+    return x * _MULT
+
+
+@njit(cache=True, inline="always")
+def rand_float(rng):
+    return np.float64(rand_u64(rng) >> np.uint64(11)) * _INV53
+
+
+@njit(cache=True, inline="always")
+def rand_below(rng, n):
+    return np.int64(rand_u64(rng) >> np.uint64(33)) % n
+
+
+def make_rng(seed: int) -> np.ndarray:
+    # splitmix-style scramble so that nearby seeds give unrelated streams; never zero
+    x = (int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF
+    x ^= x >> 31
+    return np.array([x or 1], dtype=np.uint64)
+
+
+@njit(cache=True)
+def _fill_candidates(i, q_from, nbr, dist, cand, ncand, rng):
+    """Own cell plus free neighbours, sorted by distance to goal with random tie-break."""
+    keys = np.empty(5, dtype=np.float64)
+    v = q_from[i]
+    k = 0
+    cand[i, 0] = v
+    keys[0] = dist[i, v] + rand_float(rng)
+    k = 1
+    for d in range(4):
+        u = nbr[v, d]
+        if u >= 0:
+            cand[i, k] = u
+            keys[k] = dist[i, u] + rand_float(rng)
+            k += 1
+    # insertion sort, at most 5 entries
+    for a in range(1, k):
+        key = keys[a]
+        c = cand[i, a]
+        b = a - 1
+        while b >= 0 and keys[b] > key:
+            keys[b + 1] = keys[b]
+            cand[i, b + 1] = cand[i, b]
+            b -= 1
+        keys[b + 1] = key
+        cand[i, b + 1] = c
+    ncand[i] = k
+
+
+@njit(cache=True)
+def _pibt_agent(root, q_from, q_to, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng):
+    """PIBT for agent `root` (which has no next cell yet). True when it secured a cell."""
+    _fill_candidates(root, q_from, nbr, dist, cand, ncand, rng)
+    ci[root] = 0
+    stack[0] = root
+    sp = 1
+    returning = False
+    result = False
+    while sp > 0:
+        i = stack[sp - 1]
+        if returning:
+            returning = False
+            if result:
+                sp -= 1  # the child moved out of the way: i keeps its reserved cell
+                returning = True
+                continue
+        outcome = 0  # 0: every candidate failed, 1: secured a cell, 2: pushed an agent
+        while ci[i] < ncand[i]:
+            u = cand[i, ci[i]]
+            ci[i] += 1
+            if occ_next[u] != -1:
+                continue  # vertex conflict
+            k = occ_now[u]
+            if k != -1 and q_to[k] == q_from[i]:
+                continue  # edge swap with an agent that already decided
+            occ_next[u] = i
+            q_to[i] = u
+            if k == -1 or k == i or q_to[k] != -1:
+                outcome = 1
+                break
+            # priority inheritance: k must leave u first
+            _fill_candidates(k, q_from, nbr, dist, cand, ncand, rng)
+            ci[k] = 0
+            stack[sp] = k
+            sp += 1
+            outcome = 2
+            break
+        if outcome == 2:
+            continue
+        if outcome == 0:
+            # stay; the agent that pushed us (if any) tries its next candidate
+            occ_next[q_from[i]] = i
+            q_to[i] = q_from[i]
+            result = False
+        else:
+            result = True
+        sp -= 1
+        returning = True
+    return result
+
+
+@njit(cache=True)
+def apply_constraint(i, u, q_from, q_to, occ_now, occ_next):
+    """Fix agent i's next cell to u (LaCAM's low-level constraint). False on a conflict."""
+    if occ_next[u] != -1:
+        return False
+    k = occ_now[u]
+    if k != -1 and k != i and q_to[k] == q_from[i]:
+        return False
+    occ_next[u] = i
+    q_to[i] = u
+    return True
+
+
+@njit(cache=True)
+def pibt_config(q_from, q_to, order, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng):
+    """Complete q_to (entries -1 are free, others are constraints already applied with
+    `apply_constraint`) in priority `order`. Expects occ_now filled for q_from and occ_next
+    for the constrained agents; both are cleared again before returning. False when some
+    agent cannot get a cell (only possible with constraints)."""
+    n = q_from.shape[0]
+    ok = True
+    for idx in range(n):
+        i = order[idx]
+        if q_to[i] == -1:
+            if not _pibt_agent(i, q_from, q_to, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng):
+                ok = False
+                break
+    for i in range(n):
+        if q_to[i] != -1:
+            occ_next[q_to[i]] = -1
+    return ok
+
+
+@njit(cache=True)
+def update_priorities(prev, q, goals, out):
+    """PIBT's priority rule: +1 per step away from the goal, back to the fractional
+    tie-breaker (from the initial distance) once on the goal."""
+    for i in range(q.shape[0]):
+        if q[i] != goals[i]:
+            out[i] = prev[i] + 1.0
+        else:
+            out[i] = prev[i] - np.floor(prev[i])
+
+
+@njit(cache=True)
+def initial_priorities(q, dist, out):
+    n = q.shape[0]
+    m = 0
+    for i in range(n):
+        if dist[i, q[i]] > m:
+            m = dist[i, q[i]]
+    for i in range(n):
+        out[i] = dist[i, q[i]] / (m + 1.0)
+
+
+@njit(cache=True)
+def pibt_rollout(start, goals, nbr, dist, max_steps, time_limit, rng, init_prio):
+    """Run PIBT step by step until every agent is on its goal (or the step / time limit).
+    Returns (configs (T+1, N) int32, reached_all_goals)."""
+    n = start.shape[0]
+    ncell = nbr.shape[0]
+    occ_now = np.full(ncell, -1, dtype=np.int32)
+    occ_next = np.full(ncell, -1, dtype=np.int32)
+    cand = np.empty((n, 5), dtype=np.int32)
+    ncand = np.zeros(n, dtype=np.int32)
+    ci = np.zeros(n, dtype=np.int32)
+    stack = np.empty(n + 1, dtype=np.int32)
+    prio = init_prio.copy()
+    prio2 = np.empty(n, dtype=np.float64)
+    cap = 64
+    out = np.empty((cap, n), dtype=np.int32)
+    out[0] = start
+    t = 0
+    done = True
+    for i in range(n):
+        if start[i] != goals[i]:
+            done = False
+    t0 = 0.0
+    with objmode(t0="float64"):
+        t0 = time.perf_counter()
+    while not done and t < max_steps:
+        if (t & 15) == 15:
+            now = 0.0
+            with objmode(now="float64"):
+                now = time.perf_counter()
+            if now - t0 > time_limit:
+                break
+        if t + 1 >= cap:
+            bigger = np.empty((cap * 2, n), dtype=np.int32)
+            bigger[:cap] = out
+            out = bigger
+            cap *= 2
+        q_from = out[t]
+        q_to = out[t + 1]
+        q_to[:] = -1
+        order = np.argsort(-prio, kind="mergesort")
+        for i in range(n):
+            occ_now[q_from[i]] = i
+        pibt_config(q_from, q_to, order, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng)
+        for i in range(n):
+            occ_now[q_from[i]] = -1
+        update_priorities(prio, q_to, goals, prio2)
+        prio[:] = prio2
+        t += 1
+        done = True
+        for i in range(n):
+            if q_to[i] != goals[i]:
+                done = False
+                break
+    return out[: t + 1].copy(), done
+
