@@ -1,0 +1,152 @@
+"""Shards, manifest, Arrow IPC and the memory-mapped loader."""
+import json
+
+import numpy as np
+import pytest
+
+from training import dataset as ds
+
+
+def _pairs(n, seed=0):
+    rng = np.random.default_rng(seed)
+    tokens = rng.integers(0, ds.VOCAB_SIZE, (n, ds.NUM_TOKENS), dtype=np.uint8)
+    actions = rng.integers(0, ds.NUM_ACTIONS, n, dtype=np.uint8)
+    return tokens, actions
+
+
+def _dataset(root, sizes=(50, 70, 30), val=20):
+    manifest = ds.empty_manifest({"test": True})
+    for i, n in enumerate(sizes):
+        t, a = _pairs(n, seed=i)
+        manifest["splits"]["train"]["shards"].append(ds.write_shard(root, "train", i, t, a))
+    t, a = _pairs(val, seed=99)
+    manifest["splits"]["val"]["shards"].append(ds.write_shard(root, "val", 0, t, a))
+    ds.atomic_write_json(root / ds.MANIFEST, ds.update_counts(manifest))
+    return manifest
+
+
+def test_arrow_round_trip_matches_mapf_gpt_schema(tmp_path):
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    tokens, actions = _pairs(300)
+    path = tmp_path / "part_0.arrow"
+    ds.write_arrow(path, tokens, actions, rows_per_batch=128)
+    # read back with plain pyarrow, the way MAPF-GPT's loader does
+    with pa.memory_map(str(path)) as src:
+        table = ipc.open_file(src).read_all()
+    assert table.schema.field("input_tensors").type == pa.list_(pa.int8())
+    assert table.schema.field("gt_actions").type == pa.int8()
+    rows = np.stack(table["input_tensors"].to_numpy(zero_copy_only=False)).astype(np.uint8)
+    np.testing.assert_array_equal(rows, tokens)
+    np.testing.assert_array_equal(table["gt_actions"].to_numpy().astype(np.uint8), actions)
+    # and with our reader (zero copy views, several record batches)
+    back_t, back_a = ds.load_all(path)
+    np.testing.assert_array_equal(back_t, tokens)
+    np.testing.assert_array_equal(back_a, actions)
+
+
+def test_arrow_written_by_plain_pyarrow_is_read(tmp_path):
+    """A file laid out like the published dataset (built row-wise from Python lists)."""
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    tokens, actions = _pairs(40, seed=3)
+    schema = pa.schema([("input_tensors", pa.list_(pa.int8())), ("gt_actions", pa.int8())])
+    table = pa.Table.from_arrays([pa.array(tokens.astype(np.int8).tolist(), type=pa.list_(pa.int8())),
+                                  pa.array(actions.astype(np.int8))], schema=schema)
+    folder = tmp_path / "train"
+    folder.mkdir()
+    with open(folder / "chunk_0_part_0.arrow", "wb") as f, ipc.new_file(f, schema) as w:
+        w.write(table)
+    back_t, back_a = ds.load_all(folder)
+    np.testing.assert_array_equal(back_t, tokens)
+    np.testing.assert_array_equal(back_a, actions)
+
+
+def test_converter_both_ways(tmp_path):
+    _dataset(tmp_path / "a")
+    assert ds.main(_ns(tool="to-arrow", dataset=str(tmp_path / "a"), out=str(tmp_path / "a.arrow"), split="train")) == 0
+    assert ds.main(_ns(tool="from-arrow", arrow=str(tmp_path / "a.arrow"), out=str(tmp_path / "b"),
+                       val_arrow=None, rows_per_shard=64)) == 0
+    ds.verify_dataset(tmp_path / "b")
+    t1, a1 = ds.load_all(tmp_path / "a")
+    t2, a2 = ds.load_all(tmp_path / "b")
+    np.testing.assert_array_equal(t1, t2)
+    np.testing.assert_array_equal(a1, a2)
+    assert ds.read_manifest(tmp_path / "b")["counts"]["train"]["shards"] == 3  # 150 rows / 64
+
+
+def _ns(**kw):
+    import argparse
+    return argparse.Namespace(**kw)
+
+
+def test_corrupt_and_missing_data_are_named(tmp_path):
+    with pytest.raises(ds.DatasetError, match="does not exist"):
+        ds.open_sources(tmp_path / "nope")
+    root = tmp_path / "d"
+    _dataset(root)
+    (root / "train" / "shard_000001.tokens.npy").write_bytes(b"garbage")
+    with pytest.raises(ds.DatasetError, match="corrupt"):
+        ds.verify_dataset(root)
+    with pytest.raises(ds.DatasetError, match="shard_000001"):
+        ds.open_sources(root)
+    (root / ds.MANIFEST).write_text("{not json")
+    with pytest.raises(ds.DatasetError, match="corrupt manifest"):
+        ds.open_sources(root)
+    bad = tmp_path / "bad.arrow"
+    bad.write_bytes(b"ARROW1 but not really")
+    with pytest.raises(ds.DatasetError, match="not a readable Arrow"):
+        ds.open_sources(bad)
+
+
+def test_dedupe_keeps_first_occurrences_in_order():
+    tokens, actions = _pairs(6)
+    tokens[3] = tokens[1]
+    actions[3] = actions[1]          # exact duplicate pair -> removed
+    tokens[4] = tokens[2]
+    actions[4] = (actions[2] + 1) % 5  # same observation, other action -> a different pair
+    t, a, removed = ds.dedupe_pairs(tokens, actions, "pair")
+    assert removed == 1
+    np.testing.assert_array_equal(t, tokens[[0, 1, 2, 4, 5]])
+    t, a, removed = ds.dedupe_pairs(tokens, actions, "observation")
+    assert removed == 2
+    np.testing.assert_array_equal(a, actions[[0, 1, 2, 5]])
+
+
+def test_loader_covers_every_row_once_per_epoch_and_resumes_exactly(tmp_path):
+    _dataset(tmp_path)
+    sources = ds.open_sources(tmp_path)
+    assert all(isinstance(s.tokens, np.memmap) for s in sources)  # memory-mapped, not loaded
+    loader = ds.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
+    it = iter(loader)
+    epoch = [next(it) for _ in range(loader.batches_per_epoch())]
+    seen = np.concatenate([t for t, _ in epoch])
+    all_t, _ = ds.load_all(tmp_path)
+    assert len(seen) == 150
+    assert len({r.tobytes() for r in seen}) == len({r.tobytes() for r in all_t})
+    # resume: a fresh loader given the state after 4 batches yields exactly batch 5, 6, ...
+    ref = ds.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
+    it = iter(ref)
+    for _ in range(4):
+        next(it)
+    state = json.loads(json.dumps(ref.state_dict()))
+    expected = [next(it) for _ in range(15)]  # crosses into the next epoch
+    again = ds.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
+    again.load_state_dict(state)
+    it2 = iter(again)
+    for (t1, a1), (t2, a2) in zip(expected, (next(it2) for _ in range(15))):
+        np.testing.assert_array_equal(t1, t2)
+        np.testing.assert_array_equal(a1, a2)
+
+
+def test_loader_ranks_get_disjoint_batches(tmp_path):
+    _dataset(tmp_path)
+    sources = ds.open_sources(tmp_path)
+    per_rank = []
+    for rank in range(2):
+        it = iter(ds.BatchLoader(sources, batch_size=10, seed=1, rank=rank, world_size=2))
+        per_rank.append({r.tobytes() for _ in range(7) for r in next(it)[0]})
+    assert per_rank[0].isdisjoint(per_rank[1])
+    assert len(per_rank[0]) + len(per_rank[1]) == 140

@@ -1,0 +1,199 @@
+"""`mapf-gpt evaluate`: CSR, ISR and SoC of weights on a fixed, seeded held-out instance set.
+
+The held-out set is maze and random-map instances whose seeds come from a range that dataset
+generation never uses, so scores are comparable across runs and never measured on training
+instances. Episodes are batched with `mapf_gpt_core.rollout.rollout_many` (one model call per
+step for all episodes); `--expert` also solves the same instances with LaCAM* for reference.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
+
+EVAL_SEED_BASE = 2_000_000_000  # disjoint from generate.py's train (0..) and val (1e9..) seeds
+DEFAULT_MAPS = "maze:21x21,random:20x20:0.2"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", default="weights/default.pt", help="checkpoint to evaluate (MAPF-GPT layout)")
+    p.add_argument("--maps", default=DEFAULT_MAPS, help="comma-separated map generator specs (each instance gets its own seeded map)")
+    p.add_argument("--agents", default="8,16,32,64", help="comma-separated agent counts")
+    p.add_argument("--instances", type=int, default=16, help="instances per (map, agent count)")
+    p.add_argument("--max-steps", type=int, default=128, help="episode length limit")
+    p.add_argument("--seed", type=int, default=0, help="held-out set seed (shifts every instance seed; keep 0 to compare runs)")
+    p.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling from the policy")
+    p.add_argument("--policy-seed", type=int, default=0, help="seed of the policy's action sampling")
+    p.add_argument("--expert", action="store_true", help="also solve every instance with the expert and report its CSR/ISR/SoC")
+    p.add_argument("--expert-algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"], help="expert solver for --expert")
+    p.add_argument("--expert-time-limit", type=float, default=2.0, help="expert time limit per instance, seconds")
+    p.add_argument("--device", default=None, help="torch device for the policy (default: the policy's choice)")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op CPU threads")
+    p.add_argument("--json", default=None, help="also write the results as JSON to this file")
+
+
+def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0) -> list:
+    """The fixed held-out instances of one (map spec, agent count): seeded maps and agents."""
+    from mapf_gpt_core.instances import generate_instance
+    from mapf_gpt_core.maps import load_map
+
+    out = []
+    k = 0
+    # the instance seed depends only on (map spec, agents, index), never on the other groups
+    tag = sum(map(ord, map_spec)) * 1000 + num_agents
+    while len(out) < count:
+        if k > 20 * count + 100:
+            raise ValueError(f"cannot place {num_agents} agents on {map_spec}: too few free cells")
+        s = EVAL_SEED_BASE + seed * 10_000_000 + tag * 1000 + k
+        k += 1
+        try:
+            md = load_map(map_spec, seed=s)
+            out.append(generate_instance(md, num_agents, seed=s, name=f"{map_spec}#{s}"))
+        except ValueError:
+            continue
+    return out
+
+
+def _summary(metrics: list[dict]) -> dict:
+    return {"CSR": float(np.mean([m["CSR"] for m in metrics])),
+            "ISR": float(np.mean([m["ISR"] for m in metrics])),
+            "SoC": float(np.mean([m["SoC"] for m in metrics])),
+            "makespan": float(np.mean([m["makespan"] for m in metrics]))}
+
+
+def expert_metrics(instance, max_steps: int, algorithm: str, time_limit: float, seed: int) -> dict:
+    """The expert's plan scored like an episode of max_steps: CSR/ISR at the limit, POGEMA SoC."""
+    from mapf_gpt_core.expert import paths_to_actions, solve
+    from mapf_gpt_core.simulator import Simulator
+
+    sol = solve(instance.grid, instance.starts, instance.goals, time_limit=time_limit, seed=seed,
+                algorithm=algorithm)
+    if sol.status != "solved":
+        n = instance.num_agents
+        return {"CSR": 0.0, "ISR": 0.0, "SoC": float(n * max_steps), "makespan": float(max_steps),
+                "runtime": float(sol.runtime)}
+    # replay through the simulator so the metrics follow exactly POGEMA's conventions
+    sim = Simulator(instance.grid, instance.starts, instance.goals, max_episode_steps=max_steps, keep_history=False)
+    for a in paths_to_actions(np.asarray(sol.paths)):
+        if sim.done:
+            break
+        sim.step(a)
+    while not sim.done:
+        sim.step(np.zeros(instance.num_agents, np.int64))
+    m = sim.metrics()
+    return {k: float(m[k]) for k in ("CSR", "ISR", "SoC", "makespan")} | {"runtime": float(sol.runtime)}
+
+
+def evaluate_policy(policy, map_specs: list[str], agent_counts: list[int], instances: int,
+                    max_steps: int = 128, seed: int = 0, expert: dict | None = None,
+                    progress: bool = False) -> list[dict]:
+    """One row per (map, agents): the policy's CSR/ISR/SoC, and the expert's with `expert` set."""
+    from mapf_gpt_core.rollout import rollout_many
+
+    rows = []
+    for spec in map_specs:
+        for n in agent_counts:
+            insts = held_out_instances(spec, n, instances, seed)
+            t0 = time.time()
+            results = rollout_many(insts, policy, max_steps=max_steps)
+            row = {"map": spec, "agents": n, "instances": len(insts),
+                   "model": _summary([r.metrics for r in results]), "model_seconds": time.time() - t0}
+            if expert is not None:
+                t0 = time.time()
+                em = [expert_metrics(inst, max_steps, expert["algorithm"], expert["time_limit"], i)
+                      for i, inst in enumerate(insts)]
+                row["expert"] = _summary(em)
+                row["expert_seconds"] = time.time() - t0
+            rows.append(row)
+            if progress:
+                print(format_row(row), flush=True)
+    return rows
+
+
+def format_row(row: dict) -> str:
+    m = row["model"]
+    text = (f"| {row['map']} | {row['agents']} | {row['instances']} | {m['CSR']:.3f} | {m['ISR']:.3f} | "
+            f"{m['SoC']:.1f} |")
+    if "expert" in row:
+        e = row["expert"]
+        text += f" {e['CSR']:.3f} | {e['ISR']:.3f} | {e['SoC']:.1f} |"
+    return text
+
+
+def table_header(expert: bool) -> str:
+    head = "| map | agents | instances | CSR | ISR | SoC |"
+    sep = "| --- | --- | --- | --- | --- | --- |"
+    if expert:
+        head += " expert CSR | expert ISR | expert SoC |"
+        sep += " --- | --- | --- |"
+    return head + "\n" + sep
+
+
+def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int = 128) -> dict:
+    """The small held-out check used during training: 21x21 mazes with 32 agents and 20x20
+    random maps with 16 agents (the project's targets), greedy actions."""
+    from mapf_gpt_core.policy import Policy
+
+    policy = Policy(model, device=device, greedy=True, seed=0)
+    out = {}
+    for key, spec, n in (("maze32", "maze:21x21", 32), ("random16", "random:20x20:0.2", 16)):
+        row = evaluate_policy(policy, [spec], [n], instances, max_steps)[0]
+        out[f"CSR_{key}"] = row["model"]["CSR"]
+        out[f"ISR_{key}"] = row["model"]["ISR"]
+    return out
+
+
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{what} must be comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise ValueError(f"{what} must list positive integers, got {text!r}")
+    return values
+
+
+def main(args: argparse.Namespace) -> int:
+    from mapf_gpt_core.model import CheckpointError
+
+    try:
+        agents = _int_list(args.agents, "--agents")
+        specs = [s.strip() for s in args.maps.split(",") if s.strip()]
+        if not specs:
+            raise ValueError("--maps is empty")
+        if args.instances < 1 or args.max_steps < 1:
+            raise ValueError("--instances and --max-steps must be >= 1")
+        import torch
+        from mapf_gpt_core.policy import Policy
+
+        if args.threads:
+            torch.set_num_threads(args.threads)
+        policy = Policy(args.weights, device=args.device, greedy=args.greedy, seed=args.policy_seed)
+        expert = {"algorithm": args.expert_algorithm, "time_limit": args.expert_time_limit} if args.expert else None
+        print(f"weights {args.weights} (id {getattr(policy, 'checkpoint_id', '?')}), "
+              f"{'greedy' if args.greedy else 'sampled'} actions, {args.max_steps} steps")
+        print(table_header(expert is not None), flush=True)
+        rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
+                               expert, progress=True)
+    except (CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"weights": args.weights, "greedy": args.greedy,
+                                               "max_steps": args.max_steps, "seed": args.seed,
+                                               "rows": rows}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    _parser = argparse.ArgumentParser(prog="python -m training.evaluate", description=DESCRIPTION,
+                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_arguments(_parser)
+    sys.exit(main(_parser.parse_args()))

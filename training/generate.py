@@ -1,0 +1,290 @@
+"""`mapf-gpt generate`: expert (observation tokens, action) datasets labelled by LaCAM*.
+
+Each instance is a generated maze (probability --maze-ratio, 0.9 by default, as MAPF-GPT's
+mostly-maze training set) or random map. LaCAM* plans it; the plan is replayed through the
+Simulator (which must execute every move: the plan is collision-free) and the Tokenizer, and
+every agent's observation and expert action at every step becomes one pair.
+
+A shard is a fixed, deterministic range of instance seeds, so a shard's content never depends
+on the number of workers or on interruptions. Shards are written atomically and recorded in
+manifest.json as they complete; re-running the same command skips completed shards (resume),
+and raising --shards extends a dataset. The validation split uses a separate seed range.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DESCRIPTION = __doc__.split("\n\n")[0] + " " + " ".join(__doc__.split("\n\n")[2].split())
+
+# Instance seeds of the splits are disjoint ranges (and distinct from evaluate.py's held-out set).
+TRAIN_SEED_BASE = 0
+VAL_SEED_BASE = 1_000_000_000
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="data/bc", help="dataset folder (created; an existing one is resumed)")
+    p.add_argument("--shards", type=int, default=100, help="training shards wanted in total (completed ones are kept)")
+    p.add_argument("--val-shards", type=int, default=4, help="validation shards wanted in total")
+    p.add_argument("--instances-per-shard", type=int, default=50, help="instances (seeds) per shard")
+    p.add_argument("--agents", default="32", help="agent counts, comma-separated; each instance draws one (e.g. 16,24,32)")
+    p.add_argument("--maze-ratio", type=float, default=0.9, help="fraction of instances on mazes; the rest are random maps")
+    p.add_argument("--sizes", default="17,18,19,20,21", help="square map sides to draw from, comma-separated")
+    p.add_argument("--densities", default="0.1,0.3", help="random-map obstacle density range MIN,MAX (uniform)")
+    p.add_argument("--maze-corridors", default="1", help="maze corridor widths to draw from, comma-separated")
+    p.add_argument("--max-steps", type=int, default=128, help="record at most this many steps of each plan (the episode length)")
+    p.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"], help="expert solver")
+    p.add_argument("--time-limit", type=float, default=2.0, help="expert time limit per instance, seconds")
+    p.add_argument("--dedupe", choices=["pair", "observation", "none"], default="pair",
+                   help="remove repeated rows within a shard: identical (observation, action) pairs, identical observations (MAPF-GPT's reference), or nothing")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed: shifts every instance seed (train and val)")
+    p.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+
+
+def settings_from_args(args) -> dict:
+    """Everything that decides a shard's content (the manifest refuses to mix different settings)."""
+    agents = _int_list(args.agents, "--agents")
+    sizes = _int_list(args.sizes, "--sizes")
+    corridors = _int_list(args.maze_corridors, "--maze-corridors")
+    try:
+        dens = [float(x) for x in args.densities.split(",")]
+    except ValueError:
+        raise ValueError(f"--densities must be MIN,MAX numbers, got {args.densities!r}") from None
+    if len(dens) == 1:
+        dens = dens * 2
+    if len(dens) != 2 or not 0 <= dens[0] <= dens[1] < 1:
+        raise ValueError(f"--densities must be MIN,MAX with 0 <= MIN <= MAX < 1, got {args.densities!r}")
+    if not 0.0 <= args.maze_ratio <= 1.0:
+        raise ValueError(f"--maze-ratio must be in [0, 1], got {args.maze_ratio}")
+    if args.instances_per_shard < 1 or args.max_steps < 1 or args.time_limit <= 0:
+        raise ValueError("--instances-per-shard and --max-steps must be >= 1 and --time-limit > 0")
+    return {
+        "generator": {"maze_ratio": args.maze_ratio, "sizes": sizes, "densities": dens,
+                      "maze_corridors": corridors, "agents": agents},
+        "solver": {"algorithm": args.algorithm, "time_limit": args.time_limit},
+        "episode": {"max_steps": args.max_steps},
+        "seeds": {"dataset_seed": args.seed, "train_base": TRAIN_SEED_BASE + args.seed,
+                  "val_base": VAL_SEED_BASE + args.seed, "instances_per_shard": args.instances_per_shard},
+        "dedupe": args.dedupe,
+    }
+
+
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        values = [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{what} must be comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise ValueError(f"{what} must list positive integers, got {text!r}")
+    return values
+
+
+# ----------------------------------------------------------------------------- one instance
+
+def instance_for_seed(settings: dict, seed: int):
+    """The (deterministic) instance of an instance seed: (Instance, kind, map spec)."""
+    from mapf_gpt_core.instances import generate_instance
+    from mapf_gpt_core.maps import load_map
+
+    g = settings["generator"]
+    rng = np.random.default_rng([seed, 0x5EED])
+    is_maze = rng.random() < g["maze_ratio"]
+    side = int(rng.choice(g["sizes"]))
+    agents = int(rng.choice(g["agents"]))
+    if is_maze:
+        spec = f"maze:{side}x{side}:{int(rng.choice(g['maze_corridors']))}:1"
+    else:
+        spec = f"random:{side}x{side}:{rng.uniform(*g['densities']):.3f}"
+    map_seed, inst_seed = (int(x) for x in rng.integers(0, 2**31 - 1, 2))
+    md = load_map(spec, seed=map_seed)
+    return generate_instance(md, agents, seed=inst_seed, name=f"{spec}#{map_seed}"), ("maze" if is_maze else "random"), spec
+
+
+def expert_pairs(instance, paths: np.ndarray, max_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Replay an expert plan (T+1, N, 2) through Simulator + Tokenizer; return every agent's
+    (tokens, action) at every step, in step-major order: (T*N, 256) uint8 and (T*N,) uint8.
+
+    Raises ValueError when the simulator does not reproduce the plan (a plan the soft collision
+    rules would block, which a valid expert never produces)."""
+    from mapf_gpt_core.expert import paths_to_actions
+    from mapf_gpt_core.simulator import Simulator
+    from mapf_gpt_core.tokenizer import Tokenizer
+
+    actions = np.asarray(paths_to_actions(paths), dtype=np.int64)
+    steps = min(len(actions), max_steps)
+    n = instance.num_agents
+    sim = Simulator(instance.grid, instance.starts, instance.goals, max_episode_steps=max(steps, 1), keep_history=False)
+    tok = Tokenizer(instance.grid)
+    tok.reset(instance.starts, instance.goals)
+    tokens = np.empty((steps * n, 256), np.uint8)
+    last = np.full(n, -1, np.int64)
+    for t in range(steps):
+        tokens[t * n:(t + 1) * n] = tok.update(sim.positions, instance.goals, last)
+        sim.step(actions[t])
+        if not np.array_equal(sim.positions, paths[t + 1]):
+            bad = int(np.flatnonzero((sim.positions != paths[t + 1]).any(1))[0])
+            raise ValueError(f"{instance.name}: step {t}: the simulator moved agent {bad} to "
+                             f"{tuple(sim.positions[bad])}, the plan says {tuple(paths[t + 1][bad])}")
+        last = actions[t]
+    return tokens, actions[:steps].reshape(-1).astype(np.uint8)
+
+
+# ----------------------------------------------------------------------------- one shard
+
+def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """All pairs of one shard (deterministic), plus its manifest statistics."""
+    from mapf_gpt_core.expert import solve
+
+    from training.dataset import NUM_ACTIONS, dedupe_pairs
+
+    per = settings["seeds"]["instances_per_shard"]
+    base = settings["seeds"]["train_base" if split == "train" else "val_base"]
+    seed_start = base + index * per
+    toks, acts = [], []
+    stats = {"num_instances": 0, "num_solved": 0, "num_skipped": 0, "maze": 0, "random": 0,
+             "expert_seconds": 0.0, "makespans": []}
+    t0 = time.time()
+    for seed in range(seed_start, seed_start + per):
+        stats["num_instances"] += 1
+        try:
+            inst, kind, _ = instance_for_seed(settings, seed)
+        except ValueError:  # e.g. a dense random map without room for every agent
+            stats["num_skipped"] += 1
+            continue
+        sol = solve(inst.grid, inst.starts, inst.goals, time_limit=settings["solver"]["time_limit"],
+                    seed=seed, algorithm=settings["solver"]["algorithm"])
+        stats["expert_seconds"] += float(sol.runtime)
+        if sol.status != "solved":
+            continue
+        stats["num_solved"] += 1
+        stats[kind] += 1
+        stats["makespans"].append(int(sol.makespan))
+        try:
+            t, a = expert_pairs(inst, np.asarray(sol.paths), settings["episode"]["max_steps"])
+        except ValueError as e:  # a plan the simulator rejects: a bug somewhere; keep going, but say so
+            stats["replay_errors"] = stats.get("replay_errors", 0) + 1
+            stats.setdefault("first_replay_error", str(e))
+            print(f"warning: seed {seed}: {e}", file=sys.stderr, flush=True)
+            continue
+        toks.append(t)
+        acts.append(a)
+    tokens = np.concatenate(toks) if toks else np.empty((0, 256), np.uint8)
+    actions = np.concatenate(acts) if acts else np.empty(0, np.uint8)
+    before = len(actions)
+    removed = 0
+    if settings["dedupe"] != "none":
+        tokens, actions, removed = dedupe_pairs(tokens, actions, settings["dedupe"])
+    ms = stats.pop("makespans")
+    stats.update(seed_start=seed_start, seed_stop=seed_start + per, samples_before_dedupe=before,
+                 duplicates_removed=removed, action_counts=np.bincount(actions, minlength=NUM_ACTIONS).tolist(),
+                 mean_makespan=float(np.mean(ms)) if ms else None, seconds=time.time() - t0)
+    return tokens, actions, stats
+
+
+def _work(job):
+    """Worker entry: build and write one shard; return its manifest entry."""
+    root, settings, split, index = job
+    from training.dataset import write_shard
+
+    tokens, actions, stats = build_shard(settings, split, index)
+    entry = write_shard(Path(root), split, index, tokens, actions)
+    entry.update(stats)
+    return split, entry
+
+
+# ----------------------------------------------------------------------------- the driver
+
+def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: int = 1,
+             progress: bool = True) -> dict:
+    """Create or resume a dataset; return the final manifest."""
+    from training.dataset import (MANIFEST, DatasetError, atomic_write_json, empty_manifest,
+                                  read_manifest, update_counts)
+
+    root = Path(root)
+    if (root / MANIFEST).exists():
+        manifest = read_manifest(root)
+        if manifest["settings"] != settings:
+            diff = {k: (manifest["settings"].get(k), settings.get(k)) for k in settings
+                    if manifest["settings"].get(k) != settings.get(k)}
+            raise DatasetError(f"{root} was generated with other settings {json.dumps(diff)}; "
+                               "use the same options to resume, or a new --out")
+    else:
+        root.mkdir(parents=True, exist_ok=True)
+        manifest = empty_manifest(settings)
+    done = {split: {s["index"] for s in manifest["splits"][split]["shards"]
+                    if (root / s["tokens"]).exists() and (root / s["actions"]).exists()}
+            for split in ("train", "val")}
+    for split in ("train", "val"):  # drop manifest entries whose files vanished; they are rebuilt
+        manifest["splits"][split]["shards"] = [s for s in manifest["splits"][split]["shards"] if s["index"] in done[split]]
+    jobs = [(str(root), settings, split, i) for split, count in (("val", val_shards), ("train", shards))
+            for i in range(count) if i not in done[split]]
+    atomic_write_json(root / MANIFEST, update_counts(manifest))
+    if not jobs:
+        return manifest
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), unit="shard", desc=f"generate {root.name}", dynamic_ncols=True)
+    t0 = time.time()
+    new_samples = 0
+
+    def record(split, entry):
+        nonlocal new_samples
+        manifest["splits"][split]["shards"].append(entry)
+        manifest["splits"][split]["shards"].sort(key=lambda s: s["index"])
+        atomic_write_json(root / MANIFEST, update_counts(manifest))
+        new_samples += entry["num_samples"]
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(samples=new_samples, samples_per_s=f"{new_samples / max(time.time() - t0, 1e-9):.0f}")
+
+    try:
+        if workers <= 1:
+            for job in jobs:
+                record(*_work(job))
+        else:
+            import multiprocessing as mp
+            ctx = mp.get_context("spawn")  # no inherited threads (tqdm, numba) in the workers
+            with ctx.Pool(workers) as pool:
+                for split, entry in pool.imap_unordered(_work, jobs):
+                    record(split, entry)
+    finally:
+        if bar is not None:
+            bar.close()
+    return manifest
+
+
+def main(args: argparse.Namespace) -> int:
+    from training.dataset import DatasetError
+
+    try:
+        settings = settings_from_args(args)
+        if args.shards < 0 or args.val_shards < 0 or args.workers < 1:
+            raise ValueError("--shards/--val-shards must be >= 0 and --workers >= 1")
+        t0 = time.time()
+        manifest = generate(Path(args.out), settings, args.shards, args.val_shards, args.workers,
+                            progress=not args.no_progress)
+    except (DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    c = manifest["counts"]
+    dt = time.time() - t0
+    print(f"{args.out}: train {c['train']['samples']:,} samples in {c['train']['shards']} shards "
+          f"({c['train']['solved']}/{c['train']['instances']} instances solved), "
+          f"val {c['val']['samples']:,} samples; {dt:.1f} s this run")
+    return 0
+
+
+if __name__ == "__main__":
+    _parser = argparse.ArgumentParser(prog="python -m training.generate", description=DESCRIPTION,
+                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_arguments(_parser)
+    sys.exit(main(_parser.parse_args()))
