@@ -23,10 +23,23 @@ from mapf_gpt_core.distances import UNREACHABLE
 from .grid import build_neighbors, goal_distance_table, to_cells, to_positions
 from .lacam import (ST_EXHAUSTED, ST_FIRST_SOC, ST_FOUND, ST_IMPROVEMENTS, ST_ITERS,
                     ST_LLNODES, ST_NODES, ST_OUT_OF_MEMORY, ST_T_FIRST, lacam_search)
+from .lacam import path_soc
 from .pibt import initial_priorities, make_rng, pibt_rollout
+from .refine import lns_refine
 
 ALGORITHMS = ("lacam*", "lacam", "pibt")
 STATUSES = ("solved", "timeout", "infeasible")
+
+# LaCAM* searches on after its first solution for this share of the time limit; the rest goes
+# to LNS refinement, which improves the sum of costs much faster on these map sizes
+_LACAM_STAR_SHARE = 0.25
+_LNS_SIZE = 8
+
+
+def _lns_slack(plan, h, w):
+    """Extra steps beyond the current makespan that replanned paths may use."""
+    return int(max(16, min(h + w, 2 * (len(plan) - 1))))
+
 
 # memory the high-level search may address (virtual; pages are only touched as it grows)
 _NODE_BYTES_BUDGET = 400e6
@@ -192,7 +205,7 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
         ll_cap = int(np.clip(_LL_BYTES_BUDGET / 28, 10_000, 8_000_000))
         t_search = time.perf_counter()
         plan, st = lacam_search(nbr, dist, start_cells, goal_cells, rng, remaining, anytime,
-                                node_cap, ll_cap, 0.001)
+                                node_cap, ll_cap, 0.001, _LACAM_STAR_SHARE * remaining)
         stats.update(iterations=int(st[ST_ITERS]), nodes=int(st[ST_NODES]),
                      low_level_nodes=int(st[ST_LLNODES]),
                      improvements=int(st[ST_IMPROVEMENTS]),
@@ -201,7 +214,13 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
             status = "solved"
             first_time = (t_search - t0) + float(st[ST_T_FIRST])
             stats["first_soc"] = int(st[ST_FIRST_SOC])
+            stats["lacam_star_soc"] = int(path_soc(plan, goal_cells))
             stats["optimal_loss"] = bool(st[ST_EXHAUSTED]) and anytime
+            left = time_limit - (time.perf_counter() - t0)
+            if anytime and left > 0.001 and not stats["optimal_loss"]:
+                plan, it, acc = lns_refine(plan, goal_cells, nbr, dist, left, rng, _LNS_SIZE,
+                                           _lns_slack(plan, h, w))
+                stats.update(lns_iterations=int(it), lns_accepted=int(acc))
         elif st[ST_EXHAUSTED]:
             stats["reason"] = ("LaCAM explored every reachable configuration without reaching "
                                "the goals: no plan exists")

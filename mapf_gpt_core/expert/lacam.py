@@ -119,11 +119,13 @@ def _backtrack(node, parent, cfg):
 
 @njit(cache=True)
 def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll_cap,
-                 restart_rate):
+                 restart_rate, after_first):
     """Returns (plan (T+1, N) int32, stats float64[NUM_STATS]).
 
     plan is the best solution found, or when none was found the path to the configuration
-    closest to the goal (smallest h). stats: see the ST_* indices."""
+    closest to the goal (smallest h). With `anytime`, the search goes on after the first
+    solution for at most `after_first` seconds (and never past `time_limit`).
+    stats: see the ST_* indices."""
     t0 = _now()
     n = start.shape[0]
     ncell = nbr.shape[0]
@@ -202,9 +204,13 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
 
     while top > 0:
         iters += 1
-        if (iters & 31) == 0 and _now() - t0 > time_limit:
-            timed_out = True
-            break
+        if (iters & 31) == 0:
+            elapsed = _now() - t0
+            if elapsed > time_limit:
+                timed_out = True
+                break
+            if goal_node != -1 and elapsed - stats[ST_T_FIRST] > after_first:
+                break
         node = open_[top - 1]
 
         if goal_node == -1 and hval[node] == 0 and _same(cfg[node], goals):

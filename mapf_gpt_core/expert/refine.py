@@ -1,0 +1,371 @@
+"""Anytime refinement of a feasible plan by large neighbourhood search (MAPF-LNS, Li et al. 2021;
+LaCAM3 pairs LaCAM* with the same kind of refiner). Compiled with Numba.
+
+Each iteration picks a few agents (a neighbourhood), takes their paths out, and replans them
+one by one, in random order, with space-time A* against everybody else's fixed paths (no vertex
+conflicts, no swaps, no entering a cell where an agent already rests on its goal, and an agent
+only finishes at its goal once nobody passes there later). The new paths are kept when the
+literature sum of costs does not get worse, else the old ones are restored: the plan stays
+valid after every iteration and its cost never increases.
+
+Neighbourhoods (chosen by adaptive weights, as in ALNS): random agents; agents whose paths
+cross the ideal shortest path of a delayed agent (agent-based); agents passing through a
+small region around a random intersection (map-based).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .lacam import _now
+from .pibt import rand_below, rand_float
+
+
+@njit(cache=True)
+def _heap_push(keys, size, key):
+    if size == keys.shape[0]:
+        bigger = np.empty(keys.shape[0] * 2, dtype=np.int64)
+        bigger[:size] = keys[:size]
+        keys = bigger
+    i = size
+    keys[i] = key
+    while i > 0:
+        p = (i - 1) >> 1
+        if keys[p] <= keys[i]:
+            break
+        tmp = keys[p]
+        keys[p] = keys[i]
+        keys[i] = tmp
+        i = p
+    return keys, size + 1
+
+
+@njit(cache=True)
+def _heap_pop(keys, size):
+    top = keys[0]
+    size -= 1
+    keys[0] = keys[size]
+    i = 0
+    while True:
+        lft = 2 * i + 1
+        if lft >= size:
+            break
+        c = lft
+        if lft + 1 < size and keys[lft + 1] < keys[lft]:
+            c = lft + 1
+        if keys[i] <= keys[c]:
+            break
+        tmp = keys[c]
+        keys[c] = keys[i]
+        keys[i] = tmp
+        i = c
+    return top, size
+
+
+_CELL_BITS = 22
+_T_BITS = 21
+
+
+@njit(cache=True)
+def space_time_astar(start, goal, dist_a, nbr, res, park, tmax, stamp, stamp_id, parent, out):
+    """Shortest (earliest final arrival) path for one agent against reservations.
+    res[t, cell] = agent there at t (-1 free); park[cell] = time from which an agent rests there
+    (-1 none). Writes cells for t = 0..L into out and returns L, or -1 when none within tmax."""
+    # the agent may only finish at its goal after the last time someone else is there
+    last_other = -1
+    for t in range(tmax, -1, -1):
+        if res[t, goal] != -1:
+            last_other = t
+            break
+    if park[goal] != -1:
+        return -1  # someone rests on our goal forever
+    cell_mask = (1 << _CELL_BITS) - 1
+    t_mask = (1 << _T_BITS) - 1
+    keys = np.empty(1024, dtype=np.int64)
+    size = 0
+    stamp[0, start] = stamp_id
+    parent[0, start] = -1
+    keys, size = _heap_push(keys, size, (np.int64(dist_a[start]) << (_CELL_BITS + _T_BITS))
+                            | (np.int64(tmax) << _CELL_BITS) | np.int64(start))
+    while size > 0:
+        key, size = _heap_pop(keys, size)
+        v = key & cell_mask
+        t = tmax - ((key >> _CELL_BITS) & t_mask)
+        if v == goal and t > last_other:
+            length = t
+            c = v
+            for s in range(t, -1, -1):
+                out[s] = c
+                c = parent[s, c]
+            return length
+        if t == tmax:
+            continue
+        t1 = t + 1
+        for a in range(5):
+            u = v if a == 4 else nbr[v, a]
+            if u < 0:
+                continue
+            if stamp[t1, u] == stamp_id:
+                continue
+            if res[t1, u] != -1:
+                continue
+            if park[u] != -1 and t1 >= park[u]:
+                continue
+            j = res[t, u]
+            if j != -1 and u != v and res[t1, v] == j:
+                continue  # swap
+            stamp[t1, u] = stamp_id
+            parent[t1, u] = v
+            f = t1 + dist_a[u]
+            keys, size = _heap_push(keys, size, (np.int64(f) << (_CELL_BITS + _T_BITS))
+                                    | (np.int64(tmax - t1) << _CELL_BITS) | np.int64(u))
+    return -1
+
+
+@njit(cache=True)
+def _reserve(i, P, L, goals, res, park, tmax):
+    for t in range(L[i] + 1):
+        res[t, P[i, t]] = i
+    park[goals[i]] = L[i]
+
+
+@njit(cache=True)
+def _release(i, P, L, goals, res, park):
+    for t in range(L[i] + 1):
+        res[t, P[i, t]] = -1
+    park[goals[i]] = -1
+
+
+@njit(cache=True)
+def _add_from_cells(cells, ncells, res, tmax, k, cnt, chosen, mark, rng, buf):
+    """Add up to k - cnt agents (random among those that visit any of `cells`)."""
+    nb = 0
+    for x in range(ncells):
+        c = cells[x]
+        for t in range(tmax + 1):
+            j = res[t, c]
+            if j != -1 and not mark[j]:
+                mark[j] = True  # temporarily, to deduplicate
+                buf[nb] = j
+                nb += 1
+    for x in range(nb):
+        mark[buf[x]] = False
+    # random subset of the candidates
+    for x in range(nb - 1, 0, -1):
+        y = rand_below(rng, x + 1)
+        tmp = buf[x]
+        buf[x] = buf[y]
+        buf[y] = tmp
+    for x in range(nb):
+        if cnt >= k:
+            break
+        chosen[cnt] = buf[x]
+        mark[buf[x]] = True
+        cnt += 1
+    return cnt
+
+
+@njit(cache=True)
+def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
+    """Improve a valid joint plan (T+1, N) of cells. Returns (plan, iterations, accepted)."""
+    t0 = _now()
+    t_len, n = plan.shape
+    ncell = nbr.shape[0]
+    L = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for t in range(t_len - 1, -1, -1):
+            if plan[t, i] != goals[i]:
+                L[i] = t + 1
+                break
+    tmax = t_len - 1 + slack
+    P = np.empty((n, tmax + 1), dtype=np.int32)
+    for i in range(n):
+        for t in range(tmax + 1):
+            P[i, t] = plan[t, i] if t < t_len else goals[i]
+    res = np.full((tmax + 1, ncell), -1, dtype=np.int32)
+    park = np.full(ncell, -1, dtype=np.int64)
+    for i in range(n):
+        _reserve(i, P, L, goals, res, park, tmax)
+    stamp = np.zeros((tmax + 1, ncell), dtype=np.int32)
+    parent = np.empty((tmax + 1, ncell), dtype=np.int32)
+    stamp_id = 0
+    k = min(nbhd_size, n)
+    chosen = np.empty(n, dtype=np.int64)
+    mark = np.zeros(n, dtype=np.bool_)
+    buf = np.empty(n, dtype=np.int64)
+    old_P = np.empty((k, tmax + 1), dtype=np.int32)
+    old_L = np.empty(k, dtype=np.int64)
+    path = np.empty(tmax + 1, dtype=np.int32)
+    region = np.empty(ncell, dtype=np.int32)
+    seen = np.zeros(ncell, dtype=np.int32)
+    weights = np.ones(3, dtype=np.float64)
+    soc = 0
+    for i in range(n):
+        soc += L[i]
+    iters = 0
+    accepted = 0
+    # intersections for map-based neighbourhoods
+    n_inter = 0
+    inter = np.empty(ncell, dtype=np.int32)
+    for c in range(ncell):
+        deg = 0
+        for a in range(4):
+            if nbr[c, a] >= 0:
+                deg += 1
+        if deg >= 3:
+            inter[n_inter] = c
+            n_inter += 1
+    if k < 2 or soc == 0:
+        return plan, 0, 0
+    while True:
+        if (iters & 7) == 0 and _now() - t0 > time_limit:
+            break
+        iters += 1
+        # choose a strategy by weight
+        wsum = weights[0] + weights[1] + weights[2]
+        r = rand_float(rng) * wsum
+        strategy = 0 if r < weights[0] else (1 if r < weights[0] + weights[1] else 2)
+        if strategy == 2 and n_inter == 0:
+            strategy = 0
+        cnt = 0
+        if strategy == 1:
+            # a delayed agent (weighted by delay), then agents on its ideal path
+            total_delay = 0
+            for i in range(n):
+                total_delay += L[i] - dist[i, P[i, 0]]
+            if total_delay == 0:
+                break  # every agent is on a shortest path: optimal
+            x = rand_below(rng, total_delay)
+            a = 0
+            for i in range(n):
+                x -= L[i] - dist[i, P[i, 0]]
+                if x < 0:
+                    a = i
+                    break
+            chosen[0] = a
+            mark[a] = True
+            cnt = 1
+            # ideal path: steepest descent of the distance field, random among ties
+            c = P[a, 0]
+            m = 0
+            region[m] = c
+            m += 1
+            while dist[a, c] > 0:
+                best = -1
+                nties = 0
+                for d in range(4):
+                    u = nbr[c, d]
+                    if u >= 0 and dist[a, u] == dist[a, c] - 1:
+                        nties += 1
+                        if rand_below(rng, nties) == 0:
+                            best = u
+                c = best
+                region[m] = c
+                m += 1
+            cnt = _add_from_cells(region, m, res, tmax, k, cnt, chosen, mark, rng, buf)
+        elif strategy == 2:
+            # agents through a small region around a random intersection (BFS ball)
+            stamp_id += 1
+            c0 = inter[rand_below(rng, n_inter)]
+            m = 0
+            region[m] = c0
+            seen[c0] = stamp_id
+            m += 1
+            head = 0
+            while head < m and m < 2 * k:
+                c = region[head]
+                head += 1
+                for d in range(4):
+                    u = nbr[c, d]
+                    if u >= 0 and seen[u] != stamp_id and m < 2 * k:
+                        seen[u] = stamp_id
+                        region[m] = u
+                        m += 1
+            cnt = _add_from_cells(region, m, res, tmax, k, cnt, chosen, mark, rng, buf)
+        if cnt < k:
+            # top up with random agents
+            while cnt < k:
+                a = rand_below(rng, n)
+                if not mark[a]:
+                    mark[a] = True
+                    chosen[cnt] = a
+                    cnt += 1
+        # take the neighbourhood out
+        old_sum = 0
+        for x in range(cnt):
+            i = chosen[x]
+            old_P[x] = P[i]
+            old_L[x] = L[i]
+            old_sum += L[i]
+            _release(i, P, L, goals, res, park)
+        # random replanning order
+        for x in range(cnt - 1, 0, -1):
+            y = rand_below(rng, x + 1)
+            tmp = chosen[x]
+            chosen[x] = chosen[y]
+            chosen[y] = tmp
+            tmp2 = old_L[x]
+            old_L[x] = old_L[y]
+            old_L[y] = tmp2
+            for t in range(tmax + 1):
+                tp = old_P[x, t]
+                old_P[x, t] = old_P[y, t]
+                old_P[y, t] = tp
+        new_sum = 0
+        planned = 0
+        ok = True
+        for x in range(cnt):
+            i = chosen[x]
+            stamp_id += 1
+            length = space_time_astar(P[i, 0], goals[i], dist[i], nbr, res, park, tmax, stamp,
+                                      stamp_id, parent, path)
+            if length < 0:
+                ok = False
+                break
+            new_sum += length
+            if new_sum > old_sum:
+                ok = False  # already worse: stop early
+                planned += 1
+                for t in range(length + 1):
+                    P[i, t] = path[t]
+                for t in range(length + 1, tmax + 1):
+                    P[i, t] = goals[i]
+                L[i] = length
+                _reserve(i, P, L, goals, res, park, tmax)
+                break
+            for t in range(length + 1):
+                P[i, t] = path[t]
+            for t in range(length + 1, tmax + 1):
+                P[i, t] = goals[i]
+            L[i] = length
+            _reserve(i, P, L, goals, res, park, tmax)
+            planned += 1
+        if ok and new_sum <= old_sum:
+            gain = old_sum - new_sum
+            soc -= gain
+            accepted += 1
+            weights[strategy] = 0.9 * weights[strategy] + 0.1 * (gain + 0.01)
+        else:
+            for x in range(planned):
+                _release(chosen[x], P, L, goals, res, park)
+            for x in range(cnt):
+                i = chosen[x]
+                P[i] = old_P[x]
+                L[i] = old_L[x]
+                _reserve(i, P, L, goals, res, park, tmax)
+            weights[strategy] = 0.9 * weights[strategy] + 0.1 * 0.01
+        for x in range(cnt):
+            mark[chosen[x]] = False
+        if stamp_id > 2000000000:
+            stamp[:, :] = 0
+            seen[:] = 0
+            stamp_id = 0
+    t_new = 0
+    for i in range(n):
+        if L[i] > t_new:
+            t_new = L[i]
+    out = np.empty((t_new + 1, n), dtype=np.int32)
+    for i in range(n):
+        for t in range(t_new + 1):
+            out[t, i] = P[i, t]
+    return out, iters, accepted
