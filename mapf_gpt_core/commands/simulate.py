@@ -1,0 +1,105 @@
+"""`mapf-gpt simulate`: one episode with the shortest-path-and-wait baseline (no model).
+
+Every agent steps along a shortest path to its goal and waits when the next cell is occupied;
+collisions follow POGEMA's soft rules with on_target="nothing". Prints POGEMA's metrics
+(ISR, CSR, SoC, makespan, episode length) and optionally writes them, with the instance and
+the trajectory, to a JSON file.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+DESCRIPTION = __doc__
+DEFAULT_MAP = "random:20x20:0.2"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--map", default=None,
+                        help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
+                             "warehouse[:ROWSxCOLS], empty:HxW) or a POGEMA / MovingAI .map file. "
+                             f"Unset: the map file the --scen names (looked up beside it), else {DEFAULT_MAP}")
+    parser.add_argument("--scen", default=None,
+                        help="MovingAI .scen file: use its first --agents agents instead of sampling")
+    parser.add_argument("--agents", type=int, default=16, help="number of agents")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the map generator and of the instance sampling")
+    parser.add_argument("--max-steps", type=int, default=256,
+                        help="episode time limit (POGEMA's max_episode_steps)")
+    parser.add_argument("--max-distance", type=int, default=None,
+                        help="sampled goals lie within this BFS distance of their start "
+                             "(unset: anywhere in the start's component)")
+    parser.add_argument("--output", default=None,
+                        help="write metrics, instance and trajectory to this JSON file")
+    parser.add_argument("--no-trajectory", action="store_true",
+                        help="leave the (T+1, N, 2) trajectory out of --output (and do not keep it in memory)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def format_metrics(metrics: dict) -> str:
+    rows = [("ISR", f"{metrics['ISR']:.4f}"), ("CSR", f"{metrics['CSR']:.4f}"),
+            ("SoC", str(metrics["SoC"])), ("makespan", str(metrics["makespan"])),
+            ("ep_length", str(metrics["ep_length"]))]
+    width = max(len(k) for k, _ in rows)
+    vwidth = max(len(v) for _, v in rows)
+    lines = [f"| {'metric'.ljust(width)} | {'value'.rjust(vwidth)} |",
+             f"| {'-' * width} | {'-' * vwidth} |"]
+    lines += [f"| {k.ljust(width)} | {v.rjust(vwidth)} |" for k, v in rows]
+    return "\n".join(lines)
+
+
+def main(args) -> int:
+    from tqdm import tqdm
+
+    from mapf_gpt_core.baseline import ShortestPathPolicy
+    from mapf_gpt_core.instances import make_instance
+    from mapf_gpt_core.simulator import Simulator
+
+    if args.max_steps < 1:
+        print("error: --max-steps must be at least 1", file=sys.stderr)
+        return 2
+    map_spec = args.map
+    if map_spec is None and args.scen is None:
+        map_spec = DEFAULT_MAP
+    try:
+        inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen, max_distance=args.max_distance)
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    keep = args.output is not None and not args.no_trajectory
+    sim = Simulator(inst.grid, inst.starts, inst.goals, args.max_steps, keep_history=keep)
+    policy = ShortestPathPolicy(inst.grid, inst.goals)
+    t0 = time.perf_counter()
+    # The bar only appears for long episodes on a terminal (tqdm hides it off a TTY).
+    long_episode = inst.num_agents * args.max_steps >= 200_000
+    with tqdm(total=args.max_steps, unit="step", disable=args.quiet or not long_episode or None,
+              file=sys.stderr, leave=False) as bar:
+        while not sim.done:
+            sim.step(policy.act_from_positions(sim.positions))
+            bar.update(1)
+    wall = time.perf_counter() - t0
+    metrics = sim.metrics()
+    h, w = inst.grid.shape
+    print(f"map {map_spec or args.scen} ({h}x{w}), {inst.num_agents} agents, seed {args.seed}, "
+          f"{'terminated' if sim.terminated else 'truncated'} after {sim.step_count} steps "
+          f"in {wall:.3f} s")
+    print(format_metrics(metrics))
+    if args.output is not None:
+        record = {
+            "map": map_spec, "scen": args.scen, "seed": args.seed, "num_agents": inst.num_agents,
+            "max_steps": args.max_steps, "policy": "shortest_path_baseline",
+            "metrics": metrics, "terminated": sim.terminated, "truncated": sim.truncated,
+            "wall_s": wall, "height": h, "width": w,
+            "starts": inst.starts.tolist(), "goals": inst.goals.tolist(),
+        }
+        if keep:
+            record["trajectory"] = sim.history.tolist()
+        folder = os.path.dirname(os.path.abspath(args.output))
+        os.makedirs(folder, exist_ok=True)
+        tmp = args.output + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(record, f)
+        os.replace(tmp, args.output)
+        print(f"wrote {args.output}")
+    return 0
