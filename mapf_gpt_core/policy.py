@@ -1,0 +1,255 @@
+"""The MAPF-GPT policy: tokens in, actions out, batched, with hot-swappable weights.
+
+Sampling follows the reference inference (mapf_gpt/inference.py + GPT.act): softmax over the
+first 5 logits of the last position, the rest masked out, then `torch.multinomial` on the
+full-width (vocab_size) probability row with a `torch.Generator` seeded once. Drawing on the
+full-width row consumes the generator exactly as the reference does, so with equal logits and
+seed the two give the same actions. `greedy=True` takes the argmax instead.
+
+Speed (see benchmarks/bench_policy.py): the model's forward already skips the dead work of the
+final block; on top of that we run under torch.inference_mode, in bf16 autocast where the
+hardware has native bf16 (AMX / AVX512-BF16 CPUs, bf16-capable GPUs), with optional
+torch.compile and thread count.
+"""
+from __future__ import annotations
+
+import contextlib
+import copy
+import os
+import threading
+from typing import Union
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mapf_gpt_core import NUM_ACTIONS
+from mapf_gpt_core.model import (GPT, CheckpointError, _unwrap, read_checkpoint,
+                                 state_dict_digest)
+
+ID_LENGTH = 12  # hex characters of sha256 kept in checkpoint_id
+PRECISIONS = ("auto", "float32", "bfloat16")
+# Per-call batch sizes that measured best (benchmarks/results/policy.md): small batches keep a
+# CPU's activations in cache, a GPU wants as many rows as memory allows.
+DEFAULT_BATCH_SIZE = {"cpu": 64, "cuda": 8192, "mps": 1024}
+
+
+def resolve_device(device: Union[str, torch.device, None] = None) -> torch.device:
+    """None -> CUDA, then MPS, then CPU. A named device that is not available is an error."""
+    if device is None or str(device) == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        mps = getattr(torch.backends, "mps", None)
+        if mps is not None and mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"invalid device {device!r}: {exc}") from exc
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} requested but CUDA is not available")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r} requested but only "
+                             f"{torch.cuda.device_count()} CUDA device(s) exist")
+    elif dev.type == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise ValueError(f"device {device!r} requested but MPS is not available")
+    elif dev.type != "cpu":
+        raise ValueError(f"unsupported device {device!r} (use cpu, cuda[:N] or mps)")
+    return dev
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether bf16 matmuls run natively (fast) on this device."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        cpu = torch.cpu
+        amx = getattr(cpu, "_is_amx_tile_supported", lambda: False)()
+        avx512_bf16 = getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()
+        return bool(torch.backends.mkldnn.is_available() and (amx or avx512_bf16))
+    return False
+
+
+def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "float32":
+        return torch.float32
+    if precision == "bfloat16":
+        if device.type == "mps":
+            raise ValueError("bfloat16 autocast is not supported on MPS; use float32")
+        return torch.bfloat16
+    # auto: bf16 only where it is native; test_policy/bench measure that decisions agree.
+    return torch.bfloat16 if native_bf16(device) else torch.float32
+
+
+class Policy:
+    """`Policy(model_or_checkpoint_path, device=None, greedy=False, seed=0)`.
+
+    `act(tokens (N, 256) uint8/int) -> (N,) int64` actions 0..4, batched by `batch_size`.
+    `load_weights(path)` swaps the model while running (a bad file raises CheckpointError
+    and the old model stays). `checkpoint_id` is a sha256 prefix of the weights file, or of
+    the state dict for a model given in memory.
+
+    precision: "auto" (bf16 autocast where native, else fp32), "float32" or "bfloat16".
+    compile: wrap the model with torch.compile (slow first call; worth it for long runs).
+    num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
+    """
+
+    def __init__(self, model_or_checkpoint_path: Union[GPT, str, os.PathLike],
+                 device: Union[str, torch.device, None] = None, greedy: bool = False,
+                 seed: int = 0, batch_size: int | None = None, precision: str = "auto",
+                 compile: bool = False, num_threads: int | None = None):
+        self.device = resolve_device(device)
+        self.greedy = bool(greedy)
+        self.seed = int(seed)
+        self.precision = resolve_precision(precision, self.device)
+        self.compile = bool(compile)
+        if batch_size is None:
+            batch_size = DEFAULT_BATCH_SIZE.get(self.device.type, 1024)
+        if int(batch_size) <= 0:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        self.batch_size = int(batch_size)
+        if num_threads is not None:
+            if int(num_threads) <= 0:
+                raise ValueError(f"num_threads must be positive, got {num_threads}")
+            torch.set_num_threads(int(num_threads))
+        self._lock = threading.RLock()
+        self._generator = torch.Generator(device=self.device)
+        self._generator.manual_seed(self.seed)
+        if isinstance(model_or_checkpoint_path, torch.nn.Module):
+            # A private copy: the caller's model (maybe mid-training) keeps its mode/device.
+            model = copy.deepcopy(_unwrap(model_or_checkpoint_path))
+            ident = state_dict_digest(model.state_dict())[:ID_LENGTH]
+            self.weights_path = None
+        elif isinstance(model_or_checkpoint_path, (str, os.PathLike)):
+            ckpt = read_checkpoint(model_or_checkpoint_path, map_location="cpu")
+            model, ident = ckpt.model, ckpt.sha256[:ID_LENGTH]
+            self.weights_path = os.fspath(model_or_checkpoint_path)
+        else:
+            raise TypeError("Policy needs a GPT model or a checkpoint path, got "
+                            f"{type(model_or_checkpoint_path).__name__}")
+        self._model, self._runner = self._prepare(model)
+        self._checkpoint_id = ident
+
+    # ------------------------------------------------------------------ model handling
+    def _prepare(self, model: GPT):
+        """Move to the device in eval mode; returns (model, callable used for inference)."""
+        model = model.to(self.device).eval()
+        runner = torch.compile(model) if self.compile else model
+        return model, runner
+
+    @property
+    def model(self) -> GPT:
+        return self._model
+
+    @property
+    def config(self):
+        return self._model.config
+
+    @property
+    def checkpoint_id(self) -> str:
+        return self._checkpoint_id
+
+    def load_weights(self, path: Union[str, os.PathLike]) -> str:
+        """Replace the model by the checkpoint at `path`; returns the new checkpoint_id.
+        Reading and checking happen before the swap, so in-flight `act` calls finish on the
+        old model and a bad file (CheckpointError) leaves the policy exactly as it was."""
+        ckpt = read_checkpoint(path, map_location="cpu")
+        model, runner = self._prepare(ckpt.model)
+        with self._lock:
+            self._model, self._runner = model, runner
+            self._checkpoint_id = ckpt.sha256[:ID_LENGTH]
+            self.weights_path = os.fspath(path)
+        return self._checkpoint_id
+
+    def set_model(self, model: GPT) -> str:
+        """Swap in a copy of an in-memory model (e.g. fresh from training); returns its
+        checkpoint_id."""
+        model = copy.deepcopy(_unwrap(model))
+        ident = state_dict_digest(model.state_dict())[:ID_LENGTH]
+        prepared, runner = self._prepare(model)
+        with self._lock:
+            self._model, self._runner, self._checkpoint_id = prepared, runner, ident
+            self.weights_path = None
+        return ident
+
+    def reset(self, seed: int | None = None) -> None:
+        """Re-seed the sampling generator (the reference does this per episode)."""
+        with self._lock:
+            if seed is not None:
+                self.seed = int(seed)
+            self._generator.manual_seed(self.seed)
+
+    # ------------------------------------------------------------------ inference
+    def _autocast(self):
+        if self.precision == torch.float32:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=self.precision)
+
+    def _check_tokens(self, tokens) -> torch.Tensor:
+        if isinstance(tokens, np.ndarray):
+            if not np.issubdtype(tokens.dtype, np.integer):
+                raise ValueError(f"tokens must be integers, got dtype {tokens.dtype}")
+            tokens = torch.from_numpy(np.ascontiguousarray(tokens))
+        elif not isinstance(tokens, torch.Tensor):
+            raise ValueError(f"tokens must be a numpy array or torch tensor, "
+                             f"got {type(tokens).__name__}")
+        if tokens.is_floating_point() or tokens.is_complex() or tokens.dtype == torch.bool:
+            raise ValueError(f"tokens must be integers, got dtype {tokens.dtype}")
+        config = self._model.config
+        if tokens.dim() != 2 or tokens.shape[1] != config.block_size:
+            raise ValueError(f"tokens must have shape (N, {config.block_size}), "
+                             f"got {tuple(tokens.shape)}")
+        if tokens.numel():
+            lo, hi = int(tokens.min()), int(tokens.max())
+            if lo < 0 or hi >= config.vocab_size:
+                raise ValueError(f"token values must be in 0..{config.vocab_size - 1}, "
+                                 f"found {lo}..{hi}")
+        return tokens
+
+    def _logits_batches(self, tokens: torch.Tensor):
+        for start in range(0, tokens.shape[0], self.batch_size):
+            chunk = tokens[start:start + self.batch_size].to(self.device, non_blocking=True)
+            with self._autocast():
+                logits = self._runner(chunk.long())
+            yield logits.float()
+
+    def logits(self, tokens) -> np.ndarray:
+        """(N, 256) tokens -> (N, 5) float32 action logits (no sampling)."""
+        tokens = self._check_tokens(tokens)
+        with self._lock, torch.inference_mode():
+            out = [b.cpu() for b in self._logits_batches(tokens)]
+        if not out:
+            return np.zeros((0, NUM_ACTIONS), dtype=np.float32)
+        return torch.cat(out).numpy()
+
+    def act(self, tokens) -> np.ndarray:
+        """(N, 256) tokens -> (N,) int64 actions in 0..4."""
+        tokens = self._check_tokens(tokens)
+        if tokens.shape[0] == 0:
+            return np.zeros(0, dtype=np.int64)
+        vocab = self._model.config.vocab_size
+        actions = []
+        with self._lock, torch.inference_mode():
+            for logits in self._logits_batches(tokens):
+                if self.greedy:
+                    actions.append(torch.argmax(logits, dim=1))
+                    continue
+                probs = F.pad(torch.softmax(logits, dim=1), (0, vocab - NUM_ACTIONS))
+                actions.append(torch.multinomial(probs, 1, generator=self._generator)[:, 0])
+            out = torch.cat(actions).to("cpu", torch.int64)
+        return out.numpy()
+
+    def __repr__(self) -> str:
+        c = self._model.config
+        return (f"Policy(layers={c.n_layer}, width={c.n_embd}, device={self.device}, "
+                f"precision={str(self.precision).replace('torch.', '')}, greedy={self.greedy}, "
+                f"checkpoint_id={self._checkpoint_id})")
+
+
+__all__ = ["Policy", "CheckpointError", "resolve_device", "native_bf16", "resolve_precision"]
