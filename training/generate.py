@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--maze-ratio", type=float, default=0.9, help="fraction of instances on mazes; the rest are random maps")
     p.add_argument("--sizes", default="17,18,19,20,21", help="square map sides to draw from, comma-separated")
     p.add_argument("--densities", default="0.1,0.3", help="random-map obstacle density range MIN,MAX (uniform)")
-    p.add_argument("--maze-corridors", default="1", help="maze corridor widths to draw from, comma-separated")
+    p.add_argument("--maze-corridors", default="2", help="maze corridor widths to draw from, comma-separated (walls are 1 wide; 1-wide corridors make a tree, where 32 agents are rarely solvable)")
     p.add_argument("--max-steps", type=int, default=128, help="record at most this many steps of each plan (the episode length)")
     p.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"], help="expert solver")
     p.add_argument("--time-limit", type=float, default=2.0, help="expert time limit per instance, seconds")

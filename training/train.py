@@ -45,6 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--grad-accum", type=int, default=1, help="micro-batches per optimizer step (per process)")
     g.add_argument("--max-steps", type=int, default=10000, help="optimizer steps in total (the cosine schedule ends here)")
     g.add_argument("--max-minutes", type=float, default=None, help="stop cleanly (with a checkpoint) after this many minutes of this process")
+    g.add_argument("--steps-this-run", type=int, default=None, help="stop cleanly (with a checkpoint) after this many steps of this process; --resume auto continues")
     g.add_argument("--lr", type=float, default=6e-4, help="peak learning rate")
     g.add_argument("--min-lr", type=float, default=6e-5, help="learning rate at the end of the cosine decay")
     g.add_argument("--warmup-steps", type=int, default=200, help="linear warmup steps from 0 to --lr")
@@ -292,6 +293,7 @@ def train(args) -> dict:
 
         old_handler = signal.signal(signal.SIGTERM, _on_signal) if master or ddp else None
 
+        first_step = step
         data_iter = iter(loader)
         t_start = time.time()
         t_log, samples_log = time.time(), 0
@@ -324,7 +326,8 @@ def train(args) -> dict:
             samples_log += n_batch
 
             # stopping conditions are agreed by all ranks so that DDP never hangs
-            want_stop = stop["flag"] or (args.max_minutes is not None and time.time() - t_start > 60 * args.max_minutes)
+            want_stop = (stop["flag"] or (args.max_minutes is not None and time.time() - t_start > 60 * args.max_minutes)
+                         or (args.steps_this_run is not None and step - first_step >= args.steps_this_run))
             if ddp:
                 flag = torch.tensor([1.0 if want_stop else 0.0], device=device)
                 dist.all_reduce(flag, op=dist.ReduceOp.MAX)
