@@ -88,6 +88,11 @@ def _split_rows(text: str, source: str) -> list[str]:
     return rows
 
 
+def _char_codes(rows: list[str]) -> np.ndarray:
+    """(H, W) uint32 code points of equal-length rows, without a Python loop per cell."""
+    return np.frombuffer("".join(rows).encode("utf-32-le"), dtype=np.uint32).reshape(len(rows), -1)
+
+
 def parse_pogema_map(text: str, name: str = "") -> MapData:
     """Parse a POGEMA map string: '.' free, '#' obstacle, '@' free start-only, '$' free
     goal-only, '!' free but neither, a lowercase letter an agent's fixed start and the same
@@ -95,18 +100,18 @@ def parse_pogema_map(text: str, name: str = "") -> MapData:
     source = name or "POGEMA map"
     rows = _split_rows(text, source)
     h, w = len(rows), len(rows[0])
-    chars = np.array([list(r) for r in rows], dtype="<U1")
-    grid = chars == "#"
+    chars = _char_codes(rows)
+    grid = chars == ord("#")
     start_mask = np.zeros((h, w), bool)
     goal_mask = np.zeros((h, w), bool)
     for ch, (s_ok, g_ok) in _POGEMA_FREE.items():
-        cells = chars == ch
+        cells = chars == ord(ch)
         start_mask |= cells & s_ok
         goal_mask |= cells & g_ok
-    known = grid | np.isin(chars, list(_POGEMA_FREE))
+    known = grid | np.isin(chars, [ord(ch) for ch in _POGEMA_FREE])
     fixed_starts, fixed_goals = {}, {}
     for r, c in zip(*np.nonzero(~known)):
-        ch = chars[r, c]
+        ch = chr(chars[r, c])
         if not ("a" <= ch.lower() <= "z"):
             raise ValueError(f"{source}: unknown character {ch!r} at row {r}, col {c}")
         table = fixed_starts if ch.islower() else fixed_goals
@@ -136,10 +141,16 @@ def to_pogema_string(grid_or_map) -> str:
             out[r, c] = key.lower()
         for key, (r, c) in md.fixed_goals.items():
             out[r, c] = key.upper()
-    else:
-        g = _as_grid(grid_or_map)
-        out = np.where(g, "#", ".")
-    return "\n".join("".join(row) for row in out)
+        return "\n".join("".join(row) for row in out)
+    return _render(_as_grid(grid_or_map), "#", ".")
+
+
+def _render(grid: np.ndarray, blocked: str, free: str) -> str:
+    """Rows of one character per cell joined by newlines, built as one byte buffer."""
+    h, w = grid.shape
+    buf = np.full((h, w + 1), ord("\n"), np.uint8)
+    buf[:, :w] = np.where(grid, ord(blocked), ord(free))
+    return buf.tobytes()[:-1].decode("ascii")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -181,23 +192,23 @@ def read_movingai_map(path) -> MapData:
         rows.pop()
     if len(rows) != h:
         raise ValueError(f"{path}: header says height {h} but the map has {len(rows)} rows")
-    grid = np.zeros((h, w), bool)
+    rows = [row.rstrip() for row in rows]
     for r, row in enumerate(rows):
-        row = row.rstrip()
         if len(row) != w:
             raise ValueError(f"{path}: ragged map, row {r} has {len(row)} cells, header width is {w}")
-        for c, ch in enumerate(row):
-            if ch in _MOVINGAI_BLOCKED:
-                grid[r, c] = True
-            elif ch not in _MOVINGAI_FREE:
-                raise ValueError(f"{path}: unknown MovingAI character {ch!r} at row {r}, col {c}")
+    chars = _char_codes(rows)
+    grid = np.isin(chars, [ord(ch) for ch in _MOVINGAI_BLOCKED])
+    unknown = ~grid & ~np.isin(chars, [ord(ch) for ch in _MOVINGAI_FREE])
+    if unknown.any():
+        r, c = (int(v) for v in np.argwhere(unknown)[0])
+        raise ValueError(f"{path}: unknown MovingAI character {chr(chars[r, c])!r} at row {r}, col {c}")
     return MapData(grid, name=os.path.basename(path))
 
 
 def write_movingai_map(path, grid) -> None:
     """Write a grid as a MovingAI `.map` file ('.' free, '@' obstacle, `type octile`)."""
     g = _as_grid(grid.grid if isinstance(grid, MapData) else grid)
-    body = "\n".join("".join(row) for row in np.where(g, "@", "."))
+    body = _render(g, "@", ".")
     with open(os.fspath(path), "w") as f:
         f.write(f"type octile\nheight {g.shape[0]}\nwidth {g.shape[1]}\nmap\n{body}\n")
 
