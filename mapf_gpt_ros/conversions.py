@@ -1,0 +1,221 @@
+"""Between NumPy arrays and the fleet's ROS messages, with the checks the wire does not do.
+
+rosidl does not length-check fixed arrays unless ROS_PYTHON_CHECK_FIELDS=1 (and then slowly,
+per element), and it reads past the end of a short one; so every builder and reader here
+validates lengths and ranges itself and raises MessageError (a ValueError) that says what is
+wrong. Large arrays are moved as bytes (array.array from a buffer, np.frombuffer back), never
+element by element.
+"""
+from __future__ import annotations
+
+import array
+
+import numpy as np
+
+from mapf_gpt_core import NUM_ACTIONS
+
+NUM_TOKENS = 256  # mapf_gpt_core.tokenizer.NUM_TOKENS; repeated to keep this import light
+VOCAB_SIZE = 67
+OCCUPIED, FREE = 100, 0
+
+
+class MessageError(ValueError):
+    """A fleet message that cannot be used (wrong length, unknown agent, bad action...)."""
+
+
+def _u8(values) -> array.array:
+    return array.array("B", np.ascontiguousarray(values, dtype=np.uint8).tobytes())
+
+
+def _u32(values) -> array.array:
+    return array.array("I", np.ascontiguousarray(values, dtype=np.uint32).tobytes())
+
+
+def _i32(values) -> array.array:
+    return array.array("i", np.ascontiguousarray(values, dtype=np.int32).tobytes())
+
+
+def _as_np(values, dtype) -> np.ndarray:
+    if isinstance(values, np.ndarray):
+        return values.astype(dtype, copy=False)
+    if isinstance(values, (array.array, bytes, bytearray, memoryview)):
+        return np.frombuffer(values, dtype=dtype)
+    return np.asarray(values, dtype=dtype)
+
+
+def check_tokens(tokens: np.ndarray, what: str) -> np.ndarray:
+    if tokens.ndim != 2 or tokens.shape[1] != NUM_TOKENS:
+        raise MessageError(f"{what}: tokens must have shape (n, {NUM_TOKENS}), got {tokens.shape}")
+    return tokens
+
+
+# ------------------------------------------------------------------------------ map
+
+def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = "map"):
+    """nav_msgs/OccupancyGrid of a (H, W) bool grid (True = obstacle): 100 occupied, 0 free,
+    1 m cells, data row-major with cell (row, col) at index row * W + col (so +y is +row)."""
+    from nav_msgs.msg import OccupancyGrid
+
+    grid = np.asarray(grid, dtype=bool)
+    if grid.ndim != 2 or grid.size == 0:
+        raise MessageError(f"grid must be a non-empty 2-D array, got shape {grid.shape}")
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.info.resolution = 1.0
+    msg.info.height, msg.info.width = int(grid.shape[0]), int(grid.shape[1])
+    msg.info.origin.orientation.w = 1.0
+    msg.data = array.array("b", np.where(grid, OCCUPIED, FREE).astype(np.int8).tobytes())
+    return msg
+
+
+def occupancy_to_grid(msg) -> np.ndarray:
+    """(H, W) bool grid from an OccupancyGrid: cells >= 50 or unknown (-1) are obstacles."""
+    h, w = int(msg.info.height), int(msg.info.width)
+    data = _as_np(msg.data, np.int8)
+    if data.size != h * w:
+        raise MessageError(f"OccupancyGrid has {data.size} cells, expected {h}x{w}={h * w}")
+    return ((data >= 50) | (data < 0)).reshape(h, w)
+
+
+# ------------------------------------------------------------------------------ per agent
+
+def make_observation(agent_id: int, step: int, tokens_row: np.ndarray):
+    from mapf_gpt_msgs.msg import AgentObservation
+
+    row = np.ascontiguousarray(tokens_row, dtype=np.uint8)
+    if row.shape != (NUM_TOKENS,):
+        raise MessageError(f"agent {agent_id}: observation must hold {NUM_TOKENS} tokens, got shape {row.shape}")
+    msg = AgentObservation()
+    msg.agent_id, msg.step = int(agent_id), int(step)
+    msg.tokens = row
+    return msg
+
+
+def read_observation(msg) -> np.ndarray:
+    """(256,) uint8 tokens of an AgentObservation, checked."""
+    tokens = _as_np(msg.tokens, np.uint8)
+    if tokens.shape != (NUM_TOKENS,):
+        raise MessageError(f"agent {msg.agent_id} step {msg.step}: observation holds "
+                           f"{tokens.size} tokens, expected {NUM_TOKENS}")
+    if tokens.max(initial=0) >= VOCAB_SIZE:
+        raise MessageError(f"agent {msg.agent_id} step {msg.step}: token {int(tokens.max())} "
+                           f"is outside the vocabulary (0..{VOCAB_SIZE - 1})")
+    return tokens
+
+
+def make_action(agent_id: int, step: int, action: int, checkpoint_id: str):
+    from mapf_gpt_msgs.msg import AgentAction
+
+    action = int(action)
+    if not 0 <= action < NUM_ACTIONS:
+        raise MessageError(f"agent {agent_id}: action {action} is not in 0..{NUM_ACTIONS - 1}")
+    msg = AgentAction()
+    msg.agent_id, msg.step, msg.action = int(agent_id), int(step), action
+    msg.checkpoint_id = checkpoint_id
+    return msg
+
+
+# ------------------------------------------------------------------------------ shards
+
+def make_observation_array(shard_id: int, step: int, agent_ids: np.ndarray, tokens: np.ndarray):
+    from mapf_gpt_msgs.msg import ObservationArray
+
+    ids = np.ascontiguousarray(agent_ids, dtype=np.uint32).reshape(-1)
+    tokens = check_tokens(np.ascontiguousarray(tokens, dtype=np.uint8), f"shard {shard_id}")
+    if tokens.shape[0] != ids.size:
+        raise MessageError(f"shard {shard_id}: {tokens.shape[0]} token rows for {ids.size} agent ids")
+    msg = ObservationArray()
+    msg.shard_id, msg.step = int(shard_id), int(step)
+    msg.agent_ids = _u32(ids)
+    msg.tokens = _u8(tokens)
+    return msg
+
+
+def read_observation_array(msg) -> tuple[np.ndarray, np.ndarray]:
+    """(agent_ids (n,) int64, tokens (n, 256) uint8) of an ObservationArray, checked."""
+    ids = _as_np(msg.agent_ids, np.uint32).astype(np.int64)
+    flat = _as_np(msg.tokens, np.uint8)
+    if flat.size != ids.size * NUM_TOKENS:
+        raise MessageError(f"shard {msg.shard_id} step {msg.step}: {flat.size} tokens for "
+                           f"{ids.size} agents, expected {ids.size * NUM_TOKENS}")
+    if flat.max(initial=0) >= VOCAB_SIZE:
+        raise MessageError(f"shard {msg.shard_id} step {msg.step}: token {int(flat.max())} "
+                           f"is outside the vocabulary (0..{VOCAB_SIZE - 1})")
+    return ids, flat.reshape(ids.size, NUM_TOKENS)
+
+
+def make_action_array(shard_id: int, step: int, agent_ids: np.ndarray, actions: np.ndarray,
+                      checkpoint_id: str):
+    from mapf_gpt_msgs.msg import ActionArray
+
+    ids = np.ascontiguousarray(agent_ids, dtype=np.uint32).reshape(-1)
+    actions = np.asarray(actions).reshape(-1)
+    if actions.size != ids.size:
+        raise MessageError(f"shard {shard_id}: {actions.size} actions for {ids.size} agent ids")
+    if actions.size and (actions.min() < 0 or actions.max() >= NUM_ACTIONS):
+        raise MessageError(f"shard {shard_id}: actions must be in 0..{NUM_ACTIONS - 1}")
+    msg = ActionArray()
+    msg.shard_id, msg.step = int(shard_id), int(step)
+    msg.agent_ids = _u32(ids)
+    msg.actions = _u8(actions)
+    msg.checkpoint_id = checkpoint_id
+    return msg
+
+
+def read_action_array(msg) -> tuple[np.ndarray, np.ndarray]:
+    """(agent_ids (n,) int64, actions (n,) int64) of an ActionArray, checked."""
+    ids = _as_np(msg.agent_ids, np.uint32).astype(np.int64)
+    actions = _as_np(msg.actions, np.uint8).astype(np.int64)
+    if actions.size != ids.size:
+        raise MessageError(f"shard {msg.shard_id} step {msg.step}: {actions.size} actions "
+                           f"for {ids.size} agent ids")
+    if actions.size and actions.max() >= NUM_ACTIONS:
+        raise MessageError(f"shard {msg.shard_id} step {msg.step}: action {int(actions.max())} "
+                           f"is not in 0..{NUM_ACTIONS - 1}")
+    return ids, actions
+
+
+# ------------------------------------------------------------------------------ fleet state
+
+def make_fleet_state(step: int, positions: np.ndarray, goals: np.ndarray, on_goal: np.ndarray,
+                     executed_actions: np.ndarray | None, status: int, missed: int = 0,
+                     rejected: int = 0, late: int = 0, step_latency_ms: float = 0.0):
+    from mapf_gpt_msgs.msg import FleetState
+
+    positions = np.asarray(positions)
+    n = positions.shape[0]
+    if positions.shape != (n, 2) or np.shape(goals) != (n, 2) or np.shape(on_goal) != (n,):
+        raise MessageError(f"fleet state: positions {positions.shape}, goals {np.shape(goals)} "
+                           f"and on_goal {np.shape(on_goal)} disagree")
+    msg = FleetState()
+    msg.step, msg.num_agents, msg.status = int(step), int(n), int(status)
+    msg.positions = _i32(positions)
+    msg.goals = _i32(goals)
+    msg.on_goal = np.asarray(on_goal, dtype=bool).tolist()
+    msg.executed_actions = _u8(executed_actions if executed_actions is not None else [])
+    msg.missed_actions, msg.rejected_messages, msg.late_messages = int(missed), int(rejected), int(late)
+    msg.step_latency_ms = float(step_latency_ms)
+    return msg
+
+
+def read_fleet_state(msg) -> dict:
+    """positions (N,2), goals (N,2) int64, on_goal (N,) bool, executed_actions, step, status."""
+    n = int(msg.num_agents)
+    positions = _as_np(msg.positions, np.int32)
+    goals = _as_np(msg.goals, np.int32)
+    on_goal = np.asarray(msg.on_goal, dtype=bool)
+    if positions.size != 2 * n or goals.size != 2 * n or on_goal.size != n:
+        raise MessageError(f"fleet state step {msg.step}: array lengths "
+                           f"({positions.size}, {goals.size}, {on_goal.size}) do not fit "
+                           f"{n} agents")
+    executed = _as_np(msg.executed_actions, np.uint8).astype(np.int64)
+    return {
+        "step": int(msg.step), "status": int(msg.status),
+        "positions": positions.reshape(n, 2).astype(np.int64),
+        "goals": goals.reshape(n, 2).astype(np.int64),
+        "on_goal": on_goal, "executed_actions": executed,
+        "missed_actions": int(msg.missed_actions), "rejected_messages": int(msg.rejected_messages),
+        "late_messages": int(msg.late_messages), "step_latency_ms": float(msg.step_latency_ms),
+    }

@@ -1,0 +1,43 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!-- Fast DDS profile of the fleet suite's default, loopback-only mode (set by the launcher via
+     FASTRTPS_DEFAULT_PROFILES_FILE unless `mapf-gpt fleet allow-network` is given):
+     - the only network transport is UDPv4 whitelisted to 127.0.0.1, plus shared memory, so
+       discovery and data never leave the host;
+     - a short participant lease, so the simulator notices a killed policy node within
+       seconds instead of Fast DDS's default 20 s. -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>mapf_gpt_loopback_udp</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>mapf_gpt_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="mapf_gpt_localhost" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>mapf_gpt_loopback_udp</transport_id>
+          <transport_id>mapf_gpt_shm</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>
+          <discovery_config>
+            <leaseDuration>
+              <sec>3</sec>
+            </leaseDuration>
+            <leaseAnnouncement>
+              <sec>1</sec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>

@@ -1,0 +1,273 @@
+"""The policy node: decides actions from agents' local observations with the MAPF-GPT policy.
+
+It serves either one agent (topics /agent_<id>/observation -> /agent_<id>/action) or a shard
+(/shard_<k>/observation -> /shard_<k>/action, one batched model call per step). Several
+per-agent nodes may share one process (`agent_ids`): each is still its own ROS node with its
+own topics, service and model.
+
+Weights hot-reload, three ways: the service ~/reload_weights (mapf_gpt_msgs/ReloadWeights), the
+fleet-wide broadcast /fleet/reload_weights (WeightsUpdate; each node answers on
+/fleet/weights_status), and, with `watch_weights`, a replaced weights file. The new file is
+read and checked at once, but swapped in only when an observation for the requested step (by
+default the node's next one) arrives: all callbacks run on one thread, so a step is never
+served by two models. A bad file keeps the old weights and the answer says why. Every action
+carries the checkpoint id of the weights that chose it.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+import numpy as np
+
+from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
+from mapf_gpt_ros.nodecli import NodeCommand, Param
+
+COMMAND = NodeCommand(
+    prog="mapf-gpt-policy-node",
+    description=__doc__.split("\n\n")[0] + " Serves one agent (agent_id), several agents with "
+    "one node each (agent_ids) or one shard (shard_id).",
+    params=[
+        Param("weights", "", "checkpoint file (MAPF-GPT layout); required"),
+        Param("agent_id", -1, "serve this agent's per-agent topics"),
+        Param("agent_ids", [], "serve these agents, one ROS node each, in this process"),
+        Param("num_agents", 0, "fleet size (fixes the zero padding of /agent_<id> topic names)"),
+        Param("shard_id", -1, "serve shard k's topics /shard_<k>/... instead"),
+        Param("num_shards", 0, "number of shards of the fleet (with shard_id)"),
+        Param("device", "cpu", "torch device for inference (cpu, cuda, cuda:1, ...)"),
+        Param("greedy", True, "argmax decisions; false samples from the policy's distribution"),
+        Param("seed", 0, "sampling seed (with greedy=false)"),
+        Param("watch_weights", False, "reload when the weights file is replaced on disk"),
+        Param("watch_period", 0.5, "seconds between checks of the weights file (watch_weights)"),
+        Param("threads", 1, "torch intra-op threads per process (0: torch's default)"),
+    ],
+)
+
+
+def _file_signature(path: str):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+
+def _make_node_class():
+    from rclpy.node import Node
+
+    from mapf_gpt_msgs.msg import ActionArray, AgentAction, AgentObservation, ObservationArray
+    from mapf_gpt_msgs.msg import WeightsStatus, WeightsUpdate
+    from mapf_gpt_msgs.srv import ReloadWeights
+
+    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.policy import Policy
+
+    from mapf_gpt_ros import conversions as conv
+    from mapf_gpt_ros import qos
+
+    class PolicyNode(Node):
+        """One agent (agent >= 0) or one shard (shard >= 0)."""
+
+        def __init__(self, values: dict, agent: int = -1, shard: int = -1):
+            name = (f"mapf_gpt_policy_agent_{agent}" if agent >= 0 else f"mapf_gpt_policy_shard_{shard}")
+            # Parameters were parsed once for the process; each node exposes them too.
+            from rclpy.parameter import Parameter
+            overrides = [Parameter(k, value=v) for k, v in values.items()
+                         if not (isinstance(v, list) and not v)]
+            super().__init__(name, parameter_overrides=overrides,
+                             automatically_declare_parameters_from_overrides=True)
+            self.values = values
+            self.agent, self.shard = agent, shard
+            self.weights_path = values["weights"]
+            if not self.weights_path:
+                raise ValueError("parameter `weights` (a checkpoint file) is required")
+            self.policy = self._new_policy(self.weights_path)  # CheckpointError -> exit
+            self._warm_up(self.policy)
+            self.staged = None  # (policy, from_step, path)
+            self.last_step = -1
+            self._watch_sig = _file_signature(self.weights_path)
+            self.get_logger().info(f"serving {'agent ' + str(agent) if agent >= 0 else 'shard ' + str(shard)} "
+                                   f"with {self.weights_path} (checkpoint {self.policy.checkpoint_id})")
+
+            if agent >= 0:
+                n = int(values["num_agents"]) or agent + 1
+                if agent >= n:
+                    raise ValueError(f"agent_id {agent} is not below num_agents {n}")
+                self.act_pub = self.create_publisher(AgentAction, agent_topic(agent, n, "action"), qos.STEP_QOS)
+                self.create_subscription(AgentObservation, agent_topic(agent, n, "observation"),
+                                         self._on_agent_observation, qos.STEP_QOS)
+            else:
+                k = int(values["num_shards"])
+                if not 0 <= shard < k:
+                    raise ValueError(f"shard_id {shard} is not in 0..num_shards-1 (num_shards={k})")
+                if int(values["num_agents"]) > 0:
+                    b = shard_bounds(int(values["num_agents"]), k)
+                    self.expected_ids = np.arange(b[shard], b[shard + 1])
+                else:
+                    self.expected_ids = None
+                self.act_pub = self.create_publisher(ActionArray, shard_topic(shard, k, "action"), qos.STEP_QOS)
+                self.create_subscription(ObservationArray, shard_topic(shard, k, "observation"),
+                                         self._on_shard_observation, qos.STEP_QOS)
+            self.create_service(ReloadWeights, "~/" + qos.RELOAD_SERVICE, self._on_reload_service)
+            self.create_subscription(WeightsUpdate, qos.RELOAD_TOPIC, self._on_reload_broadcast, qos.CONTROL_QOS)
+            self.status_pub = self.create_publisher(WeightsStatus, qos.WEIGHTS_STATUS_TOPIC, qos.CONTROL_QOS)
+            if values["watch_weights"]:
+                self.create_timer(max(0.05, float(values["watch_period"])), self._check_weights_file)
+            self._WeightsStatus = WeightsStatus
+            self._CheckpointError = CheckpointError
+            self._conv = conv
+
+        def _new_policy(self, path: str):
+            return Policy(path, device=self.values["device"] or None, greedy=bool(self.values["greedy"]),
+                          seed=int(self.values["seed"]))
+
+        @staticmethod
+        def _warm_up(policy) -> None:
+            """One forward pass now, so step 0 does not pay torch's first-call cost. Calls the
+            model directly: Policy.act would consume sampling randomness."""
+            model = getattr(policy, "model", None)
+            if model is None:
+                return
+            import torch
+            try:
+                device = next(model.parameters()).device
+                with torch.no_grad():
+                    model(torch.zeros((1, conv.NUM_TOKENS), dtype=torch.long, device=device))
+            except Exception:  # warm-up is an optimisation only
+                pass
+
+        # -------------------------------------------------------------- reload
+        def reload(self, path: str, from_step: int) -> tuple[bool, str, str, int]:
+            """Load and check `path` now; swap it in from `from_step` (or the next step)."""
+            path = path or self.weights_path
+            effective = max(int(from_step), self.last_step + 1)
+            try:
+                new = self._new_policy(path)
+            except (self._CheckpointError, OSError, ValueError) as exc:
+                message = f"kept checkpoint {self.policy.checkpoint_id}: cannot load {path}: {exc}"
+                self.get_logger().error(message)
+                return False, message, self.policy.checkpoint_id, self.last_step + 1
+            self.staged = (new, effective, path)
+            self.weights_path = path
+            self._watch_sig = _file_signature(path)
+            message = f"loaded {path} (checkpoint {new.checkpoint_id}); in use from step {effective}"
+            self.get_logger().info(message)
+            return True, message, new.checkpoint_id, effective
+
+        def _apply_staged(self, step: int) -> None:
+            if self.staged is not None and step >= self.staged[1]:
+                self.policy = self.staged[0]
+                self.staged = None
+                self.get_logger().info(f"step {step}: now deciding with checkpoint {self.policy.checkpoint_id}")
+
+        def _on_reload_service(self, request, response):
+            response.success, response.message, response.checkpoint_id, response.effective_step = \
+                self.reload(request.path, request.from_step)
+            return response
+
+        def _on_reload_broadcast(self, msg) -> None:
+            ok, message, checkpoint_id, effective = self.reload(msg.path, msg.from_step)
+            status = self._WeightsStatus()
+            status.node_name = self.get_fully_qualified_name()
+            status.request_id = msg.request_id
+            status.success, status.message = ok, message
+            status.checkpoint_id, status.effective_step = checkpoint_id, effective
+            self.status_pub.publish(status)
+
+        def _check_weights_file(self) -> None:
+            sig = _file_signature(self.weights_path)
+            if sig is not None and sig != self._watch_sig:
+                self._watch_sig = sig
+                self.get_logger().info(f"{self.weights_path} changed on disk: reloading")
+                self.reload(self.weights_path, 0)
+
+        # -------------------------------------------------------------- decisions
+        def _on_agent_observation(self, msg) -> None:
+            if msg.agent_id != self.agent:
+                self.get_logger().warning(f"ignored observation for agent {msg.agent_id} on agent {self.agent}'s topic")
+                return
+            try:
+                tokens = self._conv.read_observation(msg)
+            except self._conv.MessageError as exc:
+                self.get_logger().warning(f"ignored observation: {exc}")
+                return
+            self._apply_staged(msg.step)
+            action = int(self.policy.act(tokens[None, :])[0])
+            self.last_step = max(self.last_step, int(msg.step))
+            self.act_pub.publish(self._conv.make_action(self.agent, msg.step, action, self.policy.checkpoint_id))
+
+        def _on_shard_observation(self, msg) -> None:
+            try:
+                ids, tokens = self._conv.read_observation_array(msg)
+            except self._conv.MessageError as exc:
+                self.get_logger().warning(f"ignored observation: {exc}")
+                return
+            if self.expected_ids is not None and not np.array_equal(ids, self.expected_ids):
+                self.get_logger().warning(f"step {msg.step}: shard {self.shard} got agent ids "
+                                          f"{ids[:4].tolist()}..., not its own; answering them anyway")
+            self._apply_staged(msg.step)
+            actions = self.policy.act(tokens) if ids.size else np.zeros(0, np.int64)
+            self.last_step = max(self.last_step, int(msg.step))
+            self.act_pub.publish(self._conv.make_action_array(
+                self.shard, msg.step, ids, np.asarray(actions), self.policy.checkpoint_id))
+
+    return PolicyNode
+
+
+def main(argv: list[str] | None = None) -> int:
+    overrides, ros_args = COMMAND.parse(argv)
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=["mapf-gpt-policy-node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    nodes = []
+    stop = {"flag": False}
+
+    def on_signal(signum, _frame):
+        stop["flag"] = True
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        # Read the parameters once with a throwaway node (flags and --ros-args -p both count).
+        probe = rclpy.create_node("mapf_gpt_policy_params")
+        try:
+            values = COMMAND.declare(probe, overrides)
+        finally:
+            probe.destroy_node()
+        threads = int(values["threads"])
+        if threads > 0:
+            import torch
+            torch.set_num_threads(threads)
+        cls = _make_node_class()
+        agents = list(values["agent_ids"]) or ([int(values["agent_id"])] if int(values["agent_id"]) >= 0 else [])
+        if agents and int(values["shard_id"]) >= 0:
+            raise ValueError("give either agent_id/agent_ids or shard_id, not both")
+        if agents:
+            nodes = [cls(values, agent=a) for a in agents]
+        elif int(values["shard_id"]) >= 0:
+            nodes = [cls(values, shard=int(values["shard_id"]))]
+        else:
+            raise ValueError("nothing to serve: set agent_id, agent_ids or shard_id")
+        executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        while not stop["flag"]:
+            executor.spin_once(timeout_sec=0.1)
+        return 0
+    except ExternalShutdownException:
+        return 0
+    except Exception as exc:  # CheckpointError, ValueError: say why and exit non-zero
+        name = type(exc).__name__
+        print(f"mapf-gpt-policy-node: {name}: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,37 @@
+"""Topic names and QoS profiles of the fleet graph (the contract in DESIGN.md, "ROS graph").
+
+Kept in one place so that the simulator, the policy nodes, the recorder and users' own nodes
+agree. Importing this module imports rclpy.
+"""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+MAP_TOPIC = "/map"
+FLEET_STATE_TOPIC = "/fleet/state"
+RESULT_TOPIC = "/fleet/result"
+RELOAD_TOPIC = "/fleet/reload_weights"
+WEIGHTS_STATUS_TOPIC = "/fleet/weights_status"
+RELOAD_SERVICE = "reload_weights"  # private: ~/reload_weights on every policy node
+
+# Published once, kept for late joiners (the recorder, RViz, a user's node started later).
+MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RESULT_QOS = MAP_QOS
+
+# Observations and actions: one message per agent (or shard) and step. Reliable, because a
+# lost message costs a whole step timeout; a short history, because the step number makes
+# anything older than the current step useless.
+STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+# The recorder must see every step to rebuild the trajectories: a deep reliable history.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
