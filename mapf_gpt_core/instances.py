@@ -50,8 +50,8 @@ class Instance:
         bad = np.flatnonzero(ls != lg)
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"agent {i}: goal {tuple(self.goals[i])} is not reachable from start "
-                             f"{tuple(self.starts[i])} (different connected components)")
+            raise ValueError(f"agent {i}: goal {tuple(self.goals[i].tolist())} is not reachable from start "
+                             f"{tuple(self.starts[i].tolist())} (different connected components)")
 
     @property
     def num_agents(self) -> int:
