@@ -308,14 +308,18 @@ def _torch_load(path: Path, map_location) -> object:
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        # weights_only refuses arbitrary pickled objects: a foreign or unsafe file.
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path}: not a weights-only torch checkpoint ({first})") from exc
+        # weights_only refuses arbitrary pickled objects: a foreign or unsafe file. Keep the
+        # line that names the offending global, not torch's advice to disable the check.
+        lines = [ln.strip() for ln in str(exc).splitlines() if "global" in ln.lower()]
+        detail = f" ({lines[0]})" if lines else ""
+        raise CheckpointError(f"{path}: not a weights-only torch checkpoint: it holds Python "
+                              f"objects other than tensors and plain data{detail}") from exc
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError, KeyError,
             IndexError, TypeError, AttributeError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = str(exc).strip().splitlines()
+        detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
         raise CheckpointError(f"{path}: not a readable torch checkpoint, truncated or "
-                              f"corrupt? ({first})") from exc
+                              f"corrupt? ({detail})") from exc
 
 
 def _config_from_args(path: Path, args: object) -> GPTConfig:

@@ -1,0 +1,175 @@
+"""Policy: seeded sampling as the reference does it, greedy, batching, hot swap of weights."""
+import threading
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from mapf_gpt_core.model import CheckpointError, file_digest, random_model, save_checkpoint
+from mapf_gpt_core.policy import Policy, resolve_device, resolve_precision
+
+
+def tokens(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 67, size=(n, 256), dtype=np.uint8)
+
+
+def confident(model, scale=40.0):
+    """Scale the output head so that action probabilities are far from uniform."""
+    with torch.no_grad():
+        model.transformer.ln_f.weight.mul_(scale)
+    return model
+
+
+def reference_act(model, x, generator, do_sample=True):
+    """MAPF-GPT's GPT.act: mask all but the first 5 logits, softmax, multinomial / top-1."""
+    with torch.no_grad():
+        logits = model.forward_full(torch.as_tensor(x).long())[:, -1, :]
+        masked = torch.full_like(logits, float("-inf"))
+        masked[:, :5] = logits[:, :5]
+        probs = F.softmax(masked, dim=-1)
+        if do_sample:
+            return torch.multinomial(probs, 1, generator=generator)[:, 0].numpy()
+        return torch.topk(probs, k=1, dim=-1)[1][:, 0].numpy()
+
+
+def test_sampling_reproduces_the_reference_stream():
+    model = confident(random_model("tiny", 0), scale=5.0)
+    x = tokens(120, 1)
+    policy = Policy(model, device="cpu", precision="float32", seed=0, batch_size=16)
+    ours = np.concatenate([policy.act(x[:50]), policy.act(x[50:])])
+    gen = torch.Generator().manual_seed(0)
+    ref = np.concatenate([reference_act(model, x[:50], gen), reference_act(model, x[50:], gen)])
+    assert ours.dtype == np.int64 and ours.shape == (120,)
+    np.testing.assert_array_equal(ours, ref)
+    assert len(np.unique(ours)) > 1  # it really samples
+
+
+def test_seeded_sampling_is_reproducible_and_seed_dependent():
+    model = random_model("tiny", 0)
+    x = tokens(100, 2)
+    a = Policy(model, device="cpu", seed=7).act(x)
+    b = Policy(model, device="cpu", seed=7).act(x)
+    c = Policy(model, device="cpu", seed=8).act(x)
+    np.testing.assert_array_equal(a, b)
+    assert (a != c).mean() > 0.3  # near-uniform probabilities: most draws differ
+    p = Policy(model, device="cpu", seed=7)
+    first = p.act(x)
+    assert (p.act(x) != first).any()  # the stream moves on
+    p.reset()
+    np.testing.assert_array_equal(p.act(x), first)
+
+
+def test_greedy_is_the_argmax_and_independent_of_batch_size():
+    model = random_model("tiny", 3)
+    x = tokens(40, 3)
+    gen = torch.Generator().manual_seed(0)
+    expected = reference_act(model, x, gen, do_sample=False)
+    for batch_size in (1, 7, 1000):
+        policy = Policy(model, device="cpu", greedy=True, precision="float32",
+                        batch_size=batch_size)
+        np.testing.assert_array_equal(policy.act(x), expected)
+    assert Policy(model, device="cpu").act(x[:0]).shape == (0,)
+
+
+def test_act_rejects_bad_tokens():
+    policy = Policy(random_model("tiny"), device="cpu")
+    with pytest.raises(ValueError, match=r"shape \(N, 256\)"):
+        policy.act(np.zeros((2, 255), dtype=np.uint8))
+    with pytest.raises(ValueError, match=r"0\.\.66"):
+        policy.act(np.full((2, 256), 67, dtype=np.int64))
+    with pytest.raises(ValueError, match="integers"):
+        policy.act(np.zeros((2, 256), dtype=np.float32))
+
+
+def test_checkpoint_id_is_the_file_hash_prefix(tmp_path):
+    model = random_model("tiny", 1)
+    path = save_checkpoint(tmp_path / "a.pt", model)
+    from_file = Policy(path, device="cpu")
+    assert from_file.checkpoint_id == file_digest(path)[:12]
+    in_memory = Policy(model, device="cpu")
+    assert len(in_memory.checkpoint_id) == 12
+    assert in_memory.checkpoint_id == Policy(random_model("tiny", 1)).checkpoint_id
+    assert in_memory.checkpoint_id != Policy(random_model("tiny", 2)).checkpoint_id
+
+
+def test_load_weights_swaps_and_a_bad_file_keeps_the_old_model(tmp_path):
+    a = save_checkpoint(tmp_path / "a.pt", confident(random_model("tiny", 1)))
+    b = save_checkpoint(tmp_path / "b.pt", confident(random_model("tiny", 2)))
+    x = tokens(100, 4)
+    policy = Policy(a, device="cpu", greedy=True)
+    before, id_a = policy.act(x), policy.checkpoint_id
+    id_b = policy.load_weights(b)
+    after = policy.act(x)
+    assert id_b == policy.checkpoint_id == file_digest(b)[:12] != id_a
+    assert (after != before).mean() > 0.3
+    (tmp_path / "bad.pt").write_bytes(b.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        policy.load_weights(tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="no such"):
+        policy.load_weights(tmp_path / "missing.pt")
+    assert policy.checkpoint_id == id_b
+    np.testing.assert_array_equal(policy.act(x), after)
+
+
+def test_swap_during_concurrent_act_gives_whole_answers_of_one_model():
+    m1, m2 = confident(random_model("tiny", 1)), confident(random_model("tiny", 2))
+    x = tokens(24, 5)
+    policy = Policy(m1, device="cpu", greedy=True, batch_size=8)
+    out1 = policy.act(x)
+    policy.set_model(m2)
+    out2 = policy.act(x)
+    assert (out1 != out2).any()
+    results, errors = [], []
+
+    def worker():
+        try:
+            for _ in range(10):
+                results.append(policy.act(x))
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for i in range(20):
+        policy.set_model(m1 if i % 2 else m2)
+    for t in threads:
+        t.join()
+    assert not errors
+    assert all(np.array_equal(r, out1) or np.array_equal(r, out2) for r in results)
+
+
+def test_in_memory_model_is_copied_not_modified():
+    model = random_model("tiny", 1).train()
+    Policy(model, device="cpu")
+    assert model.training and next(model.parameters()).requires_grad
+
+
+def test_device_and_precision_choices():
+    assert resolve_device("cpu") == torch.device("cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="CUDA is not available"):
+            resolve_device("cuda")
+        assert resolve_device(None) in (torch.device("cpu"), torch.device("mps"))
+    with pytest.raises(ValueError, match="unsupported device"):
+        resolve_device("meta")
+    with pytest.raises(ValueError, match="precision"):
+        resolve_precision("fp8", torch.device("cpu"))
+    assert resolve_precision("float32", torch.device("cpu")) == torch.float32
+
+
+def test_bfloat16_keeps_confident_decisions():
+    # Decisions with a clear margin do not change under bf16 autocast (the benchmark measures
+    # the agreement rate on near-uniform models too).
+    model = confident(random_model("tiny", 6))
+    x = tokens(160, 6)
+    fp32 = Policy(model, device="cpu", greedy=True, precision="float32")
+    bf16 = Policy(model, device="cpu", greedy=True, precision="bfloat16")
+    logits = torch.from_numpy(fp32.logits(x))
+    top2 = logits.topk(2, dim=1).values
+    clear = (top2[:, 0] - top2[:, 1]) > 0.5
+    assert clear.sum() > 60
+    agree = fp32.act(x) == bf16.act(x)
+    assert agree[clear.numpy()].all()
