@@ -60,8 +60,8 @@ def _make_node_class():
     from mapf_gpt_msgs.msg import WeightsStatus, WeightsUpdate
     from mapf_gpt_msgs.srv import ReloadWeights
 
-    from mapf_gpt_core.model import CheckpointError
-    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.model import CheckpointError, read_checkpoint
+    from mapf_gpt_core.policy import ID_LENGTH, Policy
 
     from mapf_gpt_ros import conversions as conv
     from mapf_gpt_ros import qos
@@ -84,7 +84,7 @@ def _make_node_class():
                 raise ValueError("parameter `weights` (a checkpoint file) is required")
             self.policy = self._new_policy(self.weights_path)  # CheckpointError -> exit
             self._warm_up(self.policy)
-            self.staged = None  # (policy, from_step, path)
+            self.staged = None  # (path, from_step, checkpoint_id) checked, not yet in use
             self.last_step = -1
             self._watch_sig = _file_signature(self.weights_path)
             self.get_logger().info(f"serving {'agent ' + str(agent) if agent >= 0 else 'shard ' + str(shard)} "
@@ -115,12 +115,12 @@ def _make_node_class():
             if values["watch_weights"]:
                 self.create_timer(max(0.05, float(values["watch_period"])), self._check_weights_file)
             self._WeightsStatus = WeightsStatus
-            self._CheckpointError = CheckpointError
             self._conv = conv
 
         def _new_policy(self, path: str):
+            threads = int(self.values["threads"])
             return Policy(path, device=self.values["device"] or None, greedy=bool(self.values["greedy"]),
-                          seed=int(self.values["seed"]))
+                          seed=int(self.values["seed"]), num_threads=threads if threads > 0 else None)
 
         @staticmethod
         def _warm_up(policy) -> None:
@@ -139,27 +139,40 @@ def _make_node_class():
 
         # -------------------------------------------------------------- reload
         def reload(self, path: str, from_step: int) -> tuple[bool, str, str, int]:
-            """Load and check `path` now; swap it in from `from_step` (or the next step)."""
-            path = path or self.weights_path
+            """Read and check `path` now; swap it in from `from_step` (or the next step)."""
+            path = os.path.abspath(path or self.weights_path)
             effective = max(int(from_step), self.last_step + 1)
             try:
-                new = self._new_policy(path)
-            except (self._CheckpointError, OSError, ValueError) as exc:
+                checkpoint = read_checkpoint(path)
+            except (CheckpointError, OSError, ValueError) as exc:
                 message = f"kept checkpoint {self.policy.checkpoint_id}: cannot load {path}: {exc}"
                 self.get_logger().error(message)
                 return False, message, self.policy.checkpoint_id, self.last_step + 1
-            self.staged = (new, effective, path)
+            new_id = checkpoint.sha256[:ID_LENGTH]
+            self.staged = (path, effective, new_id)
             self.weights_path = path
             self._watch_sig = _file_signature(path)
-            message = f"loaded {path} (checkpoint {new.checkpoint_id}); in use from step {effective}"
+            message = f"loaded {path} (checkpoint {new_id}); in use from step {effective}"
             self.get_logger().info(message)
-            return True, message, new.checkpoint_id, effective
+            return True, message, new_id, effective
 
         def _apply_staged(self, step: int) -> None:
-            if self.staged is not None and step >= self.staged[1]:
-                self.policy = self.staged[0]
-                self.staged = None
-                self.get_logger().info(f"step {step}: now deciding with checkpoint {self.policy.checkpoint_id}")
+            """Swap at a step boundary. Policy.load_weights keeps the sampling generator, so a
+            reload does not restart the random stream; it re-reads the (atomically written)
+            file, and if that fails now the old weights stay."""
+            if self.staged is None or step < self.staged[1]:
+                return
+            path, _, expected = self.staged
+            self.staged = None
+            try:
+                got = self.policy.load_weights(path)
+            except (CheckpointError, OSError, ValueError) as exc:
+                self.get_logger().error(f"step {step}: kept checkpoint {self.policy.checkpoint_id}: "
+                                        f"{path} became unreadable: {exc}")
+                return
+            if got != expected:
+                self.get_logger().warning(f"{path} changed again after it was checked: using {got}")
+            self.get_logger().info(f"step {step}: now deciding with checkpoint {got}")
 
         def _on_reload_service(self, request, response):
             response.success, response.message, response.checkpoint_id, response.effective_step = \
@@ -236,10 +249,6 @@ def main(argv: list[str] | None = None) -> int:
             values = COMMAND.declare(probe, overrides)
         finally:
             probe.destroy_node()
-        threads = int(values["threads"])
-        if threads > 0:
-            import torch
-            torch.set_num_threads(threads)
         cls = _make_node_class()
         agents = list(values["agent_ids"]) or ([int(values["agent_id"])] if int(values["agent_id"]) >= 0 else [])
         if agents and int(values["shard_id"]) >= 0:

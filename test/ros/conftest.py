@@ -1,0 +1,136 @@
+"""Shared set-up of the ROS tests: loopback-only guard, distinct domain ids, tiny checkpoints,
+and a runner for `mapf-gpt fleet`.
+
+Every ROS process must run inside a network namespace that has only loopback (scripts/test.sh
+runs pytest under scripts/netns.sh); the `ros` fixture fails loudly otherwise.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+_domains = itertools.count()
+
+
+def only_loopback() -> bool:
+    try:
+        return sorted(os.listdir("/sys/class/net")) == ["lo"]
+    except OSError:
+        return False
+
+
+@pytest.fixture
+def ros(request, monkeypatch):
+    """Environment for one test that starts ROS processes: its own ROS_DOMAIN_ID."""
+    if not only_loopback():
+        pytest.fail("ROS tests must run in a loopback-only network namespace: "
+                    "bash scripts/netns.sh .venv/bin/python -m pytest test/ros")
+    # Distinct per test and per pytest process (namespaces share /dev/shm).
+    base = zlib.crc32(request.node.nodeid.encode()) % 40
+    domain = 100 + (base * 3 + next(_domains) + os.getpid()) % 130
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_PYTHON_CHECK_FIELDS="1",
+               PYTHONUNBUFFERED="1")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_PYTHON_CHECK_FIELDS", "1")
+    return {"domain": domain, "env": env}
+
+
+def biased_checkpoint(path: Path, action: int, seed: int = 0) -> Path:
+    """A tiny model that picks `action` whatever it sees: a large constant in the last
+    position's embedding dominates the residual stream, and the output row of `action` is
+    the only one aligned with it."""
+    import torch
+
+    from mapf_gpt_core.model import random_model, save_checkpoint
+
+    model = random_model("tiny", seed=seed)
+    with torch.no_grad():
+        model.transformer.wpe.weight[-1, 0] = 100.0
+        model.lm_head.weight[:5, 0] = -1.0  # tied with wte
+        model.lm_head.weight[action, 0] = 1.0
+    return save_checkpoint(path, model, note=f"test model biased to action {action}")
+
+
+def random_checkpoint(path: Path, seed: int = 1) -> Path:
+    from mapf_gpt_core.model import random_model, save_checkpoint
+
+    return save_checkpoint(path, random_model("tiny", seed=seed), note="test random init")
+
+
+class Fleet:
+    """`mapf-gpt fleet ...` started in the background (own process group)."""
+
+    def __init__(self, args: list[str], env: dict, output: Path):
+        self.output = output
+        self.proc = subprocess.Popen([sys.executable, "-m", "mapf_gpt_core.cli", "fleet", *args,
+                                      "--output", str(output)], env=env, cwd=REPO,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)
+
+    def wait(self, timeout: float = 150.0) -> tuple[int, str]:
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGINT)
+            out, _ = self.proc.communicate(timeout=30)
+            pytest.fail(f"fleet did not finish in {timeout} s:\n{out[-4000:]}")
+        return self.proc.returncode, out
+
+    def result(self) -> dict:
+        return json.loads(self.output.read_text())
+
+
+def run_fleet(args: list[str], env: dict, output: Path, timeout: float = 150.0):
+    fleet = Fleet(args, env, output)
+    rc, out = fleet.wait(timeout)
+    return rc, out, (fleet.result() if output.exists() else None)
+
+
+def children_of(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of every descendant of `pid` (from /proc)."""
+    parents: dict[int, list[int]] = {}
+    cmds = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            cmds[int(entry)] = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, IndexError, ValueError):
+            continue
+        parents.setdefault(ppid, []).append(int(entry))
+    out, stack = [], [pid]
+    while stack:
+        for child in parents.get(stack.pop(), []):
+            out.append((child, cmds.get(child, "")))
+            stack.append(child)
+    return out
+
+
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.1):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture
+def helpers():
+    return {"biased_checkpoint": biased_checkpoint, "random_checkpoint": random_checkpoint,
+            "run_fleet": run_fleet, "Fleet": Fleet, "children_of": children_of, "wait_for": wait_for,
+            "np": np}
