@@ -1,0 +1,122 @@
+"""Rollouts: episodes reach their goals, intended actions reach the tokenizer, batching."""
+import numpy as np
+import pytest
+
+from mapf_gpt_core.instances import Instance, generate_instance
+from mapf_gpt_core.maps import parse_pogema_map
+from mapf_gpt_core.model import random_model
+from mapf_gpt_core.policy import Policy
+from mapf_gpt_core.rollout import rollout, rollout_many
+from mapf_gpt_core.simulator import Simulator
+
+OBSERVER_NEXT = 121 + 9   # the observer's greedy-bits token (first agent block, last entry)
+OBSERVER_H5 = 121 + 8     # the observer's latest history letter
+TOKEN_LETTER = {0: 45, 1: 46, 2: 47, 3: 48, 4: 49}
+
+
+class TokenGreedy:
+    """A hand-made policy that reads only the tokens: step along the first decreasing
+    cost-to-go direction (up, down, left, right) the observer's greedy bits show."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def act(self, tokens):
+        self.calls += 1
+        bits = tokens[:, OBSERVER_NEXT].astype(np.int64) - 50
+        masks = np.stack([(bits >> 3) & 1, (bits >> 2) & 1, (bits >> 1) & 1, bits & 1], axis=1)
+        return np.where(masks.any(axis=1), masks.argmax(axis=1) + 1, 0)
+
+
+class Constant:
+    def __init__(self, action):
+        self.action = action
+
+    def act(self, tokens):
+        return np.full(len(tokens), self.action, dtype=np.int64)
+
+
+TINY = parse_pogema_map("""
+. . . . .
+. # . # .
+. . . . .
+. # . # .
+. . . . .
+""".replace(" ", "")).grid
+
+
+def tiny_instance():
+    return Instance(TINY, starts=[[0, 0], [4, 4], [0, 2]], goals=[[4, 0], [0, 4], [2, 3]])
+
+
+def test_token_policy_reaches_all_goals_on_a_tiny_map():
+    inst = tiny_instance()
+    result = rollout(inst, TokenGreedy(), max_steps=32)
+    assert result.metrics["CSR"] == 1.0 and result.metrics["ISR"] == 1.0
+    t = result.metrics["ep_length"]
+    assert result.trajectory.shape == (t + 1, 3, 2) and result.actions.shape == (t, 3)
+    np.testing.assert_array_equal(result.trajectory[0], inst.starts)
+    np.testing.assert_array_equal(result.trajectory[-1], inst.goals)
+    # Replaying the recorded actions in a fresh simulator gives the same trajectory.
+    sim = Simulator(inst.grid, inst.starts, inst.goals, 32)
+    for a in result.actions:
+        sim.step(a)
+    np.testing.assert_array_equal(sim.history, result.trajectory)
+    assert result.metrics == sim.metrics()
+    assert set(result.timings) == {"tokenizer_s", "policy_s", "simulator_s"}
+
+
+def test_intended_actions_go_into_the_history():
+    # Agent 0 at the top row keeps trying to move up: the simulator blocks it (executed 0),
+    # but the tokenizer's history must show 'u', as MAPF-GPT's does.
+    inst = Instance(TINY, starts=[[0, 2]], goals=[[4, 2]])
+    seen = []
+    result = rollout(inst, Constant(1), max_steps=3,
+                     callback=lambda t, tokens, actions: seen.append(tokens[0].copy()))
+    np.testing.assert_array_equal(result.trajectory[:, 0], [[0, 2]] * 4)
+    assert seen[0][OBSERVER_H5] == 44                 # no action yet
+    assert seen[1][OBSERVER_H5] == TOKEN_LETTER[1]    # 'u', not 'w'
+    assert list(seen[2][OBSERVER_H5 - 1:OBSERVER_H5 + 1]) == [46, 46]
+
+
+def test_truncation_and_no_trajectory():
+    result = rollout(tiny_instance(), Constant(0), max_steps=5, keep_trajectory=False)
+    assert result.metrics["ep_length"] == 5 and result.metrics["CSR"] == 0.0
+    assert result.trajectory is None and result.actions is None
+    with pytest.raises(ValueError, match="max_steps"):
+        rollout(tiny_instance(), Constant(0), max_steps=0)
+
+
+def test_bad_policy_output_is_refused():
+    class Wrong:
+        def act(self, tokens):
+            return np.zeros(len(tokens) + 1, dtype=np.int64)
+
+    with pytest.raises(ValueError, match="shape"):
+        rollout(tiny_instance(), Wrong(), max_steps=3)
+
+
+def test_rollout_many_batches_all_episodes_into_one_call_per_step():
+    instances = [generate_instance(TINY, 3, seed=s) for s in range(4)]
+    instances.append(generate_instance(parse_pogema_map("....\n....").grid, 2, seed=9))
+    single = [rollout(inst, TokenGreedy(), max_steps=40) for inst in instances]
+    policy = TokenGreedy()
+    many = rollout_many(instances, policy, max_steps=40)
+    assert policy.calls == max(r.metrics["ep_length"] for r in single)
+    for a, b in zip(single, many):
+        assert a.metrics == b.metrics
+        np.testing.assert_array_equal(a.trajectory, b.trajectory)
+        np.testing.assert_array_equal(a.actions, b.actions)
+    assert rollout_many([], policy) == []
+
+
+def test_model_policy_rollout_is_reproducible():
+    policy = Policy(random_model("tiny", 0), device="cpu", seed=3)
+    inst = generate_instance(TINY, 4, seed=1)
+    a = rollout(inst, policy, max_steps=6)
+    b = rollout(inst, policy, max_steps=6)  # reset re-seeds the sampler per episode
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+    assert a.actions.min() >= 0 and a.actions.max() <= 4
+    many = rollout_many([inst, inst], Policy(random_model("tiny", 0), device="cpu",
+                                             greedy=True), max_steps=6)
+    np.testing.assert_array_equal(many[0].trajectory, many[1].trajectory)
