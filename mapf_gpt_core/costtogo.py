@@ -10,15 +10,31 @@ distance m, encoded as MAPF-GPT does:
 - token 43 (+40): D(x) - m > 20;
 - token 20 + v otherwise, v = D(x) - m.
 
-This version computes one full-map BFS field per distinct goal (exact, simple, but memory
-grows with the number of goals); it is the correctness baseline.
+Exact distances without a full-map field per agent. Each step an agent falls in one of three
+modes:
+
+0. *Manhattan*: no obstacle lies in the box spanned by the goal and the (on-map part of the)
+   window, so every window cell's distance is its Manhattan distance to the goal (any
+   monotone path inside that box is free). Tested with a 2-D prefix sum of obstacles; needs
+   no memory. Every agent on an empty map is in this mode.
+1. *Own cell unreachable* (different connected components): the window needs only the
+   component labels (the goal's component shows as 42, everything else as 41).
+2. *Patch*: the agent owns a slot holding exact distances on a (11+2S)^2 patch around its
+   window (shifted towards the goal). A patch is computed by a BFS from the goal restricted to
+   a box R (the box spanned by goal and patch, plus a margin). The restricted distance d_R(x)
+   is an upper bound; it is exact when no path that leaves R can be shorter. A path that
+   leaves R first crosses R's border from an inside cell b to an outside free cell y, so it is
+   at least d_R(b) + 1 + |y - x|_1 long; the minimum of that over each border is a 1-D L1
+   distance transform. Cells whose bound is not met are stored as unknown; if any *window*
+   cell is unknown, R grows (up to the whole map, where everything is exact). A patch is
+   recomputed when the window moves onto an unknown or outside cell, or the goal changes.
+   Slots live in a pool limited by a memory budget; when more agents need patches than fit,
+   the least recently used slots are recomputed later (tokens never depend on the budget).
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
-
-from .distances import UNREACHABLE, bfs_distances
 
 WINDOW_RADIUS = 5
 WINDOW_SIDE = 2 * WINDOW_RADIUS + 1
@@ -32,6 +48,16 @@ TOKEN_ABOVE = 43  # +40
 # Window positions of the four neighbours of the centre, in greedy-bit order (up, down, left,
 # right); the first is the most significant bit.
 _UP, _DOWN, _LEFT, _RIGHT = 49, 71, 59, 61
+
+MODE_MANHATTAN, MODE_UNREACHABLE, MODE_PATCH = 0, 1, 2
+_UNDEF = -1  # patch value: obstacle, off the map or not connected to the goal
+_UNKNOWN = -2  # patch value: not certified exact
+_INF = np.int64(1) << 40
+
+PATCH_SLACK = 20  # cells of patch beyond the window on each side
+PATCH_SIDE = WINDOW_SIDE + 2 * PATCH_SLACK
+FIRST_MARGIN = 8  # initial margin of the BFS box around goal and patch (grows x4)
+DEFAULT_MEMORY_BUDGET = 512 * 2**20
 
 
 @njit(cache=True, inline="always")
@@ -65,45 +91,350 @@ def greedy_bits(window: np.ndarray) -> int:
     return bits
 
 
+# --- static map data ---------------------------------------------------------------------
+
+@njit(cache=True)
+def component_labels(free: np.ndarray) -> np.ndarray:
+    """4-connected component label per free cell (0, 1, ...); -1 on obstacles."""
+    h, w = free.shape
+    labels = np.full((h, w), -1, dtype=np.int32)
+    queue = np.empty(h * w, dtype=np.int32)
+    nxt = 0
+    for sr in range(h):
+        for sc in range(w):
+            if not free[sr, sc] or labels[sr, sc] >= 0:
+                continue
+            labels[sr, sc] = nxt
+            queue[0] = sr * w + sc
+            head, tail = 0, 1
+            while head < tail:
+                cell = queue[head]
+                head += 1
+                r, c = cell // w, cell % w
+                if r > 0 and free[r - 1, c] and labels[r - 1, c] < 0:
+                    labels[r - 1, c] = nxt
+                    queue[tail] = cell - w
+                    tail += 1
+                if r + 1 < h and free[r + 1, c] and labels[r + 1, c] < 0:
+                    labels[r + 1, c] = nxt
+                    queue[tail] = cell + w
+                    tail += 1
+                if c > 0 and free[r, c - 1] and labels[r, c - 1] < 0:
+                    labels[r, c - 1] = nxt
+                    queue[tail] = cell - 1
+                    tail += 1
+                if c + 1 < w and free[r, c + 1] and labels[r, c + 1] < 0:
+                    labels[r, c + 1] = nxt
+                    queue[tail] = cell + 1
+                    tail += 1
+            nxt += 1
+    return labels
+
+
+def obstacle_prefix_sum(grid: np.ndarray) -> np.ndarray:
+    """(H+1, W+1) int32 S with S[r, c] = number of obstacles in grid[:r, :c]."""
+    s = np.zeros((grid.shape[0] + 1, grid.shape[1] + 1), dtype=np.int32)
+    np.cumsum(np.cumsum(grid, axis=0, dtype=np.int32), axis=1, dtype=np.int32, out=s[1:, 1:])
+    return s
+
+
+@njit(cache=True, inline="always")
+def _obstacles_in(prefix, r0, r1, c0, c1):
+    return prefix[r1 + 1, c1 + 1] - prefix[r0, c1 + 1] - prefix[r1 + 1, c0] + prefix[r0, c0]
+
+
+# --- per-step kernels ----------------------------------------------------------------------
+
 @njit(cache=True, parallel=True)
-def _fill_from_fields(fields, field_of_agent, positions, out, bits):
-    n = positions.shape[0]
-    h, w = fields.shape[1], fields.shape[2]
-    for i in prange(n):
-        f = fields[field_of_agent[i]]
+def _classify(prefix, labels, positions, goals, slot_of, slot_origin, slot_goal, pool, mode,
+              valid):
+    """mode per agent; valid[i] for patch agents whose slot already covers the window."""
+    h, w = labels.shape
+    side = pool.shape[1]
+    for i in prange(positions.shape[0]):
         r, c = positions[i, 0], positions[i, 1]
-        m = f[r, c]
-        if m == UNREACHABLE:
+        gr, gc = goals[i, 0], goals[i, 1]
+        wr0, wr1 = max(r - WINDOW_RADIUS, 0), min(r + WINDOW_RADIUS, h - 1)
+        wc0, wc1 = max(c - WINDOW_RADIUS, 0), min(c + WINDOW_RADIUS, w - 1)
+        valid[i] = False
+        if _obstacles_in(prefix, min(wr0, gr), max(wr1, gr), min(wc0, gc), max(wc1, gc)) == 0:
+            mode[i] = MODE_MANHATTAN
+            continue
+        if labels[r, c] != labels[gr, gc]:
+            mode[i] = MODE_UNREACHABLE
+            continue
+        mode[i] = MODE_PATCH
+        s = slot_of[i]
+        if s < 0 or slot_goal[s, 0] != gr or slot_goal[s, 1] != gc:
+            continue
+        o_r, o_c = slot_origin[s, 0], slot_origin[s, 1]
+        if wr0 < o_r or wc0 < o_c or wr1 >= o_r + side or wc1 >= o_c + side:
+            continue
+        ok = True
+        for rr in range(wr0, wr1 + 1):
+            for cc in range(wc0, wc1 + 1):
+                if pool[s, rr - o_r, cc - o_c] == _UNKNOWN:
+                    ok = False
+        valid[i] = ok
+
+
+@njit(cache=True, inline="always")
+def _lower_envelope(t: np.ndarray) -> None:
+    """In place: t[k] <- min_j t[j] + |j - k| (1-D L1 distance transform)."""
+    n = t.shape[0]
+    for k in range(1, n):
+        if t[k - 1] + 1 < t[k]:
+            t[k] = t[k - 1] + 1
+    for k in range(n - 2, -1, -1):
+        if t[k + 1] + 1 < t[k]:
+            t[k] = t[k + 1] + 1
+
+
+@njit(cache=True)
+def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
+    """Exact distances to goal (gr, gc) on the patch out (side x side) around the window of
+    (r, c); returns the patch origin (row, col). Window cells are always certified."""
+    h, w = free.shape
+    side = out.shape[0]
+    slack = (side - WINDOW_SIDE) // 2
+    half = slack // 2
+    o_r = r + min(max(gr - r, -half), half) - WINDOW_RADIUS - slack
+    o_c = c + min(max(gc - c, -half), half) - WINDOW_RADIUS - slack
+    qr0, qr1 = max(o_r, 0), min(o_r + side - 1, h - 1)
+    qc0, qc1 = max(o_c, 0), min(o_c + side - 1, w - 1)
+    wr0, wr1 = max(r - WINDOW_RADIUS, 0), min(r + WINDOW_RADIUS, h - 1)
+    wc0, wc1 = max(c - WINDOW_RADIUS, 0), min(c + WINDOW_RADIUS, w - 1)
+    goal_label = labels[gr, gc]
+    margin = first_margin
+    while True:
+        br0, br1 = max(min(qr0, gr) - margin, 0), min(max(qr1, gr) + margin, h - 1)
+        bc0, bc1 = max(min(qc0, gc) - margin, 0), min(max(qc1, gc) + margin, w - 1)
+        bh, bw = br1 - br0 + 1, bc1 - bc0 + 1
+        dist = np.full(bh * bw, -1, dtype=np.int32)
+        queue = np.empty(bh * bw, dtype=np.int32)
+        start = (gr - br0) * bw + (gc - bc0)
+        dist[start] = 0
+        queue[0] = start
+        head, tail = 0, 1
+        while head < tail:
+            cell = queue[head]
+            head += 1
+            lr, lc = cell // bw, cell % bw
+            d = dist[cell] + 1
+            if lr > 0 and dist[cell - bw] < 0 and free[br0 + lr - 1, bc0 + lc]:
+                dist[cell - bw] = d
+                queue[tail] = cell - bw
+                tail += 1
+            if lr + 1 < bh and dist[cell + bw] < 0 and free[br0 + lr + 1, bc0 + lc]:
+                dist[cell + bw] = d
+                queue[tail] = cell + bw
+                tail += 1
+            if lc > 0 and dist[cell - 1] < 0 and free[br0 + lr, bc0 + lc - 1]:
+                dist[cell - 1] = d
+                queue[tail] = cell - 1
+                tail += 1
+            if lc + 1 < bw and dist[cell + 1] < 0 and free[br0 + lr, bc0 + lc + 1]:
+                dist[cell + 1] = d
+                queue[tail] = cell + 1
+                tail += 1
+        # Lower bounds on paths leaving the box through each side (infinite on a map border).
+        top = np.full(bw, _INF, dtype=np.int64)
+        bottom = np.full(bw, _INF, dtype=np.int64)
+        left = np.full(bh, _INF, dtype=np.int64)
+        right = np.full(bh, _INF, dtype=np.int64)
+        if br0 > 0:
+            for k in range(bw):
+                v = dist[k]
+                if v >= 0 and free[br0 - 1, bc0 + k]:
+                    top[k] = v
+            _lower_envelope(top)
+        if br1 < h - 1:
+            for k in range(bw):
+                v = dist[(bh - 1) * bw + k]
+                if v >= 0 and free[br1 + 1, bc0 + k]:
+                    bottom[k] = v
+            _lower_envelope(bottom)
+        if bc0 > 0:
+            for k in range(bh):
+                v = dist[k * bw]
+                if v >= 0 and free[br0 + k, bc0 - 1]:
+                    left[k] = v
+            _lower_envelope(left)
+        if bc1 < w - 1:
+            for k in range(bh):
+                v = dist[k * bw + bw - 1]
+                if v >= 0 and free[br0 + k, bc1 + 1]:
+                    right[k] = v
+            _lower_envelope(right)
+        window_ok = True
+        for pr in range(side):
+            xr = o_r + pr
+            for pc in range(side):
+                xc = o_c + pc
+                if xr < 0 or xr >= h or xc < 0 or xc >= w or labels[xr, xc] != goal_label:
+                    out[pr, pc] = _UNDEF
+                    continue
+                lr, lc = xr - br0, xc - bc0
+                d = dist[lr * bw + lc]
+                bound = top[lc] + lr + 2
+                bound = min(bound, bottom[lc] + (bh - 1 - lr) + 2)
+                bound = min(bound, left[lr] + lc + 2)
+                bound = min(bound, right[lr] + (bw - 1 - lc) + 2)
+                if d >= 0 and d <= bound:
+                    out[pr, pc] = d
+                else:
+                    out[pr, pc] = _UNKNOWN
+                    if wr0 <= xr <= wr1 and wc0 <= xc <= wc1:
+                        window_ok = False
+        if window_ok:
+            return o_r, o_c
+        margin *= 4
+
+
+@njit(cache=True, parallel=True)
+def _compute_patches(free, labels, positions, goals, agents, slot_of, slot_origin, slot_goal,
+                     pool, first_margin):
+    for k in prange(agents.shape[0]):
+        i = agents[k]
+        s = slot_of[i]
+        o_r, o_c = _compute_patch(free, labels, goals[i, 0], goals[i, 1], positions[i, 0],
+                                  positions[i, 1], pool[s], first_margin)
+        slot_origin[s, 0] = o_r
+        slot_origin[s, 1] = o_c
+        slot_goal[s, 0] = goals[i, 0]
+        slot_goal[s, 1] = goals[i, 1]
+
+
+@njit(cache=True, parallel=True)
+def _fill_windows(free, labels, positions, goals, agents, mode, slot_of, slot_origin, pool,
+                  out, bits):
+    h, w = free.shape
+    for k in prange(agents.shape[0]):
+        i = agents[k]
+        r, c = positions[i, 0], positions[i, 1]
+        gr, gc = goals[i, 0], goals[i, 1]
+        md = mode[i]
+        s = slot_of[i] if md == MODE_PATCH else 0
+        o_r = slot_origin[s, 0] if md == MODE_PATCH else 0
+        o_c = slot_origin[s, 1] if md == MODE_PATCH else 0
+        if md == MODE_MANHATTAN:
+            m = abs(r - gr) + abs(c - gc)
+        elif md == MODE_UNREACHABLE:
             m = -1
-        k = 0
-        for dr in range(-WINDOW_RADIUS, WINDOW_RADIUS + 1):
-            rr = r + dr
-            for dc in range(-WINDOW_RADIUS, WINDOW_RADIUS + 1):
-                cc = c + dc
+        else:
+            m = pool[s, r - o_r, c - o_c]
+        goal_label = labels[gr, gc]
+        t = 0
+        for rr in range(r - WINDOW_RADIUS, r + WINDOW_RADIUS + 1):
+            for cc in range(c - WINDOW_RADIUS, c + WINDOW_RADIUS + 1):
                 d = -1
                 if 0 <= rr < h and 0 <= cc < w:
-                    v = f[rr, cc]
-                    if v != UNREACHABLE:
-                        d = v
-                out[i, k] = encode_value(d, m)
-                k += 1
+                    if md == MODE_MANHATTAN:
+                        d = abs(rr - gr) + abs(cc - gc)
+                    elif md == MODE_UNREACHABLE:
+                        if labels[rr, cc] == goal_label:
+                            d = 0
+                    else:
+                        d = pool[s, rr - o_r, cc - o_c]
+                out[i, t] = encode_value(d, m)
+                t += 1
         bits[i] = greedy_bits(out[i])
 
 
 class CostToGo:
-    """Fills the cost-to-go part of the tokens for all agents of one grid."""
+    """Fills the cost-to-go part of the tokens for all agents of one grid, exactly, with
+    bounded memory (see the module docstring)."""
 
-    def __init__(self, grid: np.ndarray):
+    def __init__(self, grid: np.ndarray, memory_budget_bytes: int | None = None,
+                 patch_slack: int = PATCH_SLACK, first_margin: int = FIRST_MARGIN):
         self.grid = np.ascontiguousarray(grid, dtype=bool)
+        self.free = ~self.grid
+        self.labels = component_labels(self.free)
+        self.prefix = obstacle_prefix_sum(self.grid)
+        self.side = WINDOW_SIDE + 2 * int(patch_slack)
+        self.first_margin = int(first_margin)
+        budget = DEFAULT_MEMORY_BUDGET if memory_budget_bytes is None else memory_budget_bytes
+        self.max_slots = max(1, int(budget) // (self.side * self.side * 4))
+        self.pool = np.empty((0, self.side, self.side), dtype=np.int32)
+        self.slot_origin = np.zeros((0, 2), dtype=np.int64)
+        self.slot_goal = np.full((0, 2), -1, dtype=np.int64)
+        self.slot_agent = np.full(0, -1, dtype=np.int64)
+        self.slot_used = np.zeros(0, dtype=np.int64)
+        self.patches_computed = 0  # statistics, for benchmarks
+        self.reset(0)
 
     def reset(self, num_agents: int) -> None:
-        pass
+        self.slot_of = np.full(num_agents, -1, dtype=np.int64)
+        self.slot_agent[:] = -1
+        self.slot_goal[:] = -1
+        self.mode = np.zeros(num_agents, dtype=np.int8)
+        self.valid = np.zeros(num_agents, dtype=np.bool_)
+        self.clock = 0
 
-    def fill(self, positions: np.ndarray, goals: np.ndarray, goal_changed: np.ndarray,
-             out: np.ndarray, bits: np.ndarray) -> None:
+    def _grow_pool(self, wanted: int) -> None:
+        size = self.pool.shape[0]
+        if wanted <= size or size >= self.max_slots:
+            return
+        new = min(self.max_slots, max(wanted, 2 * size, 16))
+        pool = np.empty((new, self.side, self.side), dtype=np.int32)
+        pool[:size] = self.pool
+        self.pool = pool
+        self.slot_origin = np.concatenate([self.slot_origin, np.zeros((new - size, 2), np.int64)])
+        self.slot_goal = np.concatenate([self.slot_goal, np.full((new - size, 2), -1, np.int64)])
+        self.slot_agent = np.concatenate([self.slot_agent, np.full(new - size, -1, np.int64)])
+        self.slot_used = np.concatenate([self.slot_used, np.zeros(new - size, np.int64)])
+
+    def _assign_slots(self, chunk: np.ndarray) -> None:
+        """Give every agent of chunk a slot, evicting slots of agents outside chunk (LRU)."""
+        lacking = chunk[self.slot_of[chunk] < 0]
+        if lacking.size == 0:
+            return
+        self._grow_pool(int(np.count_nonzero(self.slot_agent >= 0)) + lacking.size)
+        owner = self.slot_agent
+        in_chunk = np.zeros(self.slot_of.shape[0], dtype=bool)
+        in_chunk[chunk] = True
+        owned = owner >= 0
+        evictable = ~owned
+        evictable[owned] = ~in_chunk[owner[owned]]
+        cand = np.flatnonzero(evictable)
+        # free slots first, then least recently used
+        key = np.where(owned[cand], self.slot_used[cand], -1)
+        cand = cand[np.argsort(key, kind="stable")][:lacking.size]
+        assert cand.size == lacking.size, "slot pool smaller than the chunk"
+        prev = owner[cand]
+        self.slot_of[prev[prev >= 0]] = -1
+        owner[cand] = lacking
+        self.slot_goal[cand] = -1  # nothing valid in it yet
+        self.slot_of[lacking] = cand
+        self.valid[lacking] = False  # a slot lost to an earlier chunk must be recomputed
+
+    def fill(self, positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
+             bits: np.ndarray) -> None:
         """Write window tokens into out[:, :121] and greedy bits (uint8) into bits."""
         if positions.shape[0] == 0:
             return
-        uniq, inverse = np.unique(goals, axis=0, return_inverse=True)
-        fields = bfs_distances(self.grid, uniq)
-        _fill_from_fields(fields, inverse.reshape(-1).astype(np.int64), positions, out, bits)
+        self.clock += 1
+        pool = self.pool if self.pool.shape[0] else np.empty((1, self.side, self.side), np.int32)
+        _classify(self.prefix, self.labels, positions, goals, self.slot_of, self.slot_origin,
+                  self.slot_goal, pool, self.mode, self.valid)
+        is_patch = self.mode == MODE_PATCH
+        simple = np.flatnonzero(~is_patch)
+        if simple.size:
+            _fill_windows(self.free, self.labels, positions, goals, simple, self.mode,
+                          self.slot_of, self.slot_origin, pool, out, bits)
+        patch_agents = np.flatnonzero(is_patch)
+        if patch_agents.size == 0:
+            return
+        # agents whose patch is still good first, so a small pool recomputes as little as possible
+        patch_agents = patch_agents[np.argsort(~self.valid[patch_agents], kind="stable")]
+        for begin in range(0, patch_agents.size, self.max_slots):
+            chunk = patch_agents[begin:begin + self.max_slots]
+            self._assign_slots(chunk)
+            todo = chunk[~self.valid[chunk]]
+            if todo.size:
+                _compute_patches(self.free, self.labels, positions, goals, todo, self.slot_of,
+                                 self.slot_origin, self.slot_goal, self.pool, self.first_margin)
+                self.patches_computed += int(todo.size)
+            _fill_windows(self.free, self.labels, positions, goals, chunk, self.mode,
+                          self.slot_of, self.slot_origin, self.pool, out, bits)
+            self.slot_used[self.slot_of[chunk]] = self.clock

@@ -162,7 +162,7 @@ class Tokenizer:
         self.grid = np.ascontiguousarray(grid, dtype=bool)
         self._free = ~self.grid
         self._occupancy = np.full(self.grid.shape, -1, dtype=np.int32)
-        self._costtogo = CostToGo(self.grid)
+        self._costtogo = CostToGo(self.grid, memory_budget_bytes)
         self.num_agents = 0
         self._history = np.empty((0, HISTORY), dtype=np.uint8)
         self._goals = None
@@ -220,9 +220,8 @@ class Tokenizer:
                 raise ValueError(f"out must be a ({n}, {NUM_TOKENS}) uint8 array")
             self._history[:, :-1] = self._history[:, 1:]
             self._history[:, -1] = (actions + (TOKEN_NO_ACTION + 1)).astype(np.uint8)
-            changed = np.any(goals != self._goals, axis=1)
             self._goals = goals
-            self._costtogo.fill(positions, goals, changed, out, self._bits)
+            self._costtogo.fill(positions, goals, out, self._bits)
             _fill_agent_blocks(self._occupancy, positions, goals, self._history, self._bits,
                                _OFFSETS, _GROUP_STARTS, out)
         finally:
