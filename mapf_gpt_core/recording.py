@@ -1,0 +1,214 @@
+"""Headless Rerun recordings (.rrd) of MAPF episodes; no viewer is spawned.
+
+Shared by `mapf-gpt run --record` and the ROS recorder node. Open a file with
+`rerun FILE.rrd`. Entities (2-D, x = column + 0.5, y = row + 0.5, so points sit on the map
+image's pixel centres):
+
+- `world/map`            static image of the grid (obstacles dark);
+- `world/goals`          static points, one per agent, in the agent's colour;
+- `world/agents`         points per step on the sequence timeline `step`;
+- `world/trajectories`   static line strips, each agent's whole path;
+- `stats/on_goal`, `stats/moved`   per-step counters (Scalars) on `step`;
+- `summary`              static text with the episode's metrics (when given).
+
+`write_recording` writes a finished episode in a few columnar calls; `EpisodeRecorder`
+streams one step at a time for a live fleet. `rerun` is imported only when used.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+TIMELINE = "step"
+
+
+def _rerun():
+    try:
+        import rerun as rr
+    except ImportError as exc:  # pragma: no cover - rerun-sdk is a requirement
+        raise RuntimeError("writing .rrd recordings needs the rerun-sdk package") from exc
+    return rr
+
+
+def agent_colors(n: int) -> np.ndarray:
+    """(n, 4) uint8 RGBA: well-spread hues (golden-ratio steps), fixed saturation/value."""
+    h = (np.arange(n) * 0.6180339887498949) % 1.0
+    s, v = 0.75, 0.95
+    i = np.floor(h * 6).astype(np.int64) % 6
+    f = h * 6 - np.floor(h * 6)
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    r = np.choose(i, [v, q, p, p, t, v])
+    g = np.choose(i, [t, v, v, q, p, p])
+    b = np.choose(i, [p, p, t, v, v, q])
+    rgba = np.stack([r, g, b, np.ones(n)], axis=1)
+    return (rgba * 255).round().astype(np.uint8)
+
+
+def _xy(cells: np.ndarray) -> np.ndarray:
+    """(…, 2) (row, col) -> (…, 2) float32 (x, y) at cell centres."""
+    cells = np.asarray(cells)
+    return np.stack([cells[..., 1] + 0.5, cells[..., 0] + 0.5], axis=-1).astype(np.float32)
+
+
+def _check(grid, trajectory, goals):
+    grid = np.asarray(grid, dtype=bool)
+    if grid.ndim != 2 or 0 in grid.shape:
+        raise ValueError(f"grid must be a non-empty 2-D array, got shape {grid.shape}")
+    goals = np.asarray(goals)
+    if goals.ndim != 2 or goals.shape[1] != 2:
+        raise ValueError(f"goals must have shape (N, 2), got {goals.shape}")
+    if trajectory is not None:
+        trajectory = np.asarray(trajectory)
+        if trajectory.ndim != 3 or trajectory.shape[1:] != goals.shape or len(trajectory) == 0:
+            raise ValueError(f"trajectory must have shape (T+1, {len(goals)}, 2), "
+                             f"got {trajectory.shape}")
+        h, w = grid.shape
+        if ((trajectory < 0) | (trajectory >= np.array([h, w]))).any():
+            raise ValueError(f"trajectory has cells outside the {h}x{w} map")
+    return grid, trajectory, goals
+
+
+def _map_image(grid: np.ndarray) -> np.ndarray:
+    return np.where(grid, 40, 235).astype(np.uint8)
+
+
+def _text_summary(metrics: dict) -> str:
+    lines = ["| metric | value |", "| --- | --- |"]
+    lines += [f"| {k} | {v} |" for k, v in metrics.items()]
+    return "\n".join(lines)
+
+
+def _open(rr, path: Path, app_id: str, recording_id: str | None):
+    rec = rr.RecordingStream(app_id, recording_id=recording_id)
+    rec.save(path)
+    return rec
+
+
+def _log_static_world(rr, rec, grid: np.ndarray, goals: np.ndarray, colors: np.ndarray,
+                      labels: list[str] | None) -> None:
+    rec.log("world/map", rr.Image(_map_image(grid), color_model="L"), static=True)
+    rec.log("world/goals", rr.Points2D(_xy(goals), colors=colors, radii=0.2, labels=labels),
+            static=True)
+
+
+def _labels(n: int, max_labels: int) -> list[str] | None:
+    return [str(i) for i in range(n)] if n <= max_labels else None
+
+
+def write_recording(path: str | os.PathLike, grid, trajectory, goals, app_id: str = "mapf_gpt",
+                    recording_id: str | None = None, metrics: dict | None = None,
+                    max_labels: int = 64) -> Path:
+    """Write a finished episode as a headless .rrd file; returns the path.
+
+    grid (H, W) bool (True = obstacle), trajectory (T+1, N, 2) positions per step, goals
+    (N, 2). Agents get labels (their index) up to `max_labels` agents. The file is written
+    beside its destination and renamed into place when complete."""
+    rr = _rerun()
+    grid, trajectory, goals = _check(grid, trajectory, goals)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    steps, n = trajectory.shape[0], trajectory.shape[1]
+    colors = agent_colors(n)
+    labels = _labels(n, max_labels)
+    rec = _open(rr, tmp, app_id, recording_id)
+    try:
+        _log_static_world(rr, rec, grid, goals, colors, labels)
+        xy = _xy(trajectory)                                    # (T+1, N, 2)
+        seq = rr.TimeColumn(TIMELINE, sequence=np.arange(steps))
+        rec.send_columns(
+            "world/agents", indexes=[seq],
+            columns=rr.Points2D.columns(positions=xy.reshape(-1, 2),
+                                        colors=np.tile(colors, (steps, 1)),
+                                        radii=np.full(steps * n, 0.4, np.float32)
+                                        ).partition(np.full(steps, n)))
+        rec.log("world/trajectories",
+                rr.LineStrips2D([xy[:, i] for i in range(n)], colors=colors, radii=0.08),
+                static=True)
+        on_goal = (trajectory == goals[None]).all(axis=2).sum(axis=1)
+        moved = np.concatenate([[0], (trajectory[1:] != trajectory[:-1]).any(axis=2).sum(axis=1)])
+        rec.send_columns("stats/on_goal", indexes=[seq],
+                         columns=rr.Scalars.columns(scalars=on_goal.astype(np.float64)))
+        rec.send_columns("stats/moved", indexes=[seq],
+                         columns=rr.Scalars.columns(scalars=moved.astype(np.float64)))
+        if metrics:
+            rec.log("summary", rr.TextDocument(_text_summary(metrics), media_type="text/markdown"),
+                    static=True)
+        rec.flush()
+    finally:
+        rec.disconnect()
+    os.replace(tmp, path)
+    return path
+
+
+class EpisodeRecorder:
+    """Streams a live episode to an .rrd file, one `log_step` per simulator step (the ROS
+    recorder node uses this). Call `close(metrics)` at the end to add the agents' line
+    strips and the summary; the file is readable while it is being written."""
+
+    def __init__(self, path: str | os.PathLike, grid, goals, app_id: str = "mapf_gpt",
+                 recording_id: str | None = None, max_labels: int = 64):
+        self._rr = rr = _rerun()
+        grid, _, goals = _check(grid, None, goals)
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.grid = grid
+        self.goals = np.array(goals)
+        self.colors = agent_colors(len(goals))
+        self._labels = _labels(len(goals), max_labels)
+        self._rec = _open(rr, self.path, app_id, recording_id)
+        _log_static_world(rr, self._rec, grid, self.goals, self.colors, self._labels)
+        self._positions: list[np.ndarray] = []
+        self._closed = False
+
+    def log_step(self, step: int, positions, goals=None) -> None:
+        """Positions (N, 2) at `step` (0 = the starts). New goals are logged when given."""
+        if self._closed:
+            raise ValueError("recorder is closed")
+        rr, rec = self._rr, self._rec
+        positions = np.asarray(positions)
+        if positions.shape != self.goals.shape:
+            raise ValueError(f"positions must have shape {self.goals.shape}, got {positions.shape}")
+        rec.set_time(TIMELINE, sequence=int(step))
+        if goals is not None:
+            goals = np.asarray(goals)
+            if goals.shape != self.goals.shape:
+                raise ValueError(f"goals must have shape {self.goals.shape}, got {goals.shape}")
+            if not np.array_equal(goals, self.goals):
+                self.goals = goals.copy()
+                rec.log("world/goals", rr.Points2D(_xy(goals), colors=self.colors, radii=0.2,
+                                                   labels=self._labels))
+        rec.log("world/agents", rr.Points2D(_xy(positions), colors=self.colors, radii=0.4))
+        on_goal = int((positions == self.goals).all(axis=1).sum())
+        moved = 0 if not self._positions else int(
+            (positions != self._positions[-1]).any(axis=1).sum())
+        rec.log("stats/on_goal", rr.Scalars(float(on_goal)))
+        rec.log("stats/moved", rr.Scalars(float(moved)))
+        self._positions.append(positions.copy())
+
+    def close(self, metrics: dict | None = None) -> Path:
+        if self._closed:
+            return self.path
+        rr, rec = self._rr, self._rec
+        try:
+            if self._positions:
+                xy = _xy(np.stack(self._positions))
+                rec.log("world/trajectories",
+                        rr.LineStrips2D([xy[:, i] for i in range(xy.shape[1])],
+                                        colors=self.colors, radii=0.08), static=True)
+            if metrics:
+                rec.log("summary", rr.TextDocument(_text_summary(metrics),
+                                                   media_type="text/markdown"), static=True)
+            rec.flush()
+        finally:
+            rec.disconnect()
+            self._closed = True
+        return self.path
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
