@@ -76,7 +76,8 @@ def _map_image(grid: np.ndarray) -> np.ndarray:
 
 def _text_summary(metrics: dict) -> str:
     lines = ["| metric | value |", "| --- | --- |"]
-    lines += [f"| {k} | {v} |" for k, v in metrics.items()]
+    lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
+              for k, v in metrics.items()]
     return "\n".join(lines)
 
 

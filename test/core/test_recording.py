@@ -60,7 +60,7 @@ def test_write_recording_holds_map_agents_goals_paths_and_counters(tmp_path):
     assert path.exists() and [p.name for p in path.parent.iterdir()] == ["ep.rrd"]
     cols = check_episode(path, "mapf_test")
     (text,) = cols[("/summary", "TextDocument:text")]
-    assert "| SoC | 7 |" in text
+    assert "| SoC | 7 |" in text[0] and "| ISR | 0.6667 |" in text[0]
 
 
 def test_streaming_recorder_writes_the_same_content(tmp_path):
