@@ -21,6 +21,8 @@ def read_back(path):
     for chunk in reader.store().stream().to_chunks():
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
+            if name != "step" and ":" not in name:
+                continue  # row ids, log_time
             columns.setdefault((chunk.entity_path, name), []).extend(batch.column(name).to_pylist())
     return entry, columns
 
