@@ -62,6 +62,8 @@ def add_arguments(parser) -> None:
     g.add_argument("--step-period", type=float, default=0.0, help="minimum seconds per step (0: free-running)")
     g.add_argument("--restart-policy-nodes", action="store_true",
                    help=f"restart a policy node that dies (at most {MAX_RESTARTS} times each)")
+    g.add_argument("--watch-weights", action="store_true",
+                   help="policy nodes reload when the --weights file is replaced on disk")
     g.add_argument("--threads", type=int, default=1, help="torch threads per policy process")
     g = parser.add_argument_group("output and ROS")
     g.add_argument("--output", default=None, help="write FILE.json: metrics and every agent's trajectory")
@@ -213,7 +215,7 @@ def main(args) -> int:
         sim_argv += ["--scen", args.scen]
     policy_common = ["--weights", weights, "--num-agents", str(n), "--device", args.device,
                      "--greedy", "true" if args.greedy else "false", "--seed", str(args.seed),
-                     "--threads", str(args.threads)]
+                     "--threads", str(args.threads), "--watch-weights", "true" if args.watch_weights else "false"]
 
     children: list[Child] = []
     interrupted = {"sig": None}

@@ -24,10 +24,12 @@ _domains = itertools.count()
 
 
 def only_loopback() -> bool:
+    """/proc/net/dev lists this network namespace's interfaces (sysfs may show the host's)."""
     try:
-        return sorted(os.listdir("/sys/class/net")) == ["lo"]
+        lines = Path("/proc/net/dev").read_text().splitlines()[2:]
     except OSError:
         return False
+    return [line.split(":")[0].strip() for line in lines] == ["lo"]
 
 
 @pytest.fixture
@@ -134,3 +136,46 @@ def helpers():
     return {"biased_checkpoint": biased_checkpoint, "random_checkpoint": random_checkpoint,
             "run_fleet": run_fleet, "Fleet": Fleet, "children_of": children_of, "wait_for": wait_for,
             "np": np}
+
+
+class StateWatcher:
+    """An rclpy node inside the test process that follows /fleet/state."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from mapf_gpt_msgs.msg import FleetState
+        from mapf_gpt_ros import qos
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("test_state_watcher", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.step, self.status = -1, None
+        self.node.create_subscription(FleetState, qos.FLEET_STATE_TOPIC, self._on_state, qos.STATE_QOS)
+
+    def _on_state(self, msg):
+        self.step, self.status = max(self.step, msg.step), msg.status
+
+    def wait_step(self, step: int, timeout: float) -> int:
+        deadline = time.monotonic() + timeout
+        while self.step < step and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        if self.step < step:
+            pytest.fail(f"the fleet did not reach step {step} in {timeout} s (at {self.step})")
+        return self.step
+
+    def close(self):
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture
+def watcher(ros):
+    w = StateWatcher()
+    yield w
+    w.close()
