@@ -30,10 +30,13 @@ from .refine import lns_refine
 ALGORITHMS = ("lacam*", "lacam", "pibt")
 STATUSES = ("solved", "timeout", "infeasible")
 
-# LaCAM* searches on after its first solution for this share of the time limit; the rest goes
-# to LNS refinement, which improves the sum of costs much faster on these map sizes
-_LACAM_STAR_SHARE = 0.25
-_LNS_SIZE = 8
+# LaCAM* searches on after its first solution until it goes this share of the time limit
+# without an improvement (it is strong at untangling the long first plans of corridor maps);
+# the rest goes to LNS refinement, much faster at polishing plans on open maps
+_LACAM_STAR_SHARE = 0.1
+_LNS_SIZE = 16
+# LaCAM3's swap emulation inside PIBT: needed in corridors (mazes), where PIBT deadlocks
+_USE_SWAP = True
 
 
 def _lns_slack(plan, h, w):
@@ -193,7 +196,8 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
         prio = np.empty(n, dtype=np.float64)
         initial_priorities(start_cells, dist, prio)
         limit = horizon if horizon is not None else default_horizon
-        plan, done = pibt_rollout(start_cells, goal_cells, nbr, dist, limit, remaining, rng, prio)
+        plan, done = pibt_rollout(start_cells, goal_cells, nbr, dist, limit, remaining, rng, prio,
+                                  _USE_SWAP)
         status = "solved" if done else "timeout"
         if done:
             first_time = time.perf_counter() - t0
@@ -205,7 +209,8 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
         ll_cap = int(np.clip(_LL_BYTES_BUDGET / 28, 10_000, 8_000_000))
         t_search = time.perf_counter()
         plan, st = lacam_search(nbr, dist, start_cells, goal_cells, rng, remaining, anytime,
-                                node_cap, ll_cap, 0.001, _LACAM_STAR_SHARE * remaining)
+                                node_cap, ll_cap, 0.001, _LACAM_STAR_SHARE * remaining,
+                                _USE_SWAP)
         stats.update(iterations=int(st[ST_ITERS]), nodes=int(st[ST_NODES]),
                      low_level_nodes=int(st[ST_LLNODES]),
                      improvements=int(st[ST_IMPROVEMENTS]),
@@ -237,7 +242,7 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
             limit = (horizon if horizon is not None else default_horizon) - (len(plan) - 1)
             if limit > 0:
                 tail, done = pibt_rollout(last, goal_cells, nbr, dist, limit,
-                                          max(0.05, 0.1 * time_limit), rng, prio)
+                                          max(0.05, 0.1 * time_limit), rng, prio, _USE_SWAP)
                 plan = np.concatenate([plan, tail[1:]], axis=0)
                 if done:
                     status = "solved"

@@ -8,8 +8,27 @@ agent's goal (UNREACHABLE where none).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from mapf_gpt_core.distances import bfs_distances
+from mapf_gpt_core.distances import _bfs_into
+
+
+@njit(cache=True)
+def _goal_fields(free, goals, inverse, out):
+    """BFS once per distinct goal (serially: these tables are small and thread start-up
+    costs more than the work), then copy rows for repeated goals."""
+    h, w = free.shape
+    queue = np.empty(h * w, dtype=np.int64)
+    field = np.empty((h, w), dtype=np.int32)
+    done = np.full(goals.shape[0], -1, dtype=np.int64)
+    for i in range(inverse.shape[0]):
+        u = inverse[i]
+        if done[u] == -1:
+            _bfs_into(free, goals[u, 0], goals[u, 1], field, queue)
+            out[i] = field.ravel()
+            done[u] = i
+        else:
+            out[i] = out[done[u]]
 
 
 def build_neighbors(grid: np.ndarray) -> np.ndarray:
@@ -35,9 +54,14 @@ def build_neighbors(grid: np.ndarray) -> np.ndarray:
 def goal_distance_table(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """(N, H*W) int32: dist[i, cell] = distance from cell to goal i. Repeated goals share one BFS."""
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    uniq, inverse = np.unique(goals, axis=0, return_inverse=True)
-    fields = bfs_distances(grid, uniq).reshape(len(uniq), -1)
-    return np.ascontiguousarray(fields[np.asarray(inverse).reshape(-1)])
+    free = ~np.asarray(grid, dtype=bool)
+    h, w = free.shape
+    cells = goals[:, 0] * w + goals[:, 1]
+    uniq, inverse = np.unique(cells, return_inverse=True)
+    ugoals = np.stack([uniq // w, uniq % w], axis=1).astype(np.int64)
+    out = np.empty((len(goals), h * w), dtype=np.int32)
+    _goal_fields(free, ugoals, np.asarray(inverse, dtype=np.int64).reshape(-1), out)
+    return out
 
 
 def to_cells(positions: np.ndarray, width: int) -> np.ndarray:

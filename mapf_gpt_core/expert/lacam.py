@@ -100,6 +100,20 @@ def path_soc(path, goals):
 
 
 @njit(cache=True)
+def _grow1(a, cap):
+    out = np.empty(cap, dtype=a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+@njit(cache=True)
+def _grow2(a, cap):
+    out = np.empty((cap, a.shape[1]), dtype=a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+@njit(cache=True)
 def _backtrack(node, parent, cfg):
     length = 0
     m = node
@@ -118,13 +132,13 @@ def _backtrack(node, parent, cfg):
 
 
 @njit(cache=True)
-def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll_cap,
-                 restart_rate, after_first):
+def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, max_ll,
+                 restart_rate, after_first, use_swap):
     """Returns (plan (T+1, N) int32, stats float64[NUM_STATS]).
 
     plan is the best solution found, or when none was found the path to the configuration
     closest to the goal (smallest h). With `anytime`, the search goes on after the first
-    solution for at most `after_first` seconds (and never past `time_limit`).
+    solution until `after_first` seconds pass without an improvement (or `time_limit`).
     stats: see the ST_* indices."""
     t0 = _now()
     n = start.shape[0]
@@ -132,6 +146,9 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
     stats = np.zeros(NUM_STATS, dtype=np.float64)
     stats[ST_T_FIRST] = -1.0
 
+    # arrays start small and double on demand up to max_nodes / max_ll entries
+    node_cap = min(max_nodes, 4096)
+    ll_cap = min(max_ll, 32768)
     # high-level nodes
     cfg = np.empty((node_cap, n), dtype=np.int32)
     prio = np.empty((node_cap, n), dtype=np.float64)
@@ -169,6 +186,7 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
     ncand = np.zeros(n, dtype=np.int32)
     ci = np.zeros(n, dtype=np.int32)
     stack = np.empty(n + 1, dtype=np.int32)
+    swap_with = np.full(n, -1, dtype=np.int32)
     q_new = np.empty(n, dtype=np.int32)
     cons = np.full(n, -1, dtype=np.int32)
     cells = np.empty(5, dtype=np.int32)
@@ -198,6 +216,7 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
     best_h_node = 0
     best_plan = np.empty((0, n), dtype=np.int32)
     best_soc = -1
+    last_gain = 0.0
     iters = 0
     out_of_memory = False
     timed_out = False
@@ -209,13 +228,14 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
             if elapsed > time_limit:
                 timed_out = True
                 break
-            if goal_node != -1 and elapsed - stats[ST_T_FIRST] > after_first:
-                break
+            if goal_node != -1 and elapsed - last_gain > after_first:
+                break  # LaCAM* stalled: hand the rest of the time to the refiner
         node = open_[top - 1]
 
         if goal_node == -1 and hval[node] == 0 and _same(cfg[node], goals):
             goal_node = node
             stats[ST_T_FIRST] = _now() - t0
+            last_gain = stats[ST_T_FIRST]
             best_plan = _backtrack(node, parent, cfg)
             best_soc = path_soc(best_plan, goals)
             stats[ST_FIRST_LOSS] = g[node]
@@ -236,9 +256,18 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
         # low-level expansion: the next agent in order gets each of its 5 choices
         d = ll_depth[c]
         if d < n:
-            if n_ll + 5 > ll_cap or n_edges + 1 > ll_cap:
-                out_of_memory = True
-                break
+            if n_ll + 6 > ll_cap or n_edges + 2 > ll_cap:
+                if ll_cap >= max_ll:
+                    out_of_memory = True
+                    break
+                ll_cap = min(2 * ll_cap, max_ll)
+                ll_parent = _grow1(ll_parent, ll_cap)
+                ll_cell = _grow1(ll_cell, ll_cap)
+                ll_depth = _grow1(ll_depth, ll_cap)
+                ll_next = _grow1(ll_next, ll_cap)
+                e_to = _grow1(e_to, ll_cap)
+                e_next = _grow1(e_next, ll_cap)
+                e_cost = _grow1(e_cost, ll_cap)
             i = order[node, d]
             v = cfg[node, i]
             k = 0
@@ -285,8 +314,8 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
                 ok = False
             cons[a] = -1
         if ok:
-            ok = pibt_config(q_from, q_new, order[node], nbr, dist, occ_now, occ_next, cand,
-                             ncand, ci, stack, rng)
+            ok = pibt_config(q_from, q_new, order[node], nbr, dist, goals, occ_now, occ_next,
+                             cand, ncand, ci, stack, swap_with, use_swap, rng)
         else:
             for a in range(n):
                 if q_new[a] != -1:
@@ -326,11 +355,11 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
                 qh = 0
                 qt = 0
                 fifo[qt] = node
-                qt = (qt + 1) % (node_cap + 1)
+                qt = (qt + 1) % fifo.shape[0]
                 in_queue[node] = True
                 while qh != qt:
                     src = fifo[qh]
-                    qh = (qh + 1) % (node_cap + 1)
+                    qh = (qh + 1) % fifo.shape[0]
                     in_queue[src] = False
                     e = e_head[src]
                     while e != -1:
@@ -344,7 +373,7 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
                             if not in_queue[dst]:
                                 in_queue[dst] = True
                                 fifo[qt] = dst
-                                qt = (qt + 1) % (node_cap + 1)
+                                qt = (qt + 1) % fifo.shape[0]
                             if goal_node != -1 and g[dst] + hval[dst] < g[goal_node]:
                                 if top == open_cap:
                                     bigger = np.empty(open_cap * 2, dtype=np.int32)
@@ -358,6 +387,8 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
                 plan = _backtrack(goal_node, parent, cfg)
                 soc = path_soc(plan, goals)
                 stats[ST_IMPROVEMENTS] += 1
+                if soc < best_soc:
+                    last_gain = _now() - t0
                 if soc <= best_soc:
                     best_soc = soc
                     best_plan = plan
@@ -366,8 +397,34 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
                 push = 0
         else:
             if n_nodes >= node_cap:
-                out_of_memory = True
-                break
+                if node_cap >= max_nodes:
+                    out_of_memory = True
+                    break
+                node_cap = min(2 * node_cap, max_nodes)
+                cfg = _grow2(cfg, node_cap)
+                prio = _grow2(prio, node_cap)
+                order = _grow2(order, node_cap)
+                parent = _grow1(parent, node_cap)
+                g = _grow1(g, node_cap)
+                hval = _grow1(hval, node_cap)
+                nhash = _grow1(nhash, node_cap)
+                ll_head = _grow1(ll_head, node_cap)
+                ll_tail = _grow1(ll_tail, node_cap)
+                e_head = _grow1(e_head, node_cap)
+                in_queue = np.zeros(node_cap, dtype=np.bool_)
+                fifo = np.empty(node_cap + 1, dtype=np.int32)
+                while tsize < 2 * node_cap:
+                    tsize *= 2
+                mask = np.uint64(tsize - 1)
+                table = np.full(tsize, -1, dtype=np.int32)
+                for x in range(n_nodes):
+                    sl = nhash[x] & mask
+                    while table[sl] != -1:
+                        sl = (sl + np.uint64(1)) & mask
+                    table[sl] = x
+                slot = hh & mask
+                while table[slot] != -1:
+                    slot = (slot + np.uint64(1)) & mask
             m = n_nodes
             n_nodes += 1
             cfg[m] = q_new
@@ -378,9 +435,6 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, node_cap, ll
             hval[m] = heuristic(q_new, dist)
             nhash[m] = hh
             table[slot] = m
-            if n_ll >= ll_cap or n_edges >= ll_cap:
-                out_of_memory = True
-                break
             r = n_ll
             n_ll += 1
             ll_parent[r] = -1

@@ -53,19 +53,19 @@ def make_rng(seed: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def _fill_candidates(i, q_from, nbr, dist, cand, ncand, rng):
-    """Own cell plus free neighbours, sorted by distance to goal with random tie-break."""
+def _fill_candidates(i, q_from, nbr, dist, occ_now, cand, ncand, rng):
+    """Own cell plus free neighbours, sorted by distance to goal; among equals a cell nobody
+    occupies now comes first, then a random tie-break."""
     keys = np.empty(5, dtype=np.float64)
     v = q_from[i]
-    k = 0
     cand[i, 0] = v
-    keys[0] = dist[i, v] + rand_float(rng)
+    keys[0] = dist[i, v] + 0.5 + 0.49 * rand_float(rng)  # own cell is occupied (by i)
     k = 1
     for d in range(4):
         u = nbr[v, d]
         if u >= 0:
             cand[i, k] = u
-            keys[k] = dist[i, u] + rand_float(rng)
+            keys[k] = dist[i, u] + (0.5 if occ_now[u] != -1 else 0.0) + 0.49 * rand_float(rng)
             k += 1
     # insertion sort, at most 5 entries
     for a in range(1, k):
@@ -82,10 +82,120 @@ def _fill_candidates(i, q_from, nbr, dist, cand, ncand, rng):
 
 
 @njit(cache=True)
-def _pibt_agent(root, q_from, q_to, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng):
+def _degree_ignoring(v, exclude, nbr, occ_now, goals):
+    """Free neighbours of v other than `exclude` and other than dead ends where an agent rests
+    on its goal (those need not move). Returns (count, the last such neighbour)."""
+    cnt = 0
+    other = -1
+    for d in range(4):
+        u = nbr[v, d]
+        if u < 0 or u == exclude:
+            continue
+        k = occ_now[u]
+        if k != -1 and goals[k] == u:
+            deg_u = 0
+            for e in range(4):
+                if nbr[u, e] >= 0:
+                    deg_u += 1
+            if deg_u == 1:
+                continue
+        cnt += 1
+        other = u
+    return cnt, other
+
+
+@njit(cache=True)
+def _swap_required(pusher, puller, v_pusher, v_puller, nbr, dist, occ_now, goals):
+    """Pusher and puller face each other in a corridor with no branch where one could step
+    aside before the pusher gets past: then PIBT alone deadlocks and a swap is needed."""
+    steps = 0
+    while dist[pusher, v_puller] < dist[pusher, v_pusher] and steps < nbr.shape[0]:
+        steps += 1
+        cnt, other = _degree_ignoring(v_puller, v_pusher, nbr, occ_now, goals)
+        if cnt >= 2:
+            return False  # a branch ahead: they can pass each other there
+        if cnt == 0:
+            break
+        v_pusher = v_puller
+        v_puller = other
+    return (dist[puller, v_pusher] < dist[puller, v_puller]) and (
+        dist[pusher, v_pusher] == 0 or dist[pusher, v_puller] < dist[pusher, v_pusher])
+
+
+@njit(cache=True)
+def _swap_possible(v_pusher_origin, v_puller_origin, nbr, occ_now, goals):
+    """Walking backwards from the puller, is there a branch where the two can swap?"""
+    v_pusher = v_pusher_origin
+    v_puller = v_puller_origin
+    steps = 0
+    while v_puller != v_pusher_origin and steps < nbr.shape[0]:
+        steps += 1
+        cnt, other = _degree_ignoring(v_puller, v_pusher, nbr, occ_now, goals)
+        if cnt >= 2:
+            return True
+        if cnt == 0:
+            return False
+        v_pusher = v_puller
+        v_puller = other
+    return False
+
+
+@njit(cache=True)
+def _swap_partner(i, q_from, q_to, nbr, dist, occ_now, goals, cand):
+    """The 'swap' of LaCAM3's PIBT: the agent that i should pull behind it (or -1)."""
+    best = cand[i, 0]
+    j = occ_now[best]
+    if (j != -1 and j != i and q_to[j] == -1
+            and _swap_required(i, j, q_from[i], q_from[j], nbr, dist, occ_now, goals)
+            and _swap_possible(q_from[j], q_from[i], nbr, occ_now, goals)):
+        return j
+    # clearing: a neighbour k behind i that i should make way for, seen one step ahead
+    if best != q_from[i]:
+        v = q_from[i]
+        for d in range(4):
+            u = nbr[v, d]
+            if u < 0:
+                continue
+            k = occ_now[u]
+            if (k != -1 and best != q_from[k]
+                    and _swap_required(k, i, v, best, nbr, dist, occ_now, goals)
+                    and _swap_possible(best, v, nbr, occ_now, goals)):
+                return k
+    return -1
+
+
+@njit(cache=True)
+def _prepare(i, q_from, q_to, nbr, dist, goals, occ_now, cand, ncand, ci, swap_with, use_swap,
+             rng):
+    _fill_candidates(i, q_from, nbr, dist, occ_now, cand, ncand, rng)
+    ci[i] = 0
+    swap_with[i] = -1
+    if use_swap:
+        j = _swap_partner(i, q_from, q_to, nbr, dist, occ_now, goals, cand)
+        if j != -1:
+            swap_with[i] = j
+            k = ncand[i]
+            for a in range(k // 2):
+                tmp = cand[i, a]
+                cand[i, a] = cand[i, k - 1 - a]
+                cand[i, k - 1 - a] = tmp
+
+
+@njit(cache=True)
+def _pull(i, q_from, q_to, occ_next, ci, swap_with):
+    """After i secured its first (reversed) choice, the swap partner follows into i's cell."""
+    j = swap_with[i]
+    if j != -1 and ci[i] == 1 and q_to[j] == -1 and occ_next[q_from[i]] == -1:
+        occ_next[q_from[i]] = j
+        q_to[j] = q_from[i]
+
+
+@njit(cache=True)
+def _pibt_agent(root, q_from, q_to, nbr, dist, goals, occ_now, occ_next, cand, ncand, ci, stack,
+                swap_with, use_swap, rng):
     """PIBT for agent `root` (which has no next cell yet). True when it secured a cell."""
-    _fill_candidates(root, q_from, nbr, dist, cand, ncand, rng)
-    ci[root] = 0
+    _prepare(root, q_from, q_to, nbr, dist, goals, occ_now, cand, ncand, ci, swap_with, use_swap,
+             rng)
     stack[0] = root
     sp = 1
     returning = False
@@ -95,7 +205,9 @@ def _pibt_agent(root, q_from, q_to, nbr, dist, occ_now, occ_next, cand, ncand, c
         if returning:
             returning = False
             if result:
-                sp -= 1  # the child moved out of the way: i keeps its reserved cell
+                # the child moved out of the way: i keeps its reserved cell
+                _pull(i, q_from, q_to, occ_next, ci, swap_with)
+                sp -= 1
                 returning = True
                 continue
         outcome = 0  # 0: every candidate failed, 1: secured a cell, 2: pushed an agent
@@ -113,8 +225,8 @@ def _pibt_agent(root, q_from, q_to, nbr, dist, occ_now, occ_next, cand, ncand, c
                 outcome = 1
                 break
             # priority inheritance: k must leave u first
-            _fill_candidates(k, q_from, nbr, dist, cand, ncand, rng)
-            ci[k] = 0
+            _prepare(k, q_from, q_to, nbr, dist, goals, occ_now, cand, ncand, ci, swap_with,
+                     use_swap, rng)
             stack[sp] = k
             sp += 1
             outcome = 2
@@ -127,6 +239,7 @@ def _pibt_agent(root, q_from, q_to, nbr, dist, occ_now, occ_next, cand, ncand, c
             q_to[i] = q_from[i]
             result = False
         else:
+            _pull(i, q_from, q_to, occ_next, ci, swap_with)
             result = True
         sp -= 1
         returning = True
@@ -147,7 +260,8 @@ def apply_constraint(i, u, q_from, q_to, occ_now, occ_next):
 
 
 @njit(cache=True)
-def pibt_config(q_from, q_to, order, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng):
+def pibt_config(q_from, q_to, order, nbr, dist, goals, occ_now, occ_next, cand, ncand, ci, stack,
+                swap_with, use_swap, rng):
     """Complete q_to (entries -1 are free, others are constraints already applied with
     `apply_constraint`) in priority `order`. Expects occ_now filled for q_from and occ_next
     for the constrained agents; both are cleared again before returning. False when some
@@ -157,7 +271,8 @@ def pibt_config(q_from, q_to, order, nbr, dist, occ_now, occ_next, cand, ncand, 
     for idx in range(n):
         i = order[idx]
         if q_to[i] == -1:
-            if not _pibt_agent(i, q_from, q_to, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng):
+            if not _pibt_agent(i, q_from, q_to, nbr, dist, goals, occ_now, occ_next, cand, ncand,
+                               ci, stack, swap_with, use_swap, rng):
                 ok = False
                 break
     for i in range(n):
@@ -189,7 +304,7 @@ def initial_priorities(q, dist, out):
 
 
 @njit(cache=True)
-def pibt_rollout(start, goals, nbr, dist, max_steps, time_limit, rng, init_prio):
+def pibt_rollout(start, goals, nbr, dist, max_steps, time_limit, rng, init_prio, use_swap):
     """Run PIBT step by step until every agent is on its goal (or the step / time limit).
     Returns (configs (T+1, N) int32, reached_all_goals)."""
     n = start.shape[0]
@@ -200,6 +315,7 @@ def pibt_rollout(start, goals, nbr, dist, max_steps, time_limit, rng, init_prio)
     ncand = np.zeros(n, dtype=np.int32)
     ci = np.zeros(n, dtype=np.int32)
     stack = np.empty(n + 1, dtype=np.int32)
+    swap_with = np.full(n, -1, dtype=np.int32)
     prio = init_prio.copy()
     prio2 = np.empty(n, dtype=np.float64)
     cap = 64
@@ -231,7 +347,8 @@ def pibt_rollout(start, goals, nbr, dist, max_steps, time_limit, rng, init_prio)
         order = np.argsort(-prio, kind="mergesort")
         for i in range(n):
             occ_now[q_from[i]] = i
-        pibt_config(q_from, q_to, order, nbr, dist, occ_now, occ_next, cand, ncand, ci, stack, rng)
+        pibt_config(q_from, q_to, order, nbr, dist, goals, occ_now, occ_next, cand, ncand, ci,
+                    stack, swap_with, use_swap, rng)
         for i in range(n):
             occ_now[q_from[i]] = -1
         update_priorities(prio, q_to, goals, prio2)

@@ -67,10 +67,12 @@ _T_BITS = 21
 
 
 @njit(cache=True)
-def space_time_astar(start, goal, dist_a, nbr, res, park, tmax, stamp, stamp_id, parent, out):
+def space_time_astar(start, goal, dist_a, nbr, res, park, tmax, fmax, stamp, stamp_id, parent, out):
     """Shortest (earliest final arrival) path for one agent against reservations.
     res[t, cell] = agent there at t (-1 free); park[cell] = time from which an agent rests there
-    (-1 none). Writes cells for t = 0..L into out and returns L, or -1 when none within tmax."""
+    (-1 none). Only arrivals by time fmax count (LNS passes what the neighbourhood can still
+    afford, which prunes hopeless searches early). Writes cells for t = 0..L into out and
+    returns L, or -1 when there is none."""
     # the agent may only finish at its goal after the last time someone else is there
     last_other = -1
     for t in range(tmax, -1, -1):
@@ -117,6 +119,8 @@ def space_time_astar(start, goal, dist_a, nbr, res, park, tmax, stamp, stamp_id,
             stamp[t1, u] = stamp_id
             parent[t1, u] = v
             f = t1 + dist_a[u]
+            if f > fmax:
+                continue
             keys, size = _heap_push(keys, size, (np.int64(f) << (_CELL_BITS + _T_BITS))
                                     | (np.int64(tmax - t1) << _CELL_BITS) | np.int64(u))
     return -1
@@ -189,12 +193,22 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
     stamp = np.zeros((tmax + 1, ncell), dtype=np.int32)
     parent = np.empty((tmax + 1, ncell), dtype=np.int32)
     stamp_id = 0
-    k = min(nbhd_size, n)
+    k = min(nbhd_size, n)  # largest neighbourhood; each iteration draws a size by weight
+    n_sizes = 0
+    sizes = np.empty(8, dtype=np.int64)
+    sz = 2
+    while sz < k:
+        sizes[n_sizes] = sz
+        n_sizes += 1
+        sz *= 2
+    sizes[n_sizes] = k
+    n_sizes += 1
+    size_w = np.ones(n_sizes, dtype=np.float64)
     chosen = np.empty(n, dtype=np.int64)
     mark = np.zeros(n, dtype=np.bool_)
     buf = np.empty(n, dtype=np.int64)
-    old_P = np.empty((k, tmax + 1), dtype=np.int32)
-    old_L = np.empty(k, dtype=np.int64)
+    old_P = np.empty((max(k, 1), tmax + 1), dtype=np.int32)
+    old_L = np.empty(max(k, 1), dtype=np.int64)
     path = np.empty(tmax + 1, dtype=np.int32)
     region = np.empty(ncell, dtype=np.int32)
     seen = np.zeros(ncell, dtype=np.int32)
@@ -215,8 +229,9 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
         if deg >= 3:
             inter[n_inter] = c
             n_inter += 1
-    if k < 2 or soc == 0:
+    if soc == 0:
         return plan, 0, 0
+    kmax = k
     while True:
         if (iters & 7) == 0 and _now() - t0 > time_limit:
             break
@@ -227,6 +242,12 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
         strategy = 0 if r < weights[0] else (1 if r < weights[0] + weights[1] else 2)
         if strategy == 2 and n_inter == 0:
             strategy = 0
+        r = rand_float(rng) * size_w[:n_sizes].sum()
+        si = 0
+        while si < n_sizes - 1 and r >= size_w[si]:
+            r -= size_w[si]
+            si += 1
+        k = sizes[si]
         cnt = 0
         if strategy == 1:
             # a delayed agent (weighted by delay), then agents on its ideal path
@@ -314,25 +335,21 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
         new_sum = 0
         planned = 0
         ok = True
+        rest_lb = 0
+        for x in range(cnt):
+            rest_lb += dist[chosen[x], P[chosen[x], 0]]
         for x in range(cnt):
             i = chosen[x]
+            rest_lb -= dist[i, P[i, 0]]
             stamp_id += 1
-            length = space_time_astar(P[i, 0], goals[i], dist[i], nbr, res, park, tmax, stamp,
-                                      stamp_id, parent, path)
+            # what this agent may cost so that the neighbourhood does not get worse
+            fmax = min(tmax, old_sum - new_sum - rest_lb)
+            length = space_time_astar(P[i, 0], goals[i], dist[i], nbr, res, park, tmax, fmax,
+                                      stamp, stamp_id, parent, path)
             if length < 0:
                 ok = False
                 break
             new_sum += length
-            if new_sum > old_sum:
-                ok = False  # already worse: stop early
-                planned += 1
-                for t in range(length + 1):
-                    P[i, t] = path[t]
-                for t in range(length + 1, tmax + 1):
-                    P[i, t] = goals[i]
-                L[i] = length
-                _reserve(i, P, L, goals, res, park, tmax)
-                break
             for t in range(length + 1):
                 P[i, t] = path[t]
             for t in range(length + 1, tmax + 1):
@@ -345,6 +362,7 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
             soc -= gain
             accepted += 1
             weights[strategy] = 0.9 * weights[strategy] + 0.1 * (gain + 0.01)
+            size_w[si] = 0.9 * size_w[si] + 0.1 * (gain + 0.01)
         else:
             for x in range(planned):
                 _release(chosen[x], P, L, goals, res, park)
@@ -354,6 +372,7 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
                 L[i] = old_L[x]
                 _reserve(i, P, L, goals, res, park, tmax)
             weights[strategy] = 0.9 * weights[strategy] + 0.1 * 0.01
+            size_w[si] = 0.9 * size_w[si] + 0.1 * 0.01
         for x in range(cnt):
             mark[chosen[x]] = False
         if stamp_id > 2000000000:
@@ -369,3 +388,4 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
         for t in range(t_new + 1):
             out[t, i] = P[i, t]
     return out, iters, accepted
+

@@ -1,0 +1,112 @@
+"""`mapf-gpt solve`: solve one instance with the expert (LaCAM* by default, or LaCAM, PIBT).
+
+The instance is a MovingAI .scen on its map, or agents sampled on a map (generator spec, POGEMA
+map file or MovingAI .map). Prints a summary table and optionally writes the plan to JSON:
+status, soc (literature: last arrival), pogema_soc (what POGEMA's metrics report for the
+plan), makespan, lower_bound (sum of shortest distances), time_to_first_solution, runtime
+(seconds) and paths (per agent, one [row, col] per step).
+
+Exit status: 0 solved; 1 no full plan within the limits (the partial plan is still written);
+2 bad input (unreadable file, bad options); 3 the instance has no solution.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+DESCRIPTION = __doc__
+DEFAULT_MAP = "random:20x20:0.2"
+DEFAULT_AGENTS = 16
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--map", default=None,
+                        help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
+                             "warehouse[:ROWSxCOLS], empty:HxW), a POGEMA map file or a MovingAI .map; "
+                             f"default {DEFAULT_MAP}, or with --scen the map file the scen names")
+    parser.add_argument("--scen", default=None,
+                        help="MovingAI .scen file: solve its first --agents agents instead of sampling")
+    parser.add_argument("--agents", type=int, default=None,
+                        help=f"number of agents (default: every scen line, or {DEFAULT_AGENTS} sampled)")
+    parser.add_argument("--time-limit", type=float, default=2.0,
+                        help="seconds for the whole solve; LaCAM* returns its best plan at the limit")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the map generator, the instance sampling and the solver")
+    parser.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"],
+                        help="lacam*: anytime (LaCAM* then LNS refinement until the limit); lacam: first "
+                             "solution of LaCAM; pibt: PIBT steps alone (fast, incomplete)")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="longest plan allowed (an episode's max_episode_steps); longer plans are "
+                             "cut and reported as status timeout")
+    parser.add_argument("--max-distance", type=int, default=None,
+                        help="sampled goals lie within this BFS distance of their start")
+    parser.add_argument("--output", default=None, help="write the result and the paths to this JSON file")
+
+
+def format_table(rows) -> str:
+    width = max(len(k) for k, _ in rows)
+    vwidth = max(len(v) for _, v in rows)
+    lines = [f"| {'quantity'.ljust(width)} | {'value'.rjust(vwidth)} |",
+             f"| {'-' * width} | {'-' * vwidth} |"]
+    lines += [f"| {k.ljust(width)} | {v.rjust(vwidth)} |" for k, v in rows]
+    return "\n".join(lines)
+
+
+def _error(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def main(args) -> int:
+    from mapf_gpt_core.expert import solve
+    from mapf_gpt_core.instances import make_instance
+
+    if args.agents is not None and args.agents < 1:
+        return _error("--agents must be at least 1")
+    if not args.time_limit > 0:
+        return _error("--time-limit must be positive")
+    if args.max_steps is not None and args.max_steps < 1:
+        return _error("--max-steps must be at least 1")
+    map_spec = args.map if (args.map is not None or args.scen is not None) else DEFAULT_MAP
+    agents = args.agents if (args.agents is not None or args.scen is not None) else DEFAULT_AGENTS
+    try:
+        inst = make_instance(map_spec, agents, args.seed, scen=args.scen, max_distance=args.max_distance)
+    except (ValueError, OSError) as e:
+        return _error(str(e))
+    try:
+        sol = solve(inst.grid, inst.starts, inst.goals, time_limit=args.time_limit, seed=args.seed,
+                    algorithm=args.algorithm, max_steps=args.max_steps)
+    except ValueError as e:
+        return _error(str(e))
+
+    h, w = inst.grid.shape
+    where = args.scen if args.scen is not None else map_spec
+    print(f"{args.algorithm} on {where} ({h}x{w}), {inst.num_agents} agents, seed {args.seed}, "
+          f"time limit {args.time_limit:g} s")
+    ratio = f"{sol.soc / sol.lower_bound:.4f}" if sol.lower_bound else "n/a"
+    first = "n/a" if sol.time_to_first_solution is None else f"{sol.time_to_first_solution:.4f}"
+    rows = [("status", sol.status), ("soc", str(sol.soc)), ("pogema_soc", str(sol.pogema_soc)),
+            ("makespan", str(sol.makespan)), ("lower_bound", str(sol.lower_bound)),
+            ("soc / lower_bound", ratio), ("time_to_first_solution (s)", first),
+            ("runtime (s)", f"{sol.runtime:.4f}")]
+    print(format_table(rows))
+    if "reason" in sol.stats:
+        print(f"note: {sol.stats['reason']}", file=sys.stderr if sol.status != "solved" else sys.stdout)
+
+    if args.output is not None:
+        record = sol.to_dict()
+        record.update(map=map_spec, scen=args.scen, seed=args.seed, algorithm=args.algorithm,
+                      time_limit=args.time_limit, num_agents=inst.num_agents, height=h, width=w,
+                      starts=inst.starts.tolist(), goals=inst.goals.tolist())
+        try:
+            folder = os.path.dirname(os.path.abspath(args.output))
+            os.makedirs(folder, exist_ok=True)
+            tmp = args.output + ".tmp"
+            with open(tmp, "w") as f:
+                json.dump(record, f)
+            os.replace(tmp, args.output)
+        except OSError as e:
+            return _error(f"cannot write {args.output}: {e}")
+        print(f"wrote {args.output}")
+    return {"solved": 0, "timeout": 1, "infeasible": 3}[sol.status]
