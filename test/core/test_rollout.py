@@ -120,3 +120,67 @@ def test_model_policy_rollout_is_reproducible():
     many = rollout_many([inst, inst], Policy(random_model("tiny", 0), device="cpu",
                                              greedy=True), max_steps=6)
     np.testing.assert_array_equal(many[0].trajectory, many[1].trajectory)
+
+
+# ----------------------------------------------------------------- `mapf-gpt run` end to end
+
+def run_cli(*argv):
+    from mapf_gpt_core import cli
+    return cli.main(["run", *map(str, argv)])
+
+
+def test_run_command_random_init_writes_json_recording_and_picture(tmp_path, capsys,
+                                                                     monkeypatch):
+    import json
+
+    from mapf_gpt_core.commands import run as run_command
+    monkeypatch.setattr(run_command, "DEFAULT_WEIGHTS", tmp_path / "absent.pt")
+    out = tmp_path / "out"
+    rc = run_cli("--map", "random:8x8:0.1", "--agents", 3, "--max-steps", 6, "--preset", "tiny",
+                 "--quiet", "--output", out / "run.json", "--record", out / "run.rrd",
+                 "--animation", out / "run.png")
+    captured = capsys.readouterr()
+    assert rc == 0
+    assert "RANDOM initialisation of preset tiny" in captured.err
+    assert "| ISR" in captured.out and "ep_length" in captured.out
+    record = json.loads((out / "run.json").read_text())
+    steps = record["metrics"]["ep_length"]
+    traj = np.array(record["trajectory"])
+    assert traj.shape == (steps + 1, 3, 2)
+    assert np.array(record["actions"]).shape == (steps, 3)
+    np.testing.assert_array_equal(traj[0], record["starts"])
+    assert set(record["metrics"]) == {"ISR", "CSR", "SoC", "makespan", "ep_length"}
+    assert record["weights"] == "random:tiny:seed0"
+    assert (out / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "run.rrd").stat().st_size > 0
+
+
+def test_run_command_with_weights_is_deterministic_and_refuses_bad_files(tmp_path, capsys):
+    import json
+
+    from mapf_gpt_core.model import file_digest, save_checkpoint
+    weights = save_checkpoint(tmp_path / "w.pt", random_model("tiny", 4))
+    common = ["--map", "random:8x8:0.1", "--agents", 3, "--max-steps", 5, "--quiet",
+              "--weights", weights, "--seed", 2]
+    assert run_cli(*common, "--output", tmp_path / "a.json", "--animation", tmp_path / "a.gif") == 0
+    assert run_cli(*common, "--output", tmp_path / "b.json") == 0
+    a = json.loads((tmp_path / "a.json").read_text())
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert a["trajectory"] == b["trajectory"] and a["actions"] == b["actions"]
+    assert a["checkpoint_id"] == file_digest(weights)[:12]
+    assert (tmp_path / "a.gif").read_bytes()[:4] == b"GIF8"
+    capsys.readouterr()
+    (tmp_path / "bad.pt").write_text("nope")
+    assert run_cli(*common[:-4], "--weights", tmp_path / "bad.pt") == 2
+    assert "bad.pt" in capsys.readouterr().err
+    assert run_cli(*common, "--animation", tmp_path / "x.mp4") == 2
+
+
+def test_run_help_explains_every_option(capsys):
+    with pytest.raises(SystemExit):
+        run_cli("--help")
+    text = capsys.readouterr().out
+    for option in ("--map", "--scen", "--agents", "--seed", "--weights", "--preset", "--device",
+                   "--greedy", "--max-steps", "--output", "--record", "--animation",
+                   "--precision", "--batch-size", "--threads", "--compile", "--quiet"):
+        assert option in text

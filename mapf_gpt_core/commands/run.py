@@ -1,0 +1,253 @@
+"""`mapf-gpt run`: one in-process episode driven by the MAPF-GPT policy.
+
+Every agent decides from its own 256-token observation (MAPF-GPT's tokenizer); collisions
+follow POGEMA's soft rules with on_target="nothing". Prints POGEMA's metrics (ISR, CSR, SoC,
+makespan, episode length) and can write them with every agent's trajectory to JSON, a Rerun
+recording (.rrd) and a picture (.png: map and paths) or animation (.gif).
+
+Weights: --weights FILE (MAPF-GPT's checkpoint layout, so the public MAPF-GPT-2M/6M/85M and
+MAPF-GPT-DDG-2M files work); else weights/default.pt of the repository when it exists; else a
+seeded RANDOM initialisation of --preset, announced on stderr (its moves are meaningless).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+DESCRIPTION = __doc__
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_WEIGHTS = REPO / "weights" / "default.pt"
+DEFAULT_MAP = "random:20x20:0.2"
+GIF_MAX_FRAMES = 200
+
+
+def add_arguments(parser) -> None:
+    g = parser.add_argument_group("instance")
+    g.add_argument("--map", default=None,
+                   help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
+                        "warehouse[:ROWSxCOLS], empty:HxW) or a POGEMA / MovingAI .map file. "
+                        f"Unset: the map file the --scen names, else {DEFAULT_MAP}")
+    g.add_argument("--scen", default=None,
+                   help="MovingAI .scen file: use its first --agents agents (else a seeded "
+                        "generated instance on --map)")
+    g.add_argument("--agents", type=int, default=16, help="number of agents")
+    g.add_argument("--seed", type=int, default=0,
+                   help="seed of the map generator, the instance, the random-init model and "
+                        "the policy's sampler")
+    g.add_argument("--max-steps", type=int, default=256,
+                   help="episode time limit (POGEMA's max_episode_steps)")
+    g.add_argument("--max-distance", type=int, default=None,
+                   help="sampled goals lie within this BFS distance of their start "
+                        "(unset: anywhere in the start's component)")
+    g = parser.add_argument_group("policy")
+    g.add_argument("--weights", default=None,
+                   help="checkpoint file in MAPF-GPT's layout (default: weights/default.pt of "
+                        "the repository if present, else a random init of --preset)")
+    g.add_argument("--preset", default="2M",
+                   help="model size of the random init used without weights: tiny, small, 2M, "
+                        "6M or 85M")
+    g.add_argument("--device", default=None,
+                   help="torch device: cpu, cuda, cuda:N or mps (default: CUDA, then MPS, then CPU)")
+    g.add_argument("--greedy", action="store_true",
+                   help="take the most likely action (default: sample from the policy, "
+                        "seeded by --seed, as MAPF-GPT does)")
+    g.add_argument("--precision", default="auto", choices=["auto", "float32", "bfloat16"],
+                   help="inference precision; auto = bf16 autocast where the hardware has "
+                        "native bf16, else float32")
+    g.add_argument("--batch-size", type=int, default=None,
+                   help="agents per model call (default: 64 on CPU, 8192 on CUDA)")
+    g.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's choice)")
+    g.add_argument("--compile", action="store_true",
+                   help="torch.compile the model (slow start, faster long runs)")
+    g = parser.add_argument_group("output")
+    g.add_argument("--output", default=None,
+                   help="write FILE.json: metrics, instance, policy and the trajectory "
+                        "(trajectory[step][agent] = [row, col], actions[step][agent])")
+    g.add_argument("--record", default=None, help="write a headless Rerun recording FILE.rrd")
+    g.add_argument("--animation", default=None,
+                   help="write FILE.png (map, starts, goals and every path) or FILE.gif "
+                        "(the agents moving, one frame per step)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+# ------------------------------------------------------------------------------ pictures
+
+def _figure(grid, plt):
+    h, w = grid.shape
+    scale = min(10.0 / max(h, w), 0.5)
+    fig, ax = plt.subplots(figsize=(max(3.0, w * scale), max(3.0, h * scale)), dpi=100)
+    ax.imshow(grid, cmap="Greys", vmin=0, vmax=1.4, interpolation="nearest",
+              extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return fig, ax
+
+
+def _colors(n):
+    from mapf_gpt_core.recording import agent_colors
+    return agent_colors(n) / 255.0
+
+
+def save_png(path, grid, trajectory, goals, title=""):
+    """Map, each agent's path (a line in its colour), starts (dots) and goals (crosses)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = _colors(trajectory.shape[1])
+    fig, ax = _figure(grid, plt)
+    size = max(4.0, 60.0 / max(grid.shape) * 4)
+    for i in range(trajectory.shape[1]):
+        ax.plot(trajectory[:, i, 1], trajectory[:, i, 0], "-", color=colors[i], lw=1.2,
+                alpha=0.8)
+    ax.scatter(trajectory[0, :, 1], trajectory[0, :, 0], s=size * 6, c=colors,
+               edgecolors="black", linewidths=0.5, zorder=3, label="start")
+    ax.scatter(goals[:, 1], goals[:, 0], s=size * 6, c=colors, marker="X", edgecolors="black",
+               linewidths=0.5, zorder=3, label="goal")
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def save_gif(path, grid, trajectory, goals, title=""):
+    """The agents moving over the map, one frame per step (at most GIF_MAX_FRAMES)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    n_frames = len(trajectory)
+    stride = max(1, -(-n_frames // GIF_MAX_FRAMES))
+    frames = list(range(0, n_frames, stride))
+    if frames[-1] != n_frames - 1:
+        frames.append(n_frames - 1)
+    colors = _colors(trajectory.shape[1])
+    fig, ax = _figure(grid, plt)
+    size = max(4.0, 60.0 / max(grid.shape) * 4)
+    ax.scatter(goals[:, 1], goals[:, 0], s=size * 5, c=colors, marker="X", alpha=0.6)
+    agents = ax.scatter(trajectory[0, :, 1], trajectory[0, :, 0], s=size * 8, c=colors,
+                        edgecolors="black", linewidths=0.5, zorder=3)
+    label = ax.set_title("", fontsize=8)
+
+    def draw(t):
+        agents.set_offsets(trajectory[t][:, ::-1])
+        label.set_text(f"{title} step {t}".strip())
+        return agents, label
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    anim.save(path, writer=PillowWriter(fps=6))
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ main
+
+def _write_json(path: str, record: dict) -> None:
+    path = os.path.abspath(path)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(record, f)
+    os.replace(tmp, path)
+
+
+def _build_policy(args):
+    """(Policy, description of the weights) or raises ValueError/CheckpointError."""
+    from mapf_gpt_core.model import random_model
+    from mapf_gpt_core.policy import Policy
+
+    weights = args.weights
+    if weights is None and DEFAULT_WEIGHTS.exists():
+        weights = str(DEFAULT_WEIGHTS)
+    options = dict(device=args.device, greedy=args.greedy, seed=args.seed,
+                   batch_size=args.batch_size, precision=args.precision,
+                   compile=args.compile, num_threads=args.threads)
+    if weights is not None:
+        return Policy(weights, **options), weights
+    model = random_model(args.preset, seed=args.seed)
+    print(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a RANDOM "
+          f"initialisation of preset {args.preset} (seed {args.seed}). Its actions are "
+          f"meaningless; pass --weights FILE for a trained model.", file=sys.stderr, flush=True)
+    return Policy(model, **options), f"random:{args.preset}:seed{args.seed}"
+
+
+def main(args) -> int:
+    from mapf_gpt_core.commands.simulate import format_metrics
+    from mapf_gpt_core.instances import make_instance
+    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.rollout import rollout
+
+    if args.max_steps < 1:
+        print("error: --max-steps must be at least 1", file=sys.stderr)
+        return 2
+    if args.agents < 1:
+        print("error: --agents must be at least 1", file=sys.stderr)
+        return 2
+    if args.animation and Path(args.animation).suffix.lower() not in (".png", ".gif"):
+        print(f"error: --animation must end in .png or .gif, got {args.animation!r}",
+              file=sys.stderr)
+        return 2
+    map_spec = args.map
+    if map_spec is None and args.scen is None:
+        map_spec = DEFAULT_MAP
+    try:
+        inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen,
+                             max_distance=args.max_distance)
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    try:
+        policy, weights = _build_policy(args)
+    except (CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    t0 = time.perf_counter()
+    result = rollout(inst, policy, max_steps=args.max_steps, keep_trajectory=True,
+                     progress=not args.quiet)
+    wall = time.perf_counter() - t0
+    metrics = result.metrics
+    steps = metrics["ep_length"]
+    terminated = metrics["CSR"] == 1.0
+    h, w = inst.grid.shape
+    decisions = max(1, steps * inst.num_agents)
+    print(f"map {map_spec or args.scen} ({h}x{w}), {inst.num_agents} agents, seed {args.seed}, "
+          f"{'terminated' if terminated else 'truncated'} after {steps} steps in {wall:.2f} s")
+    print(f"policy {policy!r} weights {weights}; "
+          f"{result.timings['policy_s'] / decisions * 1e3:.3f} ms per agent decision")
+    print(format_metrics(metrics))
+
+    if args.output is not None:
+        record = {
+            "map": map_spec, "scen": args.scen, "seed": args.seed,
+            "num_agents": inst.num_agents, "max_steps": args.max_steps, "height": h, "width": w,
+            "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
+            "greedy": policy.greedy, "device": str(policy.device),
+            "precision": str(policy.precision).replace("torch.", ""),
+            "metrics": metrics, "terminated": terminated, "truncated": not terminated,
+            "wall_s": wall, "timings": result.timings,
+            "starts": inst.starts.tolist(), "goals": inst.goals.tolist(),
+            "trajectory": result.trajectory.tolist(), "actions": result.actions.tolist(),
+        }
+        _write_json(args.output, record)
+        print(f"wrote {args.output}")
+    if args.record is not None:
+        from mapf_gpt_core.recording import write_recording
+        write_recording(args.record, inst.grid, result.trajectory, inst.goals,
+                        app_id="mapf_gpt_run", metrics=metrics)
+        print(f"wrote {args.record}")
+    if args.animation is not None:
+        title = f"{inst.num_agents} agents, ISR {metrics['ISR']:.2f}, SoC {metrics['SoC']}"
+        os.makedirs(os.path.dirname(os.path.abspath(args.animation)), exist_ok=True)
+        if args.animation.lower().endswith(".gif"):
+            save_gif(args.animation, inst.grid, result.trajectory, inst.goals, title)
+        else:
+            save_png(args.animation, inst.grid, result.trajectory, inst.goals, title)
+        print(f"wrote {args.animation}")
+    return 0
