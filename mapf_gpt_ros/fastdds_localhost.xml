@@ -4,7 +4,10 @@
      - the only network transport is UDPv4 whitelisted to 127.0.0.1, plus shared memory, so
        discovery and data never leave the host;
      - a short participant lease, so the simulator notices a killed policy node within
-       seconds instead of Fast DDS's default 20 s. -->
+       seconds instead of Fast DDS's default 20 s;
+     - a 50 ms writer heartbeat (default 3 s): a sample sent while the other side was still
+       completing discovery is repaired at the next heartbeat, which otherwise stalls the
+       first step of an episode by seconds. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>
@@ -39,5 +42,13 @@
         </builtin>
       </rtps>
     </participant>
+    <data_writer profile_name="mapf_gpt_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>50000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>

@@ -279,8 +279,8 @@ def main(args) -> int:
             if fatal:
                 failures.append(fatal)
                 break
-            if recorder is not None and recorder.poll() is not None and not getattr(recorder, "reported", False):
-                recorder.reported = True
+            if recorder is not None and recorder.poll() not in (None, 0) and not getattr(recorder, "reported", False):
+                recorder.reported = True  # (0: it saw the final state and finished its file)
                 failures.append(f"recorder exited early with {recorder.poll()}")
             time.sleep(0.05)
 

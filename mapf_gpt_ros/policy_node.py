@@ -124,18 +124,9 @@ def _make_node_class():
 
         @staticmethod
         def _warm_up(policy) -> None:
-            """One forward pass now, so step 0 does not pay torch's first-call cost. Calls the
-            model directly: Policy.act would consume sampling randomness."""
-            model = getattr(policy, "model", None)
-            if model is None:
-                return
-            import torch
-            try:
-                device = next(model.parameters()).device
-                with torch.no_grad():
-                    model(torch.zeros((1, conv.NUM_TOKENS), dtype=torch.long, device=device))
-            except Exception:  # warm-up is an optimisation only
-                pass
+            """One forward pass now, so step 0 does not pay torch's first-call costs (oneDNN
+            kernel selection, autocast). Policy.logits does not touch the sampler."""
+            policy.logits(np.zeros((1, conv.NUM_TOKENS), dtype=np.uint8))
 
         # -------------------------------------------------------------- reload
         def reload(self, path: str, from_step: int) -> tuple[bool, str, str, int]:
@@ -206,6 +197,8 @@ def _make_node_class():
                 self.get_logger().warning(f"ignored observation: {exc}")
                 return
             self._apply_staged(msg.step)
+            if self.last_step < 0:
+                self.get_logger().info(f"first observation (step {msg.step})")
             action = int(self.policy.act(tokens[None, :])[0])
             self.last_step = max(self.last_step, int(msg.step))
             self.act_pub.publish(self._conv.make_action(self.agent, msg.step, action, self.policy.checkpoint_id))

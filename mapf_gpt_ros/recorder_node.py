@@ -1,9 +1,10 @@
 """The recorder node: turns /map and /fleet/state into a headless Rerun recording (.rrd).
 
-It keeps every step's positions (deduplicated by step number) and, when the simulator
-publishes the final state (or on SIGINT/SIGTERM), writes the map, the agents, their goals,
-their trajectories and the per-step counters with mapf_gpt_core.recording, then exits. Steps
-that never arrived are filled with the last known positions and reported.
+It streams every step into the file as it arrives (mapf_gpt_core.recording.EpisodeRecorder:
+map, goals, agents per step, per-step counters), so an interrupted fleet still leaves a
+readable recording; when the simulator publishes the final state it adds the trajectories and
+the episode's metrics (from /fleet/result) and exits. SIGINT/SIGTERM close the file cleanly.
+Steps that arrive before /map are held back until it comes.
 """
 from __future__ import annotations
 
@@ -22,62 +23,62 @@ COMMAND = NodeCommand(
     params=[
         Param("output", "fleet.rrd", "the Rerun recording to write"),
         Param("app_id", "mapf_gpt_fleet", "Rerun application id of the recording"),
-        Param("exit_on_episode_end", True, "write and exit once the final /fleet/state arrives"),
-        Param("map_timeout", 30.0, "seconds to wait for /map after the final state before giving up"),
+        Param("exit_on_episode_end", True, "close the file and exit once the final /fleet/state arrives"),
+        Param("result_timeout", 3.0, "seconds to wait for /fleet/result after the final state"),
     ],
 )
 
+ROS_COUNTERS = ("missed_actions", "rejected_messages", "late_messages", "step_latency_ms")
 
-class FleetLog:
-    """Per-step fleet states, ROS-free, so it is testable on its own."""
 
-    def __init__(self):
-        self.states: dict[int, dict] = {}
+class StreamingRecording:
+    """Fleet states -> EpisodeRecorder, in step order, ROS-free (testable on its own)."""
+
+    def __init__(self, path: str, app_id: str):
+        self.path, self.app_id = path, app_id
+        self.grid = None
+        self.recorder = None
+        self.pending: list[dict] = []
+        self.last_step = -1
+        self.steps = 0
         self.final_status = None
+        self.duplicates = 0
+
+    def set_map(self, grid: np.ndarray) -> None:
+        if self.grid is None:
+            self.grid = grid
+            pending, self.pending = self.pending, []
+            for state in pending:
+                self.add(state)
 
     def add(self, state: dict) -> None:
-        self.states[state["step"]] = state
+        if self.grid is None:
+            self.pending.append(state)
+            return
+        if state["step"] <= self.last_step:
+            self.duplicates += 1  # the final state repeats the last step
+            if state["status"] != 0:
+                self.final_status = state["status"]
+            return
+        from mapf_gpt_core.recording import EpisodeRecorder
+
+        if self.recorder is None:
+            self.recorder = EpisodeRecorder(self.path, self.grid, state["goals"], app_id=self.app_id)
+            self._takes_scalars = "scalars" in inspect.signature(self.recorder.log_step).parameters
+        kwargs = {}
+        if self._takes_scalars:  # the ROS-side counters, where the core recorder takes extras
+            kwargs["scalars"] = {k: float(state[k]) for k in ROS_COUNTERS}
+        self.recorder.log_step(state["step"], state["positions"], state["goals"], **kwargs)
+        self.last_step = state["step"]
+        self.steps += 1
         if state["status"] != 0:
             self.final_status = state["status"]
 
-    def arrays(self) -> dict:
-        """trajectory (T+1, N, 2), goals (N, 2), counters per step, and the gaps filled."""
-        if not self.states:
-            raise ValueError("no fleet state was received")
-        steps = sorted(self.states)
-        last = steps[-1]
-        n = self.states[steps[0]]["positions"].shape[0]
-        trajectory = np.zeros((last + 1, n, 2), dtype=np.int64)
-        counters = {k: np.zeros(last + 1) for k in
-                    ("on_goal", "missed_actions", "rejected_messages", "late_messages", "step_latency_ms")}
-        missing = []
-        current = self.states[steps[0]]
-        for t in range(last + 1):
-            if t in self.states:
-                current = self.states[t]
-            else:
-                missing.append(t)
-            trajectory[t] = current["positions"]
-            counters["on_goal"][t] = int(current["on_goal"].sum())
-            for k in ("missed_actions", "rejected_messages", "late_messages", "step_latency_ms"):
-                counters[k][t] = current[k]
-        return {"trajectory": trajectory, "goals": self.states[last]["goals"],
-                "counters": counters, "missing_steps": missing}
-
-
-def write(path: str, grid: np.ndarray, log: FleetLog, app_id: str) -> list[int]:
-    from mapf_gpt_core.recording import write_recording
-
-    data = log.arrays()
-    kwargs = {}
-    params = inspect.signature(write_recording).parameters
-    # Pass the per-step counters where the core writer takes them (name varies by version).
-    for name in ("scalars", "counters", "per_step"):
-        if name in params:
-            kwargs[name] = data["counters"]
-            break
-    write_recording(path, grid, data["trajectory"], data["goals"], app_id=app_id, **kwargs)
-    return data["missing_steps"]
+    def close(self, metrics: dict | None = None) -> bool:
+        if self.recorder is None:
+            return False
+        self.recorder.close(metrics)
+        return True
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,45 +102,57 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     node = Node("mapf_gpt_recorder")
+    recording = None
     try:
+        from mapf_gpt_msgs.msg import EpisodeResult
+
         p = COMMAND.declare(node, overrides)
-        log = FleetLog()
-        grid = {"value": None}
+        recording = StreamingRecording(p["output"], p["app_id"])
+        result = {}
 
         def on_map(msg):
-            grid["value"] = conv.occupancy_to_grid(msg)
+            recording.set_map(conv.occupancy_to_grid(msg))
 
         def on_state(msg):
             try:
-                log.add(conv.read_fleet_state(msg))
+                recording.add(conv.read_fleet_state(msg))
             except conv.MessageError as exc:
                 node.get_logger().warning(f"ignored fleet state: {exc}")
 
+        def on_result(msg):
+            result.update(status=int(msg.status), ISR=msg.isr, CSR=msg.csr, SoC=msg.soc,
+                          makespan=msg.makespan, ep_length=msg.episode_length,
+                          missed_actions=msg.missed_actions, rejected_messages=msg.rejected_messages,
+                          late_messages=msg.late_messages,
+                          mean_step_latency_ms=msg.mean_step_latency_ms)
+
         node.create_subscription(OccupancyGrid, qos.MAP_TOPIC, on_map, qos.MAP_QOS)
         node.create_subscription(FleetState, qos.FLEET_STATE_TOPIC, on_state, qos.STATE_QOS)
+        node.create_subscription(EpisodeResult, qos.RESULT_TOPIC, on_result, qos.RESULT_QOS)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop["flag"]:
             executor.spin_once(timeout_sec=0.1)
-            if p["exit_on_episode_end"] and log.final_status is not None:
+            if p["exit_on_episode_end"] and recording.final_status is not None:
                 break
-        deadline = time.monotonic() + float(p["map_timeout"])
-        while grid["value"] is None and time.monotonic() < deadline and log.states:
-            executor.spin_once(timeout_sec=0.1)
-        if not log.states:
-            node.get_logger().error("no /fleet/state received: nothing to record")
+        deadline = time.monotonic() + float(p["result_timeout"])
+        while not stop["flag"] and not result and recording.final_status is not None \
+                and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if recording.recorder is None:
+            why = "no /map received" if recording.pending else "no /fleet/state received"
+            node.get_logger().error(f"{why}: nothing recorded")
             return 1
-        if grid["value"] is None:
-            node.get_logger().error("no /map received: cannot write the recording")
-            return 1
-        missing = write(p["output"], grid["value"], log, p["app_id"])
-        if missing:
-            node.get_logger().warning(f"{len(missing)} steps never arrived (filled with the last "
-                                      f"positions), e.g. {missing[:5]}")
-        node.get_logger().info(f"wrote {p['output']} ({len(log.states)} steps)")
+        recording.close(result or None)
+        node.get_logger().info(f"wrote {p['output']} ({recording.steps} steps)")
         return 0
     except Exception as exc:
         print(f"mapf-gpt-recorder-node: {type(exc).__name__}: {exc}", file=sys.stderr)
+        if recording is not None:
+            try:
+                recording.close()
+            except Exception:
+                pass
         return 2
     finally:
         node.destroy_node()

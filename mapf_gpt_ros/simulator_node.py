@@ -128,9 +128,13 @@ def _make_node_class():
                 self.grid, stamp=self.get_clock().now().to_msg()))
 
         def warm_up(self) -> None:
-            """Compile the tokenizer kernels now (throwaway tokenizer), not inside step 0."""
+            """Compile/load the tokenizer and simulator kernels now (throwaway objects), not
+            inside step 0, whose latency would otherwise include seconds of Numba start-up."""
+            from mapf_gpt_core.simulator import Simulator
             from mapf_gpt_core.tokenizer import Tokenizer
 
+            Simulator(self.grid, self.instance.starts, self.instance.goals, max_episode_steps=2,
+                      keep_history=False).step(np.zeros(self.num_agents, dtype=np.int64))
             tokenizer = Tokenizer(self.grid)
             tokenizer.reset(self.instance.starts, self.instance.goals)
             tokenizer.update(self.instance.starts, self.instance.goals,
@@ -153,7 +157,7 @@ def _make_node_class():
             while not self.stop_requested:
                 missing = self.missing_peers()
                 if not missing:
-                    self.get_logger().info("all policy endpoints connected")
+                    self.get_logger().info("all policy endpoints connected: starting the episode")
                     return
                 now = time.monotonic()
                 if now >= deadline:

@@ -53,12 +53,34 @@ def test_fleet_of_8_agents_reaches_its_goals(ros, helpers, tmp_path):
     assert set(checkpoint_per_step(result).ravel()) == {Policy(str(weights)).checkpoint_id}
 
 
+def read_recording(path) -> dict:
+    """(entity, component) -> values in step order, read with Rerun's own reader."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    rows: dict = {}
+    for chunk in reader.store().stream().to_chunks():
+        batch = chunk.to_record_batch()
+        steps = batch.column("step").to_pylist() if "step" in batch.schema.names else None
+        for name in batch.schema.names:
+            if ":" in name:
+                values = batch.column(name).to_pylist()
+                keyed = zip(steps, values) if steps else ((None, v) for v in values)
+                rows.setdefault((chunk.entity_path, name), []).extend(keyed)
+    return {k: [v for _, v in sorted(pairs, key=lambda sv: (sv[0] is not None, sv[0] or 0))]
+            for k, pairs in rows.items()}
+
+
+def centres(cells) -> list:
+    return [[c + 0.5, r + 0.5] for r, c in np.asarray(cells).tolist()]
+
+
 @pytest.mark.parametrize("mode", ["per-agent", "shards"])
 def test_ros_fleet_matches_in_process_rollout(ros, helpers, tmp_path, mode):
     weights = helpers["random_checkpoint"](tmp_path / "random.pt", seed=1)
     n, steps, spec, seed = 12, 40, "random:14x14:0.15", 3
-    extra = (["--shards", "0", "--agents-per-process", "4"] if mode == "per-agent"
-             else ["--shards", "3"])
+    extra = (["--shards", "0", "--agents-per-process", "4", "--record", str(tmp_path / "fleet.rrd")]
+             if mode == "per-agent" else ["--shards", "3"])
     rc, out, result = helpers["run_fleet"](
         ["--map", spec, "--agents", str(n), "--seed", str(seed), "--max-steps", str(steps),
          "--weights", str(weights), "--greedy", "--domain-id", str(ros["domain"]), *extra],
@@ -73,6 +95,17 @@ def test_ros_fleet_matches_in_process_rollout(ros, helpers, tmp_path, mode):
         assert result["metrics"][key] == reference.metrics[key], key
     # The random model must actually move agents, or equal trajectories would prove little.
     assert np.any(reference.actions != 0) and np.any(reference.trajectory[-1] != reference.trajectory[0])
+    if mode == "per-agent":  # the recorder node's .rrd holds the same episode
+        rec = read_recording(tmp_path / "fleet.rrd")
+        assert {"/world/map", "/world/goals", "/world/agents", "/world/trajectories"} <= {e for e, _ in rec}
+        agents = rec[("/world/agents", "Points2D:positions")]
+        assert agents == [centres(p) for p in reference.trajectory]
+        assert rec[("/world/goals", "Points2D:positions")][0] == centres(make_instance(spec, n, seed=seed).goals)
+        (strips,) = rec[("/world/trajectories", "LineStrips2D:strips")]
+        assert strips == [centres(reference.trajectory[:, i]) for i in range(n)]
+        (image,) = rec[("/world/map", "Image:buffer")]
+        grid = np.array(image, dtype=np.uint8).reshape(make_instance(spec, n, seed=seed).grid.shape) < 128
+        np.testing.assert_array_equal(grid, make_instance(spec, n, seed=seed).grid)
 
 
 def test_sampled_decisions_match_with_one_shard(ros, helpers, tmp_path):
