@@ -6,10 +6,11 @@ in a vertex conflict only the lowest-index mover may take the cell; an agent who
 is occupied by an agent that stays also stays (chains propagate); everything else moves,
 following and rotations of 3 or more included. Agents on their goals stay active.
 
-The kernel is linear in N with no Python loop per agent: a compiled pass over the agents
-with a cell table over the grid (occupant, claimant) allocated once per simulator. The
-occupant column is kept up to date incrementally and the claimant column is reset only at
-the cells a step touched, so a step costs O(N), never O(H*W).
+The kernel is linear in N with no Python loop per agent: three compiled passes over the
+agents (claim targets, resolve chains and cycles, move) with a cell table over the grid
+(occupant, claim mark) allocated once per simulator. Occupants are updated only at the
+cells movers leave and enter; claims are marked with the step number, so they expire
+without being cleared. A step costs O(N), never O(H*W).
 
 Metrics follow POGEMA's wrappers: ISR, CSR, SoC, makespan, ep_length, with the SoC quirk
 of its bookkeeping (README "on_target='nothing'").
@@ -24,81 +25,86 @@ from .instances import check_cells, check_distinct
 # Agent states inside one step.
 _UNRESOLVED, _MOVES, _STAYS, _VISITING = 0, 1, 2, 3
 _NO_AGENT = -1
+_UNCLAIMED = -1
+_OBSTACLE = -2      # permanent claim mark of obstacle cells: one table read answers both
+
+
+def _new_table(grid: np.ndarray) -> np.ndarray:
+    """(H*W, 2) int32 cell table: column 0 the occupant (-1 none), column 1 the number of the
+    last step that claimed the cell (-1 never, -2 obstacle). Interleaved so that one cache
+    line serves both reads; claims expire by themselves when the step number changes, so they
+    are never cleared."""
+    table = np.empty((grid.size, 2), dtype=np.int32)
+    table[:, 0] = _NO_AGENT
+    table[:, 1] = _UNCLAIMED
+    table[np.flatnonzero(grid), 1] = _OBSTACLE
+    return table
 
 
 @njit(cache=True, inline="always")
-def _targets(free, pos, actions, target, state, table):
-    """Pass 1: each agent's target cell; claim targets (lowest index first). Returns -1, or the
-    index of the first agent with an action outside 0..4 (then every claim is undone)."""
-    h, w = free.shape
-    n = pos.shape[0]
-    for i in range(n):
+def _claim(h, w, pos, actions, target, occupant, state, table, epoch):
+    """Pass 1: each agent's target cell and its current occupant; claim it for step `epoch`
+    (lowest index first, so a later claimant has lost the vertex conflict). Returns -1, or the
+    index of the first agent with an action outside 0..4, in which case every claim made is
+    undone."""
+    for i in range(pos.shape[0]):
         a = actions[i]
         r = pos[i, 0]
         c = pos[i, 1]
-        if a == 0:
-            nr, nc = r, c
-        elif a == 1:
-            nr, nc = r - 1, c
+        if a == 1:
+            r -= 1
         elif a == 2:
-            nr, nc = r + 1, c
+            r += 1
         elif a == 3:
-            nr, nc = r, c - 1
+            c -= 1
         elif a == 4:
-            nr, nc = r, c + 1
-        else:
+            c += 1
+        elif a != 0:
             for j in range(i):
                 if target[j] >= 0:
-                    table[target[j], 1] = _NO_AGENT
+                    table[target[j], 1] = _UNCLAIMED
             return i
-        if a == 0 or nr < 0 or nr >= h or nc < 0 or nc >= w or not free[nr, nc]:
-            target[i] = -1
-            state[i] = _STAYS
+        target[i] = -1
+        state[i] = _STAYS
+        if a == 0 or r < 0 or r >= h or c < 0 or c >= w:
             continue
-        t = nr * w + nc
+        t = r * w + c
+        mark = table[t, 1]
+        if mark == _OBSTACLE:
+            continue
         target[i] = t
-        if table[t, 1] == _NO_AGENT:
-            table[t, 1] = i
+        if mark != epoch:
+            table[t, 1] = epoch
+            occupant[i] = table[t, 0]
             state[i] = _UNRESOLVED
-        else:
-            # A lower index already claims this cell: vertex conflict lost.
-            state[i] = _STAYS
     return -1
 
 
 @njit(cache=True, inline="always")
-def _resolve(pos, target, state, table, stack, w):
-    """Passes 2-3: edge swaps stay; then each mover follows its target's occupant (the
-    occupant moves -> it moves; stays -> it stays; a cycle of candidates all move)."""
-    n = pos.shape[0]
-    for i in range(n):
-        t = target[i]
-        if t < 0:
-            continue
-        j = table[t, 0]
-        if j >= 0 and target[j] == pos[i, 0] * w + pos[i, 1]:
-            state[i] = _STAYS
-            state[j] = _STAYS
-    for i in range(n):
+def _resolve(occupant, state, stack):
+    """Pass 2: every claim winner moves iff its target's occupant moves (or there is none).
+    Winners form chains and cycles (each cell has at most one winner); a cycle of 3 or more
+    rotates, a cycle of 2 is an edge swap and stays."""
+    for i in range(state.shape[0]):
         if state[i] != _UNRESOLVED:
             continue
         top = 0
         k = i
-        result = _MOVES
         while True:
-            s = state[k]
-            if s == _MOVES or s == _STAYS:
-                result = s
-                break
-            if s == _VISITING:      # closed a rotation: all candidates on it move
-                result = _MOVES
-                break
             state[k] = _VISITING
             stack[top] = k
             top += 1
-            j = table[target[k], 0]
-            if j < 0:               # target cell empty
+            j = occupant[k]
+            if j < 0:
                 result = _MOVES
+                break
+            s = state[j]
+            if s == _MOVES or s == _STAYS:
+                result = s
+                break
+            if s == _VISITING:
+                # Only the walk's start can be re-entered (in-degree <= 1): a cycle of `top`.
+                result = _STAYS if top == 2 else _MOVES
                 break
             k = j
         for m in range(top):
@@ -106,57 +112,71 @@ def _resolve(pos, target, state, table, stack, w):
 
 
 @njit(cache=True, inline="always")
-def _apply(pos, actions, target, state, table, executed, w):
-    """Pass 4: vacate the movers' cells, then occupy their targets; release every claim."""
-    n = pos.shape[0]
-    for i in range(n):
+def _vacate(w, pos, state, table):
+    """Pass 3a: movers leave their cells. A separate store-only loop: fusing it with pass 3b
+    makes each agent's table load wait on the previous agents' stores (4-5x slower)."""
+    for i in range(pos.shape[0]):
         if state[i] == _MOVES:
             table[pos[i, 0] * w + pos[i, 1], 0] = _NO_AGENT
-    for i in range(n):
-        t = target[i]
-        if t >= 0:
-            table[t, 1] = _NO_AGENT
+
+
+@njit(cache=True)
+def _soft_step_kernel(h, w, pos, actions, table, target, occupant, state, stack, executed, epoch):
+    """One soft-collision step in place. `table[:, 0]` must hold the current occupants and no
+    cell of `table[:, 1]` may be marked `epoch` yet; `epoch` must differ from every earlier
+    step's. Returns -1 or the index of an agent with a bad action (then nothing changed)."""
+    bad = _claim(h, w, pos, actions, target, occupant, state, table, epoch)
+    if bad >= 0:
+        return bad
+    _resolve(occupant, state, stack)
+    _vacate(w, pos, state, table)
+    _occupy(w, pos, actions, target, state, table, executed)
+    return -1
+
+
+@njit(cache=True, inline="always")
+def _occupy(w, pos, actions, target, state, table, executed):
+    """Pass 3b: movers occupy their targets; executed actions (blocked -> 0)."""
+    for i in range(pos.shape[0]):
         if state[i] == _MOVES:
+            t = np.int64(target[i])
             table[t, 0] = i
-            pos[i, 0] = t // w
-            pos[i, 1] = t - (t // w) * w
+            r = t // w
+            pos[i, 0] = r
+            pos[i, 1] = t - r * w
             executed[i] = actions[i]
         else:
             executed[i] = 0
 
 
 @njit(cache=True)
-def _soft_step_kernel(free, pos, actions, table, target, state, stack, executed):
-    """One soft-collision step in place. `table[:, 0]` must hold the current occupants and
-    `table[:, 1]` be all -1; both invariants hold again on return. Returns -1 or the index
-    of an agent with a bad action (nothing applied)."""
-    w = free.shape[1]
-    bad = _targets(free, pos, actions, target, state, table)
-    if bad >= 0:
-        return bad
-    _resolve(pos, target, state, table, stack, w)
-    _apply(pos, actions, target, state, table, executed, w)
-    return -1
-
-
-@njit(cache=True)
-def _step_and_account(free, pos, actions, table, target, state, stack, executed,
+def _step_and_account(h, w, pos, actions, table, target, occupant, state, stack, executed,
                       goals, on_goal, arrival, step_index):
-    """A soft step plus POGEMA's on-goal bookkeeping, in one pass over the agents.
+    """A soft step plus POGEMA's on-goal bookkeeping, fused into the last pass.
 
     `arrival[i]` is POGEMA's per-agent step index k_i (-1 = unset) under the non-final rule.
     Returns (bad_agent, agents_on_goal, soc_if_final, makespan_if_final): the last two are
     what POGEMA would report if this step ended the episode."""
-    w = free.shape[1]
-    bad = _targets(free, pos, actions, target, state, table)
+    bad = _claim(h, w, pos, actions, target, occupant, state, table, step_index)
     if bad >= 0:
         return bad, 0, 0, 0
-    _resolve(pos, target, state, table, stack, w)
-    _apply(pos, actions, target, state, table, executed, w)
+    _resolve(occupant, state, stack)
+    _vacate(w, pos, state, table)
     n_on = 0
     soc = 0
     makespan = 0
+    # Pass 3b as in _occupy, written out here: a per-agent helper call in this loop was 5x
+    # slower in measurements (numba inlining), so the loop body is spelled out.
     for i in range(pos.shape[0]):
+        if state[i] == _MOVES:
+            t = np.int64(target[i])
+            table[t, 0] = i
+            r = t // w
+            pos[i, 0] = r
+            pos[i, 1] = t - r * w
+            executed[i] = actions[i]
+        else:
+            executed[i] = 0
         now = pos[i, 0] == goals[i, 0] and pos[i, 1] == goals[i, 1]
         on_goal[i] = now
         k = arrival[i]
@@ -229,7 +249,6 @@ class Simulator:
 
     def __init__(self, grid, starts, goals, max_episode_steps: int = 256, keep_history: bool = True):
         self.grid = _as_grid(grid)
-        self._free = ~self.grid
         h, w = self.grid.shape
         starts = _as_positions(starts, "starts")
         goals = _as_positions(goals, "goals")
@@ -244,16 +263,17 @@ class Simulator:
         n = len(starts)
         self.num_agents = n
         self.max_episode_steps = int(max_episode_steps)
-        self._table = np.full((h * w, 2), _NO_AGENT, dtype=np.int32)
+        self._table = _new_table(self.grid)
         self._pos = starts.copy()
         dup = _fill_occupants(self._pos, self._table, w)
         if dup >= 0:
             check_distinct(self.grid.shape, starts, "start")  # names both agents
             raise ValueError(f"agent {dup} starts on an occupied cell")
         self._goals = goals.copy()
-        self._target = np.empty(n, np.int64)
+        self._target = np.empty(n, np.int32)
+        self._occupant = np.empty(n, np.int32)
         self._state = np.empty(n, np.int8)
-        self._stack = np.empty(n, np.int64)
+        self._stack = np.empty(n, np.int32)
         self._executed = np.zeros(n, np.int64)
         self._on_goal = np.all(self._pos == self._goals, axis=1)
         self._arrival = np.full(n, -1, np.int64)
@@ -292,9 +312,10 @@ class Simulator:
             raise ValueError(f"the episode is over (step {self.step_count}, "
                              f"{'terminated' if self.terminated else 'truncated'}); make a new Simulator")
         acts = _as_actions(actions, self.num_agents)
+        h, w = self.grid.shape
         bad, n_on, soc, makespan = _step_and_account(
-            self._free, self._pos, acts, self._table, self._target, self._state, self._stack,
-            self._executed, self._goals, self._on_goal, self._arrival, self.step_count)
+            h, w, self._pos, acts, self._table, self._target, self._occupant, self._state,
+            self._stack, self._executed, self._goals, self._on_goal, self._arrival, self.step_count)
         if bad >= 0:
             raise ValueError(f"agent {bad}: action {int(acts[bad])} is not one of 0..4")
         self.step_count += 1
@@ -330,14 +351,14 @@ def soft_step(grid, positions, actions, return_executed: bool = False):
     check_cells(g, pos, "position")
     acts = _as_actions(actions, len(pos))
     h, w = g.shape
-    table = np.full((h * w, 2), _NO_AGENT, dtype=np.int32)
+    table = _new_table(g)
     dup = _fill_occupants(pos, table, w)
     if dup >= 0:
         check_distinct(g.shape, pos, "position")
     n = len(pos)
     executed = np.zeros(n, np.int64)
-    bad = _soft_step_kernel(~g, pos, acts, table, np.empty(n, np.int64), np.empty(n, np.int8),
-                            np.empty(n, np.int64), executed)
+    bad = _soft_step_kernel(h, w, pos, acts, table, np.empty(n, np.int32), np.empty(n, np.int32),
+                            np.empty(n, np.int8), np.empty(n, np.int32), executed, 0)
     if bad >= 0:
         raise ValueError(f"agent {bad}: action {int(acts[bad])} is not one of 0..4")
     return (pos, executed) if return_executed else pos
