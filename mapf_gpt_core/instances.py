@@ -2,8 +2,8 @@
 
 `generate_instance` samples distinct starts and distinct goals, each goal in its start's
 connected component (optionally within a BFS distance), honouring a MapData's start / goal
-masks and fixed POGEMA letters. Everything is vectorized: a million agents on an empty
-2048 x 2048 map take about a second.
+masks and fixed POGEMA letters. Everything is vectorized: a million agents within distance
+64 on an empty 2048 x 2048 map take under two seconds, validation included.
 
 MovingAI `.scen` files (`version 1`, then one tab-separated line per agent: bucket, map, map
 width, map height, start_x, start_y, goal_x, goal_y, optimal length) are read and written;
