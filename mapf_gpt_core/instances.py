@@ -408,7 +408,13 @@ def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_dista
     if scen is not None:
         data = read_scen(scen, num_agents)
         if map_spec is None:
-            map_spec = os.path.join(os.path.dirname(os.fspath(scen)), data.map_file)
+            # The scen's map column may carry a folder; try it beside the scen, then the bare name.
+            folder = os.path.dirname(os.fspath(scen))
+            tries = [os.path.join(folder, data.map_file), os.path.join(folder, os.path.basename(data.map_file))]
+            map_spec = next((t for t in tries if os.path.isfile(t)), None)
+            if map_spec is None:
+                raise ValueError(f"scen {os.fspath(scen)!r} names map {data.map_file!r}, not found beside it "
+                                 f"(pass the map explicitly)")
         md = load_map(map_spec, seed)
         h, w = md.grid.shape
         if (data.map_width, data.map_height) != (w, h):

@@ -159,3 +159,5 @@ def test_bad_scens(tmp_path):
         make_instance("empty:5x5", 1, 0, scen=path)
     with pytest.raises(ValueError, match="cannot read scen"):
         read_scen(tmp_path / "missing.scen")
+    with pytest.raises(ValueError, match="names map 'm.map', not found beside it"):
+        make_instance(None, 1, 0, scen=path)

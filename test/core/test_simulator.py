@@ -223,6 +223,21 @@ def test_rotations_and_chains():
     assert soft_step(grid, [[0, 0], [0, 2]], [4, 3]).tolist() == [[0, 1], [0, 2]]
 
 
+def test_metrics_mid_episode_are_what_a_cut_here_would_report():
+    grid = np.zeros((1, 6), bool)
+    sim = Simulator(grid, [[0, 0], [0, 5]], [[0, 1], [0, 3]], max_episode_steps=10)
+    assert sim.metrics() == {"ISR": 0.0, "CSR": 0.0, "SoC": 0, "makespan": 0, "ep_length": 0}
+    sim.step([4, 3])    # agent 0 arrives at step index 0
+    assert sim.metrics() == {"ISR": 0.5, "CSR": 0.0, "SoC": 1 + 1, "makespan": 1, "ep_length": 1}
+    sim.step([0, 3])    # agent 1 arrives at step index 1: all on goal, terminated
+    assert sim.terminated
+    assert sim.metrics() == {"ISR": 1.0, "CSR": 1.0, "SoC": 1 + 2, "makespan": 2, "ep_length": 2}
+    # Same instance truncated at 1 step reports exactly the first mid-episode numbers.
+    cut = Simulator(grid, [[0, 0], [0, 5]], [[0, 1], [0, 3]], max_episode_steps=1)
+    cut.step([4, 3])
+    assert cut.truncated and cut.metrics() == {"ISR": 0.5, "CSR": 0.0, "SoC": 2, "makespan": 1, "ep_length": 1}
+
+
 def test_history_grows_and_can_be_off():
     grid = np.zeros((1, 200), bool)
     sim = Simulator(grid, [[0, 0]], [[0, 199]], max_episode_steps=150)
