@@ -117,7 +117,12 @@ def generate_instance(map_or_grid, num_agents: int, seed: int = 0, max_distance:
     random starts from `start_mask` and distinct random goals from `goal_mask` (never a fixed
     agent's cells, never their own start), each goal reachable from its start and, when
     `max_distance` is given, at BFS distance <= max_distance. `map_or_grid` is a MapData, a grid
-    or a map spec for `load_map`."""
+    or a map spec for `load_map`.
+
+    On a map without masks or letters and without `max_distance`, this is exactly POGEMA's
+    placement (`pogema_positions`): `generate_instance(load_map("random:HxW:d", seed), n, seed)`
+    gives the starts and goals of pogema 1.4's GridConfig(height=H, width=W, density=d,
+    num_agents=n, seed=seed)."""
     md = map_or_grid if isinstance(map_or_grid, MapData) else load_map(map_or_grid, seed)
     n = int(num_agents)
     if n != num_agents or n < 1:
@@ -136,8 +141,12 @@ def generate_instance(map_or_grid, num_agents: int, seed: int = 0, max_distance:
         start_ok[cells[0] * w + cells[1]] = False
         goal_ok[cells[0] * w + cells[1]] = False
     k = n - len(letters)
+    free = ~grid.ravel()
+    pogema_like = not letters and np.array_equal(start_ok, free) and np.array_equal(goal_ok, free)
     if k > 0:
-        if max_distance is None:
+        if max_distance is None and pogema_like:
+            s, g = pogema_positions(grid, k, seed)
+        elif max_distance is None:
             s, g = _sample_anywhere(grid, start_ok, goal_ok, k, rng)
         else:
             s, g = _sample_near(grid, start_ok, goal_ok, k, int(max_distance), rng)
@@ -146,6 +155,52 @@ def generate_instance(map_or_grid, num_agents: int, seed: int = 0, max_distance:
     else:
         starts, goals = fixed_s, fixed_g
     return Instance(grid, starts, goals, name=name or md.name)
+
+
+@njit(cache=True)
+def _pair_in_order(order, comp, n_comp, n):
+    """Walk the cells in `order`: a cell becomes the goal of the agent waiting in its
+    component, else (while agents are missing and its component has a cell left further on)
+    a new agent's start. At most one agent waits per component, so no queue is needed."""
+    remaining = np.zeros(n_comp, np.int64)
+    for k in range(order.size):
+        remaining[comp[k]] += 1
+    waiting = np.full(n_comp, -1, np.int64)
+    starts = np.empty(n, np.int64)
+    goals = np.empty(n, np.int64)
+    placed = 0
+    done = 0
+    for k in range(order.size):
+        c = comp[k]
+        remaining[c] -= 1
+        if waiting[c] >= 0:
+            goals[waiting[c]] = order[k]
+            waiting[c] = -1
+            done += 1
+            if done == n:
+                break
+        elif placed < n and remaining[c] > 0:
+            starts[placed] = order[k]
+            waiting[c] = placed
+            placed += 1
+    return starts, goals, done
+
+
+def pogema_positions(grid, num_agents: int, seed: int):
+    """POGEMA's own start / goal placement, reproduced: the free cells in row-major order are
+    shuffled by numpy's default_rng(seed), then paired in that order inside each connected
+    component (`_pair_in_order`). Returns flat cell indices (starts, goals). Checked against
+    every random case of the POGEMA fixtures."""
+    grid = np.asarray(grid, bool)
+    free_cells = np.flatnonzero(~grid.ravel())
+    order = free_cells.copy()
+    np.random.default_rng(seed).shuffle(order)
+    labels, count = connected_components(grid)
+    starts, goals, done = _pair_in_order(order, labels.ravel()[order].astype(np.int64), max(count, 1),
+                                         int(num_agents))
+    if done < num_agents:
+        raise _too_few(int(num_agents), int(done), "not enough free cells in shared components")
+    return starts, goals
 
 
 def _too_few(k: int, placed: int, why: str) -> ValueError:

@@ -45,6 +45,17 @@ def test_generated_instances_are_valid(spec, n, seed, max_distance):
     np.testing.assert_array_equal(again.goals, inst.goals)
 
 
+def test_unmasked_instances_are_pogemas(load_fixture):
+    # The B cases' starts and goals are POGEMA's own placement for (size, density, agents, seed).
+    for case in load_fixture("pogema_soft_steps.jsonl"):
+        if case["group"] != "random":
+            continue
+        cfg = case["pogema_grid_config"]
+        inst = make_instance(f"random:{cfg['height']}x{cfg['width']}:{cfg['density']}", case["num_agents"], cfg["seed"])
+        assert inst.starts.tolist() == case["starts"], case["case_id"]
+        assert inst.goals.tolist() == case["goals"], case["case_id"]
+
+
 def test_pair_distances_are_bfs_distances():
     inst = make_instance("random:20x20:0.3", 25, 4)
     d = pair_distances(inst.grid, inst.starts, inst.goals)
