@@ -2,7 +2,9 @@
 
 `generate_instance` samples distinct starts and distinct goals, each goal in its start's
 connected component (optionally within a BFS distance), honouring a MapData's start / goal
-masks and fixed POGEMA letters. Everything is vectorized: a million agents within distance
+masks and fixed POGEMA letters. On plain maps without a distance limit it is POGEMA's own
+placement, so a seeded POGEMA random map and instance are reproduced exactly (checked against
+the fixtures). Everything is vectorized or compiled: a million agents within distance
 64 on an empty 2048 x 2048 map take under two seconds, validation included.
 
 MovingAI `.scen` files (`version 1`, then one tab-separated line per agent: bucket, map, map

@@ -242,8 +242,9 @@ def _read_only(a: np.ndarray) -> np.ndarray:
 class Simulator:
     """N agents on a grid under POGEMA's soft collisions and on_target="nothing".
 
-    `positions`, `goals`, `on_goal` and `executed_actions` are read-only views of live state.
-    The episode terminates when all agents are on their goals at once and truncates when
+    `positions`, `goals`, `on_goal` and `executed_actions` are read-only views of live state
+    (they change with every step: copy one to keep it). Goals may repeat or be unreachable,
+    as in POGEMA; starts must be distinct free cells. The episode terminates when all agents are on their goals at once and truncates when
     `step_count` reaches `max_episode_steps`; stepping after that raises ValueError. A bad
     step (wrong length, action outside 0..4) raises before anything changes."""
 
