@@ -30,44 +30,66 @@ POLICY_MODULE = "mapf_gpt_ros.policy_node"
 SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
 RECORDER_MODULE = "mapf_gpt_ros.recorder_node"
 MAX_RESTARTS = 3
+DEFAULT_MAP = "random:20x20:0.2"
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_WEIGHTS = REPO / "weights" / "default.pt"
 CONFIG_ERROR = 2  # exit status of a node that refused its parameters or weights
 
 
 def add_arguments(parser) -> None:
     g = parser.add_argument_group("instance (as `mapf-gpt run`)")
-    g.add_argument("--map", default="random:20x20:0.2",
-                   help="generator spec (random:HxW:density, maze:HxW, warehouse, empty:HxW), "
-                   "POGEMA map file or MovingAI .map file")
-    g.add_argument("--scen", default=None, help="MovingAI .scen file with starts and goals")
-    g.add_argument("--agents", type=int, default=8, help="number of agents (the first N of --scen)")
-    g.add_argument("--seed", type=int, default=0, help="instance seed; also the policy nodes' sampling seed")
-    g.add_argument("--max-steps", type=int, default=256, help="episode step limit")
+    g.add_argument("--map", default=None,
+                   help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
+                   f"warehouse[:ROWSxCOLS], empty:HxW) or a POGEMA / MovingAI .map file. Unset: the "
+                   f"map file the --scen names, else {DEFAULT_MAP}")
+    g.add_argument("--scen", default=None,
+                   help="MovingAI .scen file: use its first --agents agents (else a seeded generated "
+                   "instance on --map)")
+    g.add_argument("--agents", type=int, default=16, help="number of agents")
+    g.add_argument("--seed", type=int, default=0,
+                   help="seed of the map generator, the instance, the random-init model and the "
+                   "policy nodes' samplers")
+    g.add_argument("--max-steps", type=int, default=256, help="episode time limit (POGEMA's max_episode_steps)")
+    g.add_argument("--max-distance", type=int, default=None,
+                   help="sampled goals lie within this BFS distance of their start")
     g = parser.add_argument_group("policy (as `mapf-gpt run`)")
     g.add_argument("--weights", default=None,
-                   help="checkpoint file; without it a seeded random-init model of --preset is used")
-    g.add_argument("--preset", default="tiny", help="model preset for the random-init model (no --weights)")
-    g.add_argument("--device", default="cpu", help="torch device of the policy nodes")
-    g.add_argument("--greedy", action="store_true", help="argmax decisions instead of sampling")
+                   help="checkpoint file in MAPF-GPT's layout (default: weights/default.pt of the "
+                   "repository if present, else a seeded random init of --preset, with a warning)")
+    g.add_argument("--preset", default="2M", help="model size of the random init used without weights: "
+                   "tiny, small, 2M, 6M or 85M")
+    g.add_argument("--device", default=None,
+                   help="torch device of the policy nodes: cpu, cuda, cuda:N or mps (default: CUDA, "
+                   "then MPS, then CPU)")
+    g.add_argument("--greedy", action="store_true",
+                   help="take the most likely action (default: sample, seeded by --seed; only one "
+                   "shard reproduces the in-process sampler's stream exactly)")
+    g.add_argument("--precision", default="auto", choices=["auto", "float32", "bfloat16"],
+                   help="inference precision; auto = bf16 autocast where the hardware has native bf16")
+    g.add_argument("--batch-size", type=int, default=None, help="agents per model call in a shard node")
+    g.add_argument("--threads", type=int, default=1, help="torch CPU threads per policy process")
     g = parser.add_argument_group("fleet")
     g.add_argument("--shards", type=int, default=None,
-                   help="0: one policy node per agent; K>0: K shard nodes with batched inference "
-                   "(default: 0 up to 16 agents, else one shard per 256 agents, at most 4)")
-    g.add_argument("--agents-per-process", type=int, default=1,
-                   help="per-agent mode: host this many per-agent policy nodes in one process "
-                   "(1 = every agent its own process)")
+                   help="0: one policy node per agent (per-agent topics); K>0: K shard nodes with "
+                   "batched inference (default: 0 up to 16 agents, else one shard per 256 agents, "
+                   "at most 4)")
+    g.add_argument("--agents-per-process", type=int, default=None,
+                   help="per-agent mode: how many per-agent policy nodes share one process (default: "
+                   "1 up to 8 agents, else as many as keep it to 8 processes)")
     g.add_argument("--action-timeout", type=float, default=5.0,
                    help="seconds the simulator waits for a step's actions (a missing one is a wait)")
     g.add_argument("--startup-timeout", type=float, default=180.0,
                    help="seconds to wait for every node to connect before step 0")
     g.add_argument("--step-period", type=float, default=0.0, help="minimum seconds per step (0: free-running)")
     g.add_argument("--restart-policy-nodes", action="store_true",
-                   help=f"restart a policy node that dies (at most {MAX_RESTARTS} times each)")
+                   help=f"restart a policy node process that dies (at most {MAX_RESTARTS} times each)")
     g.add_argument("--watch-weights", action="store_true",
                    help="policy nodes reload when the --weights file is replaced on disk")
-    g.add_argument("--threads", type=int, default=1, help="torch threads per policy process")
     g = parser.add_argument_group("output and ROS")
-    g.add_argument("--output", default=None, help="write FILE.json: metrics and every agent's trajectory")
-    g.add_argument("--record", default=None, help="write a Rerun recording FILE.rrd (recorder node)")
+    g.add_argument("--output", default=None,
+                   help="write FILE.json: metrics, instance, the trajectory (trajectory[step][agent] = "
+                   "[row, col]), actions[step][agent], the checkpoint behind each action, step latencies")
+    g.add_argument("--record", default=None, help="write a headless Rerun recording FILE.rrd (recorder node)")
     g.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID of the fleet (default: $ROS_DOMAIN_ID or 0)")
     g.add_argument("--allow-network", action="store_true",
@@ -154,12 +176,18 @@ def default_shards(num_agents: int) -> int:
 # ------------------------------------------------------------------------------ main
 
 def _resolve_weights(args, workdir: Path) -> tuple[str, str]:
-    if args.weights:
-        path = Path(args.weights).expanduser().resolve()
+    weights = args.weights
+    if weights is None and DEFAULT_WEIGHTS.exists():
+        weights = str(DEFAULT_WEIGHTS)
+    if weights:
+        path = Path(weights).expanduser().resolve()
         from mapf_gpt_core.model import read_checkpoint
         read_checkpoint(path)  # fail here, clearly, rather than in every policy node
         return str(path), f"{path}"
     from mapf_gpt_core.model import random_model, save_checkpoint
+    print(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a RANDOM "
+          f"initialisation of preset {args.preset} (seed {args.seed}). Its actions are "
+          f"meaningless; pass --weights FILE for a trained model.", file=sys.stderr, flush=True)
     path = workdir / f"random_{args.preset}_seed{args.seed}.pt"
     save_checkpoint(path, random_model(args.preset, seed=args.seed), note="random init (mapf-gpt fleet)")
     return str(path), f"random-init {args.preset} (seed {args.seed})"
@@ -180,7 +208,7 @@ def metrics_table(summary: dict) -> str:
 def main(args) -> int:
     from mapf_gpt_ros.environment import fleet_environment
 
-    for name in ("agents", "max_steps", "agents_per_process"):
+    for name in ("agents", "max_steps", "agents_per_process", "batch_size"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise SystemExit(f"mapf-gpt fleet: --{name.replace('_', '-')} must be >= 1")
     if args.action_timeout <= 0:
@@ -191,8 +219,15 @@ def main(args) -> int:
     env = fleet_environment(args.domain_id, args.allow_network)
 
     from mapf_gpt_core.instances import make_instance
-    instance = make_instance(args.map, args.agents, seed=args.seed, scen=args.scen)
+    map_spec = args.map if args.map is not None or args.scen is not None else DEFAULT_MAP
+    try:
+        instance = make_instance(map_spec, args.agents, seed=args.seed, scen=args.scen,
+                                 max_distance=args.max_distance)
+    except (ValueError, OSError) as exc:
+        print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
+        return 2
     n = int(len(instance.starts))
+    per_process = args.agents_per_process or (1 if n <= 8 else math.ceil(n / 8))
     shards = default_shards(n) if args.shards is None else args.shards
     if not 0 <= shards <= n:
         raise SystemExit(f"mapf-gpt fleet: --shards must be in 0..{n} (the number of agents), got {shards}")
@@ -206,14 +241,17 @@ def main(args) -> int:
         result_json.unlink()
 
     py = sys.executable
-    sim_argv = [py, "-m", SIMULATOR_MODULE, "--map", args.map, "--agents", str(n), "--seed", str(args.seed),
+    sim_argv = [py, "-m", SIMULATOR_MODULE, "--map", map_spec or "", "--agents", str(n), "--seed", str(args.seed),
                 "--max-steps", str(args.max_steps), "--shards", str(shards),
                 "--action-timeout", str(args.action_timeout), "--startup-timeout", str(args.startup_timeout),
                 "--step-period", str(args.step_period), "--output", str(result_json),
                 "--expect-recorder", "true" if args.record else "false"]
     if args.scen:
-        sim_argv += ["--scen", args.scen]
-    policy_common = ["--weights", weights, "--num-agents", str(n), "--device", args.device,
+        sim_argv += ["--scen", str(Path(args.scen).resolve())]
+    if args.max_distance is not None:
+        sim_argv += ["--max-distance", str(args.max_distance)]
+    policy_common = ["--weights", weights, "--num-agents", str(n), "--device", args.device or "",
+                     "--precision", args.precision, "--batch-size", str(args.batch_size or 0),
                      "--greedy", "true" if args.greedy else "false", "--seed", str(args.seed),
                      "--threads", str(args.threads), "--watch-weights", "true" if args.watch_weights else "false"]
 
@@ -234,7 +272,7 @@ def main(args) -> int:
         children.append(simulator)
         policies: list[Child] = []
         if shards == 0:
-            per = args.agents_per_process
+            per = per_process
             for lo in range(0, n, per):
                 ids = list(range(lo, min(n, lo + per)))
                 flag = ["--agent-id", str(ids[0])] if len(ids) == 1 else ["--agent-ids", *map(str, ids)]
@@ -315,7 +353,7 @@ def main(args) -> int:
     if result_json.exists():
         summary = json.loads(result_json.read_text())
         summary["fleet"] = {
-            "weights": weights_text, "shards": shards, "agents_per_process": args.agents_per_process,
+            "weights": weights_text, "shards": shards, "agents_per_process": per_process if shards == 0 else None,
             "processes": len(children), "restarts": {c.name: c.restarts for c in children if c.restarts},
             "failures": failures, "wall_time_s": round(time.monotonic() - started, 3),
             "log_dir": str(log_dir),

@@ -35,7 +35,10 @@ COMMAND = NodeCommand(
         Param("num_agents", 0, "fleet size (fixes the zero padding of /agent_<id> topic names)"),
         Param("shard_id", -1, "serve shard k's topics /shard_<k>/... instead"),
         Param("num_shards", 0, "number of shards of the fleet (with shard_id)"),
-        Param("device", "cpu", "torch device for inference (cpu, cuda, cuda:1, ...)"),
+        Param("device", "", "torch device for inference: cpu, cuda, cuda:N, mps (empty: CUDA, then MPS, then CPU)"),
+        Param("precision", "auto", "inference precision: auto (bf16 where native), float32, bfloat16",
+              choices=["auto", "float32", "bfloat16"]),
+        Param("batch_size", 0, "agents per model call (0: the Policy's default for the device)"),
         Param("greedy", True, "argmax decisions; false samples from the policy's distribution"),
         Param("seed", 0, "sampling seed (with greedy=false)"),
         Param("watch_weights", False, "reload when the weights file is replaced on disk"),
@@ -120,7 +123,9 @@ def _make_node_class():
         def _new_policy(self, path: str):
             threads = int(self.values["threads"])
             return Policy(path, device=self.values["device"] or None, greedy=bool(self.values["greedy"]),
-                          seed=int(self.values["seed"]), num_threads=threads if threads > 0 else None)
+                          seed=int(self.values["seed"]), num_threads=threads if threads > 0 else None,
+                          precision=self.values["precision"],
+                          batch_size=int(self.values["batch_size"]) or None)
 
         @staticmethod
         def _warm_up(policy) -> None:

@@ -31,11 +31,13 @@ COMMAND = NodeCommand(
     description=__doc__.split("\n\n")[0] + " Publishes /map (nav_msgs/OccupancyGrid, transient "
     "local), the agents' observations, /fleet/state and /fleet/result.",
     params=[
-        Param("map", "random:20x20:0.2", "map: generator spec (random:HxW:density, maze:HxW, "
-              "warehouse, empty:HxW), POGEMA map file or MovingAI .map file"),
+        Param("map", "", "map: generator spec (random:HxW:density, maze:HxW, warehouse, empty:HxW), "
+              "POGEMA map file or MovingAI .map file; empty: the map file the scen names, else "
+              "random:20x20:0.2"),
         Param("scen", "", "MovingAI .scen file with starts and goals (default: random instance)"),
         Param("agents", 8, "number of agents"),
         Param("seed", 0, "instance seed (map generators and start/goal sampling)"),
+        Param("max_distance", 0, "sampled goals lie within this BFS distance of their start (0: anywhere)"),
         Param("max_steps", 256, "episode step limit (POGEMA max_episode_steps)"),
         Param("shards", 0, "0: per-agent topics /agent_<id>/...; K>0: K shard topics "
               "/shard_<k>/... carrying ObservationArray/ActionArray"),
@@ -112,8 +114,9 @@ def _make_node_class():
             from mapf_gpt_core.instances import make_instance
 
             scen = self.p["scen"] or None
-            self.instance = make_instance(self.p["map"], int(self.p["agents"]), seed=int(self.p["seed"]),
-                                          scen=scen)
+            spec = self.p["map"] or (None if scen else "random:20x20:0.2")
+            self.instance = make_instance(spec, int(self.p["agents"]), seed=int(self.p["seed"]),
+                                          scen=scen, max_distance=int(self.p["max_distance"]) or None)
             self.grid = np.asarray(self.instance.grid, dtype=bool)
             self.num_agents = int(np.asarray(self.instance.starts).shape[0])
             if int(self.p["max_steps"]) < 1:

@@ -41,10 +41,14 @@ def ros(request, monkeypatch):
     # Distinct per test and per pytest process (namespaces share /dev/shm).
     base = zlib.crc32(request.node.nodeid.encode()) % 40
     domain = 100 + (base * 3 + next(_domains) + os.getpid()) % 130
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_PYTHON_CHECK_FIELDS="1",
-               PYTHONUNBUFFERED="1")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-    monkeypatch.setenv("ROS_PYTHON_CHECK_FIELDS", "1")
+    from mapf_gpt_ros.environment import fleet_environment
+
+    # The fleet's own loopback settings, for the children and for rclpy in this process.
+    env = fleet_environment(domain, allow_network=False)
+    env["ROS_PYTHON_CHECK_FIELDS"] = "1"
+    for key in ("ROS_DOMAIN_ID", "ROS_PYTHON_CHECK_FIELDS", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                "FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
+        monkeypatch.setenv(key, env[key])
     return {"domain": domain, "env": env}
 
 

@@ -153,7 +153,8 @@ def test_hot_reload_mid_episode(ros, helpers, watcher, tmp_path):
     actions = np.asarray(result["actions"])
     for agent in range(n):
         switch = effective[agent]
-        assert 5 < switch < 70, effective  # mid-episode, from a step after the request
+        # Mid-episode, from the node's next step: the request came once state 5 was out.
+        assert 5 <= switch < 70, effective
         assert set(used[:switch, agent]) == {wait_id}
         assert set(used[switch:, agent]) == {down_id}  # and the broken file changed nothing
         assert set(actions[:switch, agent]) == {0} and set(actions[switch:, agent]) == {2}

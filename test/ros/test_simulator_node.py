@@ -1,0 +1,98 @@
+"""The simulator node on its own, against a hand-written peer in the test process: late,
+duplicate, mismatched and out-of-range actions are counted and never applied, a silent agent
+waits, and nothing blocks when no policy node ever shows up."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+
+
+def start_simulator(env, tmp_path, *args):
+    out = tmp_path / "sim.json"
+    proc = subprocess.Popen([sys.executable, "-m", "mapf_gpt_ros.simulator_node", *args,
+                             "--output", str(out)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    return proc, out
+
+
+def test_bad_actions_are_counted_and_dropped(ros, tmp_path):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from mapf_gpt_msgs.msg import AgentAction, AgentObservation
+    from mapf_gpt_ros import qos
+
+    proc, out = start_simulator(ros["env"], tmp_path, "--map", "empty:6x6", "--agents", "2",
+                                "--seed", "0", "--max-steps", "4", "--action-timeout", "0.6",
+                                "--startup-timeout", "60")
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("fake_policy", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    pubs = [node.create_publisher(AgentAction, f"/agent_{i}/action", qos.STEP_QOS) for i in range(2)]
+    seen = []
+
+    def on_obs(msg):
+        s = msg.step
+        seen.append((msg.agent_id, s, len(msg.tokens)))
+        if msg.agent_id == 0:
+            pubs[0].publish(AgentAction(agent_id=0, step=s, action=4, checkpoint_id="ok"))
+            pubs[0].publish(AgentAction(agent_id=0, step=s, action=2, checkpoint_id="dup"))  # duplicate
+        else:
+            pubs[1].publish(AgentAction(agent_id=0, step=s, action=1, checkpoint_id="x"))   # wrong id
+            pubs[1].publish(AgentAction(agent_id=1, step=s, action=7, checkpoint_id="x"))   # not 0..4
+            if s > 0:
+                pubs[1].publish(AgentAction(agent_id=1, step=s - 1, action=1, checkpoint_id="x"))  # late
+
+    for i in range(2):
+        node.create_subscription(AgentObservation, f"/agent_{i}/observation", on_obs, qos.STEP_QOS)
+    try:
+        deadline = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        stdout = proc.communicate(timeout=30)[0]
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stdout
+    result = json.loads(out.read_text())
+    m = result["metrics"]
+    assert (m["ep_length"], m["missed_actions"], m["rejected_messages"], m["late_messages"]) == (4, 4, 12, 3)
+    assert "rejected action message: agent id 0 on the topic of agent 1" in stdout
+    assert "action 7 is not in 0..4" in stdout
+    actions = np.asarray(result["actions"])
+    np.testing.assert_array_equal(actions[:, 0], 4)  # the first answer, not the duplicate
+    np.testing.assert_array_equal(actions[:, 1], 0)  # nothing valid: waits
+    assert result["checkpoint_ids"] == ["ok"]
+    assert sorted(seen) == sorted((a, s, 256) for a in range(2) for s in range(4))
+
+
+def test_no_policy_nodes_never_blocks(ros, tmp_path):
+    proc, out = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--agents", "3",
+                                "--max-steps", "3", "--action-timeout", "0.2", "--startup-timeout", "1",
+                                "--shards", "1")
+    stdout = proc.communicate(timeout=90)[0]
+    assert proc.returncode == 0, stdout
+    assert "start-up timeout" in stdout
+    m = json.loads(out.read_text())["metrics"]
+    assert (m["ep_length"], m["missed_actions"]) == (3, 9)
+
+
+def test_bad_parameters_are_refused(ros, tmp_path):
+    proc, _ = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--agents", "3", "--shards", "-1")
+    stdout = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 2 and "shards must be >= 0" in stdout
+    help_text = subprocess.run([sys.executable, "-m", "mapf_gpt_ros.simulator_node", "--help"],
+                               capture_output=True, text=True, timeout=30).stdout
+    for option in ("--map", "--scen", "--agents", "--shards", "--action-timeout", "--output"):
+        assert option in help_text
