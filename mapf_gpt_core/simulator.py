@@ -17,6 +17,8 @@ of its bookkeeping (README "on_target='nothing'").
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from numba import njit
 
@@ -344,6 +346,18 @@ class Simulator:
 
 
 
+@njit(cache=True)
+def _clear_occupants(pos, table, w):
+    for i in range(pos.shape[0]):
+        table[pos[i, 0] * w + pos[i, 1], 0] = _NO_AGENT
+
+
+# soft_step keeps the cell table of the last grid it saw (rebuilding one costs O(H*W), a
+# step only O(N)); the grid is compared by value, so mutating a grid in place is safe.
+_SCRATCH_LOCK = threading.Lock()
+_scratch = {"grid": None, "table": None, "epoch": 0}
+
+
 def soft_step(grid, positions, actions, return_executed: bool = False):
     """One soft-collision step as a pure function: new (N, 2) positions (and, with
     `return_executed`, the executed actions, blocked moves as 0). Same kernel as Simulator."""
@@ -352,14 +366,25 @@ def soft_step(grid, positions, actions, return_executed: bool = False):
     check_cells(g, pos, "position")
     acts = _as_actions(actions, len(pos))
     h, w = g.shape
-    table = _new_table(g)
-    dup = _fill_occupants(pos, table, w)
-    if dup >= 0:
-        check_distinct(g.shape, pos, "position")
     n = len(pos)
     executed = np.zeros(n, np.int64)
-    bad = _soft_step_kernel(h, w, pos, acts, table, np.empty(n, np.int32), np.empty(n, np.int32),
-                            np.empty(n, np.int8), np.empty(n, np.int32), executed, 0)
+    with _SCRATCH_LOCK:
+        old = _scratch["grid"]
+        if old is not None and old.shape == g.shape and np.array_equal(old, g):
+            table = _scratch["table"]
+            epoch = _scratch["epoch"] + 1
+        else:
+            table = _new_table(g)
+            _scratch.update(grid=g.copy(), table=table)
+            epoch = 0
+        _scratch["epoch"] = epoch
+        dup = _fill_occupants(pos, table, w)
+        if dup >= 0:
+            _clear_occupants(pos[:dup], table, w)
+            check_distinct(g.shape, pos, "position")
+        bad = _soft_step_kernel(h, w, pos, acts, table, np.empty(n, np.int32), np.empty(n, np.int32),
+                                np.empty(n, np.int8), np.empty(n, np.int32), executed, epoch)
+        _clear_occupants(pos, table, w)   # the kernel left the table matching `pos`
     if bad >= 0:
         raise ValueError(f"agent {bad}: action {int(acts[bad])} is not one of 0..4")
     return (pos, executed) if return_executed else pos

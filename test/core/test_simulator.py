@@ -238,6 +238,23 @@ def test_metrics_mid_episode_are_what_a_cut_here_would_report():
     assert cut.truncated and cut.metrics() == {"ISR": 0.5, "CSR": 0.0, "SoC": 2, "makespan": 1, "ep_length": 1}
 
 
+def test_soft_step_errors_and_reused_scratch():
+    grid = np.zeros((2, 3), bool)
+    with pytest.raises(ValueError, match=r"agents 0 and 2 share the position \(0, 0\)"):
+        soft_step(grid, [[0, 0], [1, 1], [0, 0]], [0, 0, 0])
+    with pytest.raises(ValueError, match="agent 1: action 7"):
+        soft_step(grid, [[0, 0], [1, 1]], [4, 7])
+    with pytest.raises(ValueError, match=r"agent 0: position \(2, 0\) is off the 2x3 map"):
+        soft_step(grid, [[2, 0]], [0])
+    # Failed calls leave no stale occupants behind: the cells are free for the next call.
+    assert soft_step(grid, [[0, 1], [1, 0]], [3, 1]).tolist() == [[0, 0], [1, 0]]
+    # The input is never modified, and a grid mutated in place is seen afresh.
+    pos = np.array([[0, 0]])
+    assert soft_step(grid, pos, [4]).tolist() == [[0, 1]] and pos.tolist() == [[0, 0]]
+    grid[0, 1] = True
+    assert soft_step(grid, pos, [4]).tolist() == [[0, 0]]
+
+
 def test_history_grows_and_can_be_off():
     grid = np.zeros((1, 200), bool)
     sim = Simulator(grid, [[0, 0]], [[0, 199]], max_episode_steps=150)
