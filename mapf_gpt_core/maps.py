@@ -8,7 +8,7 @@ Map specs understood by `load_map` (the first ':'-separated token decides; sizes
 | spec | meaning | defaults |
 | --- | --- | --- |
 | `random:HxW[:density]` | i.i.d. obstacles, exactly POGEMA's random map for the same seed | density 0.2 |
-| `maze:HxW[:corridor[:wall]]` | a perfect maze, corridors and walls of the given widths | 21x21, 1, 1 |
+| `maze:HxW[:corridor[:wall[:loops]]]` | a maze, corridors and walls of the given widths; `loops` opens that fraction of the extra walls between rooms | 21x21, 1, 1, 0 (perfect maze) |
 | `warehouse[:ROWSxCOLS]` | ROWS x COLS shelf blocks; starts on the left/right edges, goals next to shelves | 6x5 (33x46 cells) |
 | `empty:HxW` | no obstacles | 64x64 |
 | anything else | a file path | |
@@ -153,6 +153,12 @@ def _render(grid: np.ndarray, blocked: str, free: str) -> str:
     return buf.tobytes()[:-1].decode("ascii")
 
 
+def write_pogema_map(path, grid_or_map) -> None:
+    """Write a grid or MapData as a POGEMA map-string file (read back by `load_map`)."""
+    with open(os.fspath(path), "w") as f:
+        f.write(to_pogema_string(grid_or_map) + "\n")
+
+
 # ---------------------------------------------------------------------------------------------
 # MovingAI .map files
 
@@ -231,26 +237,38 @@ def random_grid(height: int, width: int, density: float = 0.2, seed: int = 0) ->
 
 
 def maze_grid(height: int = 21, width: int = 21, corridor_width: int = 1, wall_width: int = 1,
-              seed: int = 0) -> np.ndarray:
-    """A perfect maze (randomized depth-first search over a lattice of rooms).
+              seed: int = 0, loops: float = 0.0) -> np.ndarray:
+    """A maze: randomized depth-first search over a lattice of rooms, plus optional loops.
 
     Rooms are `corridor_width` square and separated by walls `wall_width` thick; rows / columns
-    left over at the bottom / right are walls. Every free cell is connected to every other."""
+    left over at the bottom / right are walls. Every free cell is connected to every other.
+    With `loops` = 0 the maze is perfect (one path between any two cells); otherwise that
+    fraction of the remaining walls between neighbouring rooms is opened as well."""
     h, w = _positive(height, "height"), _positive(width, "width")
     cw, ww = _positive(corridor_width, "corridor width"), _positive(wall_width, "wall width")
     step = cw + ww
     nr, nc = (h + ww) // step, (w + ww) // step
     if nr < 1 or nc < 1:
         raise ValueError(f"maze {h}x{w} is too small for corridor width {cw} and wall width {ww}")
+    if not 0.0 <= loops <= 1.0:
+        raise ValueError(f"loops must be in [0, 1], got {loops}")
     grid = np.ones((h, w), bool)
-    visited = _maze_tree(nr, nc, np.random.default_rng(seed))
-    for (r, c), parent in visited.items():
+    rng = np.random.default_rng(seed)
+    visited = _maze_tree(nr, nc, rng)
+    links = [((r, c), parent) for (r, c), parent in visited.items() if parent is not None]
+    if loops > 0:
+        tree = {frozenset(link) for link in links}
+        walls = [((r, c), (r + dr, c + dc)) for r in range(nr) for c in range(nc)
+                 for dr, dc in ((1, 0), (0, 1)) if r + dr < nr and c + dc < nc
+                 and frozenset(((r, c), (r + dr, c + dc))) not in tree]
+        opened = rng.random(len(walls)) < loops
+        links += [wall for wall, o in zip(walls, opened) if o]
+    for r, c in visited:
         grid[r * step:r * step + cw, c * step:c * step + cw] = False
-        if parent is not None:
-            pr, pc = parent
-            r0, r1 = min(r, pr) * step, max(r, pr) * step + cw
-            c0, c1 = min(c, pc) * step, max(c, pc) * step + cw
-            grid[r0:r1, c0:c1] = False
+    for (r, c), (pr, pc) in links:
+        r0, r1 = min(r, pr) * step, max(r, pr) * step + cw
+        c0, c1 = min(c, pc) * step, max(c, pc) * step + cw
+        grid[r0:r1, c0:c1] = False
     return grid
 
 
@@ -391,7 +409,7 @@ def _parse_number(text: str, spec: str, what: str, kind=float):
 def _from_spec(spec: str, seed: int) -> MapData:
     parts = spec.split(":")
     kind, args = parts[0].lower(), parts[1:]
-    limits = {"random": 2, "maze": 3, "warehouse": 1, "empty": 1}
+    limits = {"random": 2, "maze": 4, "warehouse": 1, "empty": 1}
     if len(args) > limits[kind]:
         raise ValueError(f"map spec {spec!r}: too many fields for {kind!r} "
                          f"(at most {limits[kind]} after the name)")
@@ -405,8 +423,9 @@ def _from_spec(spec: str, seed: int) -> MapData:
         h, w = _parse_size(args[0], spec) if args else (21, 21)
         cw = _parse_number(args[1], spec, "corridor width", int) if len(args) > 1 else 1
         ww = _parse_number(args[2], spec, "wall width", int) if len(args) > 2 else 1
+        loops = _parse_number(args[3], spec, "loop fraction") if len(args) > 3 else 0.0
         try:
-            return MapData(maze_grid(h, w, cw, ww, seed), name=spec)
+            return MapData(maze_grid(h, w, cw, ww, seed, loops), name=spec)
         except ValueError as e:
             raise ValueError(f"map spec {spec!r}: {e}") from None
     if kind == "warehouse":

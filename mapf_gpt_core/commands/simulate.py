@@ -18,7 +18,7 @@ DEFAULT_MAP = "random:20x20:0.2"
 
 def add_arguments(parser) -> None:
     parser.add_argument("--map", default=None,
-                        help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
+                        help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall[:loops]]], "
                              "warehouse[:ROWSxCOLS], empty:HxW) or a POGEMA / MovingAI .map file. "
                              f"Unset: the map file the --scen names (looked up beside it), else {DEFAULT_MAP}")
     parser.add_argument("--scen", default=None,

@@ -6,7 +6,7 @@ from hypothesis import given, settings, strategies as st
 from mapf_gpt_core.distances import UNREACHABLE, bfs_distance
 from mapf_gpt_core.maps import (MapData, connected_components, empty_grid, load_map, maze_grid,
                                 parse_pogema_map, random_grid, read_movingai_map, to_pogema_string,
-                                warehouse_map, write_movingai_map)
+                                warehouse_map, write_movingai_map, write_pogema_map)
 
 
 def test_random_grid_is_pogemas_random_map(load_fixture):
@@ -22,6 +22,14 @@ def test_random_grid_is_pogemas_random_map(load_fixture):
         np.testing.assert_array_equal(load_map(spec, seed=cfg["seed"]).grid, expected)
 
 
+def test_pogema_file_round_trip(tmp_path):
+    md = load_map("warehouse:2x2")
+    write_pogema_map(tmp_path / "w.txt", md)
+    again = load_map(str(tmp_path / "w.txt"))
+    for name in ("grid", "start_mask", "goal_mask"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(md, name))
+
+
 def test_parse_pogema_map_masks_and_letters():
     md = parse_pogema_map("""
         .#@a
@@ -35,8 +43,10 @@ def test_parse_pogema_map_masks_and_letters():
                                       [False, True, True, False]]
     assert md.goal_mask.tolist() == [[True, False, False, False], [True, False, True, False],
                                      [False, True, True, False]]
-    # Round trip through the string form, masks and letters included.
+    # Round trip through the string form and a file, masks and letters included.
     again = parse_pogema_map(to_pogema_string(md))
+    for name in ("grid", "start_mask", "goal_mask"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(md, name))
     for name in ("grid", "start_mask", "goal_mask"):
         np.testing.assert_array_equal(getattr(again, name), getattr(md, name))
     assert again.fixed_starts == md.fixed_starts and again.fixed_goals == md.fixed_goals
@@ -137,16 +147,29 @@ def test_bad_specs_name_the_bad_part(spec, message):
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.integers(3, 40), st.integers(3, 40), st.integers(1, 3), st.integers(1, 2), st.integers(0, 10**6))
-def test_maze_is_connected_and_deterministic(h, w, corridor, wall, seed):
+@given(st.integers(3, 40), st.integers(3, 40), st.integers(1, 3), st.integers(1, 2), st.integers(0, 10**6),
+       st.sampled_from([0.0, 0.2, 1.0]))
+def test_maze_is_connected_and_deterministic(h, w, corridor, wall, seed, loops):
     if (h + wall) // (corridor + wall) < 1 or (w + wall) // (corridor + wall) < 1:
         return
-    g = maze_grid(h, w, corridor, wall, seed)
-    np.testing.assert_array_equal(g, maze_grid(h, w, corridor, wall, seed))
+    g = maze_grid(h, w, corridor, wall, seed, loops)
+    np.testing.assert_array_equal(g, maze_grid(h, w, corridor, wall, seed, loops))
     assert g.shape == (h, w)
     labels, count = connected_components(g)
     assert count == 1
     assert g[0, 0] == False  # noqa: E712  (rooms start at the corner)
+
+
+def test_maze_loops_open_walls():
+    perfect = maze_grid(41, 41, seed=3)
+    loopy = maze_grid(41, 41, seed=3, loops=0.5)
+    # Loops only remove walls, never add them; a perfect maze of R rooms has R - 1 openings.
+    assert (loopy <= perfect).all() and loopy.sum() < perfect.sum()
+    rooms = 21 * 21
+    assert (~perfect).sum() == rooms + (rooms - 1)
+    np.testing.assert_array_equal(load_map("maze:41x41:1:1:0.5", seed=3).grid, loopy)
+    with pytest.raises(ValueError, match="bad loop fraction 'x'"):
+        load_map("maze:41x41:1:1:x")
 
 
 def test_maze_corridor_widths():
