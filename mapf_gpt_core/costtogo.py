@@ -145,37 +145,92 @@ def _obstacles_in(prefix, r0, r1, c0, c1):
 
 # --- per-step kernels ----------------------------------------------------------------------
 
+@njit(cache=True, inline="always")
+def _fill_manhattan(out, i, r, c, gr, gc, h, w):
+    # |v| <= 10 inside the window, so no clipping; off-map cells are undefined
+    m_r, m_c = abs(r - gr), abs(c - gc)
+    t = 0
+    for rr in range(r - WINDOW_RADIUS, r + WINDOW_RADIUS + 1):
+        if rr < 0 or rr >= h:
+            for _ in range(WINDOW_SIDE):
+                out[i, t] = TOKEN_UNDEFINED
+                t += 1
+            continue
+        row_part = abs(rr - gr) - m_r + TOKEN_ZERO - m_c
+        for cc in range(c - WINDOW_RADIUS, c + WINDOW_RADIUS + 1):
+            if 0 <= cc < w:
+                out[i, t] = row_part + abs(cc - gc)
+            else:
+                out[i, t] = TOKEN_UNDEFINED
+            t += 1
+
+
+@njit(cache=True, inline="always")
+def _fill_unreachable(out, i, labels, r, c, goal_label, h, w):
+    t = 0
+    for rr in range(r - WINDOW_RADIUS, r + WINDOW_RADIUS + 1):
+        for cc in range(c - WINDOW_RADIUS, c + WINDOW_RADIUS + 1):
+            inside = 0 <= rr < h and 0 <= cc < w
+            out[i, t] = TOKEN_BELOW if inside and labels[rr, cc] == goal_label \
+                else TOKEN_UNDEFINED
+            t += 1
+
+
 @njit(cache=True, parallel=True)
-def _classify(prefix, labels, positions, goals, slot_of, slot_origin, slot_goal, pool, mode,
-              valid):
-    """mode per agent; valid[i] for patch agents whose slot already covers the window."""
+def _classify_and_fill(prefix, labels, positions, goals, order, slot_of, slot_origin,
+                       slot_goal, pool, mode, valid, out, bits):
+    # positions and goals are in `order` (row k belongs to agent order[k]); the rest by agent
+    """Mode per agent; windows of Manhattan and unreachable agents are written at once;
+    valid[i] for patch agents whose slot already covers the window. Agents go in `order`
+    (sorted by row, so neighbouring agents share cache lines)."""
     h, w = labels.shape
     side = pool.shape[1]
-    for i in prange(positions.shape[0]):
-        r, c = positions[i, 0], positions[i, 1]
-        gr, gc = goals[i, 0], goals[i, 1]
+    for k in prange(order.shape[0]):
+        i = order[k]
+        r, c = positions[k, 0], positions[k, 1]
+        gr, gc = goals[k, 0], goals[k, 1]
         wr0, wr1 = max(r - WINDOW_RADIUS, 0), min(r + WINDOW_RADIUS, h - 1)
         wc0, wc1 = max(c - WINDOW_RADIUS, 0), min(c + WINDOW_RADIUS, w - 1)
         valid[i] = False
         if _obstacles_in(prefix, min(wr0, gr), max(wr1, gr), min(wc0, gc), max(wc1, gc)) == 0:
             mode[i] = MODE_MANHATTAN
+            _fill_manhattan(out, i, r, c, gr, gc, h, w)
+            bits[i] = greedy_bits(out[i])
             continue
-        if labels[r, c] != labels[gr, gc]:
+        goal_label = labels[gr, gc]
+        if labels[r, c] != goal_label:
             mode[i] = MODE_UNREACHABLE
+            _fill_unreachable(out, i, labels, r, c, goal_label, h, w)
+            bits[i] = 0
             continue
         mode[i] = MODE_PATCH
         s = slot_of[i]
         if s < 0 or slot_goal[s, 0] != gr or slot_goal[s, 1] != gc:
             continue
-        o_r, o_c = slot_origin[s, 0], slot_origin[s, 1]
-        if wr0 < o_r or wc0 < o_c or wr1 >= o_r + side or wc1 >= o_c + side:
+        # the whole window, off-map part included, must lie in the patch (stored undefined there)
+        pr, pc = r - slot_origin[s, 0], c - slot_origin[s, 1]
+        if pr < WINDOW_RADIUS or pc < WINDOW_RADIUS or pr + WINDOW_RADIUS >= side \
+                or pc + WINDOW_RADIUS >= side:
             continue
-        ok = True
-        for rr in range(wr0, wr1 + 1):
-            for cc in range(wc0, wc1 + 1):
-                if pool[s, rr - o_r, cc - o_c] == _UNKNOWN:
-                    ok = False
-        valid[i] = ok
+        valid[i] = _fill_from_patch(out, i, pool[s], pr, pc)
+        if valid[i]:
+            bits[i] = greedy_bits(out[i])
+
+
+@njit(cache=True, inline="always")
+def _fill_from_patch(out, i, patch, pr, pc):
+    """Window of agent i from its patch (agent at patch cell pr, pc); False if the window
+    touches an uncertified cell (the row is then left incomplete)."""
+    m = patch[pr, pc]
+    t = 0
+    for a in range(pr - WINDOW_RADIUS, pr + WINDOW_RADIUS + 1):
+        for b in range(pc - WINDOW_RADIUS, pc + WINDOW_RADIUS + 1):
+            d = patch[a, b]
+            if d == _UNKNOWN:
+                return False
+            out[i, t] = encode_value(d, m)
+            t += 1
+    return True
 
 
 @njit(cache=True, inline="always")
@@ -210,33 +265,28 @@ def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
         br0, br1 = max(min(qr0, gr) - margin, 0), min(max(qr1, gr) + margin, h - 1)
         bc0, bc1 = max(min(qc0, gc) - margin, 0), min(max(qc1, gc) + margin, w - 1)
         bh, bw = br1 - br0 + 1, bc1 - bc0 + 1
-        dist = np.full(bh * bw, -1, dtype=np.int32)
+        # one array with a blocked frame: -2 blocked, -1 free and unvisited, >= 0 distance
+        stride = bw + 2
+        dist = np.full((bh + 2) * stride, -2, dtype=np.int32)
+        for lr in range(bh):
+            base = (lr + 1) * stride + 1
+            for lc in range(bw):
+                if free[br0 + lr, bc0 + lc]:
+                    dist[base + lc] = -1
         queue = np.empty(bh * bw, dtype=np.int32)
-        start = (gr - br0) * bw + (gc - bc0)
+        start = (gr - br0 + 1) * stride + (gc - bc0 + 1)
         dist[start] = 0
         queue[0] = start
         head, tail = 0, 1
         while head < tail:
             cell = queue[head]
             head += 1
-            lr, lc = cell // bw, cell % bw
             d = dist[cell] + 1
-            if lr > 0 and dist[cell - bw] < 0 and free[br0 + lr - 1, bc0 + lc]:
-                dist[cell - bw] = d
-                queue[tail] = cell - bw
-                tail += 1
-            if lr + 1 < bh and dist[cell + bw] < 0 and free[br0 + lr + 1, bc0 + lc]:
-                dist[cell + bw] = d
-                queue[tail] = cell + bw
-                tail += 1
-            if lc > 0 and dist[cell - 1] < 0 and free[br0 + lr, bc0 + lc - 1]:
-                dist[cell - 1] = d
-                queue[tail] = cell - 1
-                tail += 1
-            if lc + 1 < bw and dist[cell + 1] < 0 and free[br0 + lr, bc0 + lc + 1]:
-                dist[cell + 1] = d
-                queue[tail] = cell + 1
-                tail += 1
+            for nb in (cell - stride, cell + stride, cell - 1, cell + 1):
+                if dist[nb] == -1:
+                    dist[nb] = d
+                    queue[tail] = nb
+                    tail += 1
         # Lower bounds on paths leaving the box through each side (infinite on a map border).
         top = np.full(bw, _INF, dtype=np.int64)
         bottom = np.full(bw, _INF, dtype=np.int64)
@@ -244,25 +294,25 @@ def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
         right = np.full(bh, _INF, dtype=np.int64)
         if br0 > 0:
             for k in range(bw):
-                v = dist[k]
+                v = dist[stride + 1 + k]
                 if v >= 0 and free[br0 - 1, bc0 + k]:
                     top[k] = v
             _lower_envelope(top)
         if br1 < h - 1:
             for k in range(bw):
-                v = dist[(bh - 1) * bw + k]
+                v = dist[bh * stride + 1 + k]
                 if v >= 0 and free[br1 + 1, bc0 + k]:
                     bottom[k] = v
             _lower_envelope(bottom)
         if bc0 > 0:
             for k in range(bh):
-                v = dist[k * bw]
+                v = dist[(k + 1) * stride + 1]
                 if v >= 0 and free[br0 + k, bc0 - 1]:
                     left[k] = v
             _lower_envelope(left)
         if bc1 < w - 1:
             for k in range(bh):
-                v = dist[k * bw + bw - 1]
+                v = dist[(k + 1) * stride + bw]
                 if v >= 0 and free[br0 + k, bc1 + 1]:
                     right[k] = v
             _lower_envelope(right)
@@ -275,7 +325,7 @@ def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
                     out[pr, pc] = _UNDEF
                     continue
                 lr, lc = xr - br0, xc - bc0
-                d = dist[lr * bw + lc]
+                d = dist[(lr + 1) * stride + lc + 1]
                 bound = top[lc] + lr + 2
                 bound = min(bound, bottom[lc] + (bh - 1 - lr) + 2)
                 bound = min(bound, left[lr] + lc + 2)
@@ -306,38 +356,12 @@ def _compute_patches(free, labels, positions, goals, agents, slot_of, slot_origi
 
 
 @njit(cache=True, parallel=True)
-def _fill_windows(free, labels, positions, goals, agents, mode, slot_of, slot_origin, pool,
-                  out, bits):
-    h, w = free.shape
+def _fill_patch_windows(positions, agents, slot_of, slot_origin, pool, out, bits):
     for k in prange(agents.shape[0]):
         i = agents[k]
-        r, c = positions[i, 0], positions[i, 1]
-        gr, gc = goals[i, 0], goals[i, 1]
-        md = mode[i]
-        s = slot_of[i] if md == MODE_PATCH else 0
-        o_r = slot_origin[s, 0] if md == MODE_PATCH else 0
-        o_c = slot_origin[s, 1] if md == MODE_PATCH else 0
-        if md == MODE_MANHATTAN:
-            m = abs(r - gr) + abs(c - gc)
-        elif md == MODE_UNREACHABLE:
-            m = -1
-        else:
-            m = pool[s, r - o_r, c - o_c]
-        goal_label = labels[gr, gc]
-        t = 0
-        for rr in range(r - WINDOW_RADIUS, r + WINDOW_RADIUS + 1):
-            for cc in range(c - WINDOW_RADIUS, c + WINDOW_RADIUS + 1):
-                d = -1
-                if 0 <= rr < h and 0 <= cc < w:
-                    if md == MODE_MANHATTAN:
-                        d = abs(rr - gr) + abs(cc - gc)
-                    elif md == MODE_UNREACHABLE:
-                        if labels[rr, cc] == goal_label:
-                            d = 0
-                    else:
-                        d = pool[s, rr - o_r, cc - o_c]
-                out[i, t] = encode_value(d, m)
-                t += 1
+        s = slot_of[i]
+        _fill_from_patch(out, i, pool[s], positions[i, 0] - slot_origin[s, 0],
+                         positions[i, 1] - slot_origin[s, 1])
         bits[i] = greedy_bits(out[i])
 
 
@@ -406,35 +430,34 @@ class CostToGo:
         owner[cand] = lacking
         self.slot_goal[cand] = -1  # nothing valid in it yet
         self.slot_of[lacking] = cand
-        self.valid[lacking] = False  # a slot lost to an earlier chunk must be recomputed
 
     def fill(self, positions: np.ndarray, goals: np.ndarray, out: np.ndarray,
-             bits: np.ndarray) -> None:
-        """Write window tokens into out[:, :121] and greedy bits (uint8) into bits."""
+             bits: np.ndarray, order: np.ndarray | None = None,
+             ordered: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Write window tokens into out[:, :121] and greedy bits (uint8) into bits. `order`
+        (a permutation of the agents, e.g. sorted by row) is the processing order; `ordered`
+        may give (positions[order], goals[order]) when the caller already has them."""
         if positions.shape[0] == 0:
             return
+        if order is None:
+            order = np.arange(positions.shape[0])
+        if ordered is None:
+            ordered = (positions[order], goals[order])
         self.clock += 1
         pool = self.pool if self.pool.shape[0] else np.empty((1, self.side, self.side), np.int32)
-        _classify(self.prefix, self.labels, positions, goals, self.slot_of, self.slot_origin,
-                  self.slot_goal, pool, self.mode, self.valid)
-        is_patch = self.mode == MODE_PATCH
-        simple = np.flatnonzero(~is_patch)
-        if simple.size:
-            _fill_windows(self.free, self.labels, positions, goals, simple, self.mode,
-                          self.slot_of, self.slot_origin, pool, out, bits)
-        patch_agents = np.flatnonzero(is_patch)
-        if patch_agents.size == 0:
-            return
-        # agents whose patch is still good first, so a small pool recomputes as little as possible
-        patch_agents = patch_agents[np.argsort(~self.valid[patch_agents], kind="stable")]
-        for begin in range(0, patch_agents.size, self.max_slots):
-            chunk = patch_agents[begin:begin + self.max_slots]
+        _classify_and_fill(self.prefix, self.labels, ordered[0], ordered[1], order, self.slot_of,
+                           self.slot_origin, self.slot_goal, pool, self.mode, self.valid, out,
+                           bits)
+        todo = order[(self.mode[order] == MODE_PATCH) & ~self.valid[order]]
+        done = order[self.valid[order]]
+        self.slot_used[self.slot_of[done]] = self.clock  # windows already written from them
+        # patch agents without a usable patch: compute (in chunks when the pool is small)
+        for begin in range(0, todo.size, self.max_slots):
+            chunk = todo[begin:begin + self.max_slots]
             self._assign_slots(chunk)
-            todo = chunk[~self.valid[chunk]]
-            if todo.size:
-                _compute_patches(self.free, self.labels, positions, goals, todo, self.slot_of,
-                                 self.slot_origin, self.slot_goal, self.pool, self.first_margin)
-                self.patches_computed += int(todo.size)
-            _fill_windows(self.free, self.labels, positions, goals, chunk, self.mode,
-                          self.slot_of, self.slot_origin, self.pool, out, bits)
+            _compute_patches(self.free, self.labels, positions, goals, chunk, self.slot_of,
+                             self.slot_origin, self.slot_goal, self.pool, self.first_margin)
+            self.patches_computed += int(chunk.size)
+            _fill_patch_windows(positions, chunk, self.slot_of, self.slot_origin, self.pool,
+                                out, bits)
             self.slot_used[self.slot_of[chunk]] = self.clock

@@ -35,47 +35,41 @@ _FIRST_BLOCK = WINDOW_CELLS  # 121
 _ACTION_LETTERS = "nwudlr"
 
 
-def _square_offsets_by_manhattan(radius: int):
-    """Offsets of the Chebyshev square, sorted by Manhattan distance; group starts per distance."""
-    offs = [(dr, dc) for dr in range(-radius, radius + 1) for dc in range(-radius, radius + 1)]
-    offs.sort(key=lambda o: abs(o[0]) + abs(o[1]))
-    arr = np.array(offs, dtype=np.int64)
-    dist = np.abs(arr).sum(axis=1)
-    starts = np.searchsorted(dist, np.arange(2 * radius + 2)).astype(np.int64)
-    return arr, starts
 
 
-_OFFSETS, _GROUP_STARTS = _square_offsets_by_manhattan(AGENTS_RADIUS)
+# Occupancy is kept twice: agent index per cell, and a bit per cell (rows of uint64 words,
+# shifted by _BIT_PAD columns so that the 11 columns of a square never start off the row).
+_BIT_PAD = 8
+
+
+def _bitmap_shape(h: int, w: int):
+    return h, (w + 2 * _BIT_PAD + 63) // 64 + 1
 
 
 @njit(cache=True)
-def _place_agents(free, occupancy, positions):
-    """Validate positions and write agent indices into the occupancy grid (-1 = empty).
-    Returns -1 on success, else the index of the first bad agent; the kind of error in kind[0]."""
-    h, w = free.shape
-    n = positions.shape[0]
-    for i in range(n):
+def _place_agents(occupancy, bitmap, positions, order):
+    """Mark agents in the occupancy grid (value = rank in `order`, -1 = empty) and bitmap.
+    Positions are already known to be free map cells. Returns the first agent found on a cell
+    that is already taken, or -1."""
+    for k in range(order.shape[0]):
+        i = order[k]
         r, c = positions[i, 0], positions[i, 1]
-        if r < 0 or r >= h or c < 0 or c >= w:
-            _clear_agents(occupancy, positions[:i])
-            return i, 0
-        if not free[r, c]:
-            _clear_agents(occupancy, positions[:i])
-            return i, 1
         if occupancy[r, c] >= 0:
-            _clear_agents(occupancy, positions[:i])
-            return i, 2
-        occupancy[r, c] = i
-    return -1, 0
+            _clear_agents(occupancy, bitmap, positions, order[:k])
+            return i
+        occupancy[r, c] = k
+        p = c + _BIT_PAD
+        bitmap[r, p >> 6] |= np.uint64(1) << np.uint64(p & 63)
+    return -1
 
 
 @njit(cache=True)
-def _clear_agents(occupancy, positions):
-    h, w = occupancy.shape
-    for i in range(positions.shape[0]):
-        r, c = positions[i, 0], positions[i, 1]
-        if 0 <= r < h and 0 <= c < w:
-            occupancy[r, c] = -1
+def _clear_agents(occupancy, bitmap, positions, agents):
+    for k in range(agents.shape[0]):
+        r, c = positions[agents[k], 0], positions[agents[k], 1]
+        occupancy[r, c] = -1
+        p = c + _BIT_PAD
+        bitmap[r, p >> 6] &= ~(np.uint64(1) << np.uint64(p & 63))
 
 
 @njit(cache=True, inline="always")
@@ -87,53 +81,118 @@ def _clamp(v, lim):
     return v
 
 
-@njit(cache=True, parallel=True)
-def _fill_agent_blocks(occupancy, positions, goals, history, bits, offsets, group_starts, out):
-    h, w = occupancy.shape
+@njit(cache=True)
+def _row_order(positions, h):
+    """Agents sorted by row (counting sort): consecutive agents then share cache lines."""
     n = positions.shape[0]
-    for i in prange(n):
-        r, c = positions[i, 0], positions[i, 1]
+    start = np.zeros(h + 1, dtype=np.int64)
+    for i in range(n):
+        start[positions[i, 0] + 1] += 1
+    for r in range(h):
+        start[r + 1] += start[r]
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        r = positions[i, 0]
+        order[start[r]] = i
+        start[r] += 1
+    return order
+
+
+_CHUNK = 512
+
+
+@njit(cache=True, inline="always")
+def _square_bits(bitmap, r, c):
+    """11-bit mask of occupied columns c-5..c+5 in row r (bit k = column c-5+k)."""
+    p = c - AGENTS_RADIUS + _BIT_PAD
+    word, off = p >> 6, np.uint64(p & 63)
+    bits = bitmap[r, word] >> off
+    if off > 0:
+        bits |= bitmap[r, word + 1] << (np.uint64(64) - off)
+    return bits & np.uint64((1 << (2 * AGENTS_RADIUS + 1)) - 1)
+
+
+@njit(cache=True, inline="always")
+def _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys, found,
+                    out):
+    """Agent blocks of the observer of rank k: the agents in the Chebyshev square, ordered by
+    Manhattan distance then agent index. Per-agent arrays here are in rank order (neighbours
+    are near in rank, so near in memory); the sort key packs (distance, index, rank)."""
+    h, w = occupancy.shape
+    i = order[k]
+    r, c = positions[k, 0], positions[k, 1]
+    g = 0
+    for rr in range(max(r - AGENTS_RADIUS, 0), min(r + AGENTS_RADIUS, h - 1) + 1):
+        row_bits = _square_bits(bitmap, rr, c)
+        dr = abs(rr - r)
+        col = 0
+        while row_bits != 0:
+            if row_bits & np.uint64(1):
+                cc = c - AGENTS_RADIUS + col
+                q = occupancy[rr, cc]
+                key = ((dr + abs(col - AGENTS_RADIUS)) << 58) | (order[q] << 29) | q
+                p = g  # insertion sort, ascending
+                while p > 0 and keys[p - 1] > key:
+                    keys[p] = keys[p - 1]
+                    p -= 1
+                keys[p] = key
+                g += 1
+            row_bits >>= np.uint64(1)
+            col += 1
+    count = min(g, NUM_NEIGHBOURS)
+    for p in range(count):
+        found[p] = keys[p] & _RANK_MASK
+    for b in range(NUM_NEIGHBOURS):
+        base = _FIRST_BLOCK + BLOCK * b
+        if b < count:
+            j = found[b]
+            out[i, base + 0] = positions[j, 0] - r + GOAL_LIMIT
+            out[i, base + 1] = positions[j, 1] - c + GOAL_LIMIT
+            out[i, base + 2] = _clamp(goals[j, 0] - r, GOAL_LIMIT) + GOAL_LIMIT
+            out[i, base + 3] = _clamp(goals[j, 1] - c, GOAL_LIMIT) + GOAL_LIMIT
+            for t in range(HISTORY):
+                out[i, base + 4 + t] = history[j, t]
+            out[i, base + 9] = TOKEN_BITS + bits[j]
+        else:
+            for t in range(BLOCK):
+                out[i, base + t] = TOKEN_PAD
+    for t in range(_FIRST_BLOCK + BLOCK * NUM_NEIGHBOURS, NUM_TOKENS):
+        out[i, t] = TOKEN_PAD
+
+
+_RANK_MASK = (1 << 29) - 1
+MAX_AGENTS = 1 << 29  # the sort key packs agent index and rank into 29 bits each
+
+
+@njit(cache=True, parallel=True)
+def _gather_cells(order, positions, goals, pos_s, goals_s):
+    for k in prange(order.shape[0]):
+        i = order[k]
+        pos_s[k, 0] = positions[i, 0]
+        pos_s[k, 1] = positions[i, 1]
+        goals_s[k, 0] = goals[i, 0]
+        goals_s[k, 1] = goals[i, 1]
+
+
+@njit(cache=True, parallel=True)
+def _gather_agent_data(order, history, bits, history_s, bits_s):
+    for k in prange(order.shape[0]):
+        i = order[k]
+        for t in range(HISTORY):
+            history_s[k, t] = history[i, t]
+        bits_s[k] = bits[i]
+
+
+@njit(cache=True, parallel=True)
+def _fill_agent_blocks(occupancy, bitmap, order, positions, goals, history, bits, out):
+    """Blocks for every agent; positions..bits are rank-ordered copies (see _gather)."""
+    n = order.shape[0]
+    for chunk in prange((n + _CHUNK - 1) // _CHUNK):
         found = np.empty(NUM_NEIGHBOURS, dtype=np.int64)
-        group = np.empty(offsets.shape[0], dtype=np.int64)
-        count = 0
-        for d in range(group_starts.shape[0] - 1):
-            if count >= NUM_NEIGHBOURS:
-                break
-            g = 0
-            for k in range(group_starts[d], group_starts[d + 1]):
-                rr = r + offsets[k, 0]
-                cc = c + offsets[k, 1]
-                if 0 <= rr < h and 0 <= cc < w:
-                    j = occupancy[rr, cc]
-                    if j >= 0:
-                        # insertion keeps the group sorted by agent index
-                        p = g
-                        while p > 0 and group[p - 1] > j:
-                            group[p] = group[p - 1]
-                            p -= 1
-                        group[p] = j
-                        g += 1
-            p = 0
-            while p < g and count < NUM_NEIGHBOURS:
-                found[count] = group[p]
-                count += 1
-                p += 1
-        for b in range(NUM_NEIGHBOURS):
-            base = _FIRST_BLOCK + BLOCK * b
-            if b < count:
-                j = found[b]
-                out[i, base + 0] = positions[j, 0] - r + GOAL_LIMIT
-                out[i, base + 1] = positions[j, 1] - c + GOAL_LIMIT
-                out[i, base + 2] = _clamp(goals[j, 0] - r, GOAL_LIMIT) + GOAL_LIMIT
-                out[i, base + 3] = _clamp(goals[j, 1] - c, GOAL_LIMIT) + GOAL_LIMIT
-                for t in range(HISTORY):
-                    out[i, base + 4 + t] = history[j, t]
-                out[i, base + 9] = TOKEN_BITS + bits[j]
-            else:
-                for t in range(BLOCK):
-                    out[i, base + t] = TOKEN_PAD
-        for t in range(_FIRST_BLOCK + BLOCK * NUM_NEIGHBOURS, NUM_TOKENS):
-            out[i, t] = TOKEN_PAD
+        keys = np.empty((2 * AGENTS_RADIUS + 1) ** 2, dtype=np.int64)
+        for k in range(chunk * _CHUNK, min(n, (chunk + 1) * _CHUNK)):
+            _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys,
+                            found, out)
 
 
 def _as_cells(name: str, values, n: int | None) -> np.ndarray:
@@ -162,6 +221,7 @@ class Tokenizer:
         self.grid = np.ascontiguousarray(grid, dtype=bool)
         self._free = ~self.grid
         self._occupancy = np.full(self.grid.shape, -1, dtype=np.int32)
+        self._bitmap = np.zeros(_bitmap_shape(*self.grid.shape), dtype=np.uint64)
         self._costtogo = CostToGo(self.grid, memory_budget_bytes)
         self.num_agents = 0
         self._history = np.empty((0, HISTORY), dtype=np.uint8)
@@ -186,6 +246,8 @@ class Tokenizer:
         goals = _as_cells("goals", goals, positions.shape[0])
         self._check_cells("positions", positions)
         self._check_cells("goals", goals)
+        if positions.shape[0] > MAX_AGENTS:
+            raise ValueError(f"at most {MAX_AGENTS} agents are supported")
         self.num_agents = positions.shape[0]
         self._history = np.full((self.num_agents, HISTORY), TOKEN_NO_ACTION, dtype=np.uint8)
         self._goals = goals
@@ -209,10 +271,12 @@ class Tokenizer:
             i = int(np.flatnonzero(bad)[0])
             raise ValueError(f"actions[{i}] = {int(actions[i])} is not an action code (-1..4)")
         self._check_cells("goals", goals)
-        bad_i, kind = _place_agents(self._free, self._occupancy, positions)
+        self._check_cells("positions", positions)
+        order = _row_order(positions, self.grid.shape[0])
+        bad_i = _place_agents(self._occupancy, self._bitmap, positions, order)
         if bad_i >= 0:
-            what = ("is off the map", "is on an obstacle", "is shared with another agent")[kind]
-            raise ValueError(f"positions[{bad_i}] = {tuple(positions[bad_i])} {what}")
+            raise ValueError(f"positions[{bad_i}] = {tuple(positions[bad_i])} is shared with "
+                             "another agent")
         try:
             if out is None:
                 out = np.empty((n, NUM_TOKENS), dtype=np.uint8)
@@ -221,11 +285,16 @@ class Tokenizer:
             self._history[:, :-1] = self._history[:, 1:]
             self._history[:, -1] = (actions + (TOKEN_NO_ACTION + 1)).astype(np.uint8)
             self._goals = goals
-            self._costtogo.fill(positions, goals, out, self._bits)
-            _fill_agent_blocks(self._occupancy, positions, goals, self._history, self._bits,
-                               _OFFSETS, _GROUP_STARTS, out)
+            # rank-ordered copies: agents near on the map are then near in memory
+            pos_s, goals_s = np.empty((n, 2), np.int64), np.empty((n, 2), np.int64)
+            _gather_cells(order, positions, goals, pos_s, goals_s)
+            self._costtogo.fill(positions, goals, out, self._bits, order, (pos_s, goals_s))
+            history_s, bits_s = np.empty((n, HISTORY), np.uint8), np.empty(n, np.uint8)
+            _gather_agent_data(order, self._history, self._bits, history_s, bits_s)
+            _fill_agent_blocks(self._occupancy, self._bitmap, order, pos_s, goals_s, history_s,
+                               bits_s, out)
         finally:
-            _clear_agents(self._occupancy, positions)
+            _clear_agents(self._occupancy, self._bitmap, positions, order)
         return out
 
 
