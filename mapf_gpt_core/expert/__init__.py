@@ -2,8 +2,12 @@
 
     from mapf_gpt_core.expert import solve, Solution, validate_plan, PlanError, paths_to_actions
 """
-from .api import ALGORITHMS, Solution, literature_costs, pogema_costs, solve
-from .validate import PlanError, paths_to_actions, validate_plan
+from ._cache import drop_stale_numba_cache
+
+drop_stale_numba_cache()
+
+from .api import ALGORITHMS, Solution, literature_costs, pogema_costs, solve  # noqa: E402
+from .validate import PlanError, paths_to_actions, validate_plan  # noqa: E402
 
 __all__ = ["solve", "Solution", "validate_plan", "PlanError", "paths_to_actions", "ALGORITHMS",
            "literature_costs", "pogema_costs"]

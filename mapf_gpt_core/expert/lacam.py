@@ -253,11 +253,41 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
         if ll_head[node] == -1:
             ll_tail[node] = -1
 
-        # low-level expansion: the next agent in order gets each of its 5 choices
+        # constraints along the low-level path, applied in priority order so that the swap
+        # checks see the earlier ones
         d = ll_depth[c]
+        q_from = cfg[node]
+        for a in range(n):
+            occ_now[q_from[a]] = a
+            q_new[a] = -1
+        m = c
+        while ll_depth[m] > 0:
+            a = order[node, ll_depth[m] - 1]
+            cons[a] = ll_cell[m]
+            m = ll_parent[m]
+        ok = True
+        for idx in range(d):
+            a = order[node, idx]
+            if ok and not apply_constraint(a, cons[a], q_from, q_new, occ_now, occ_next):
+                ok = False
+            cons[a] = -1
+        if not ok:
+            # inconsistent constraints: so are all their refinements, so none is queued
+            for a in range(n):
+                if q_new[a] != -1:
+                    occ_next[q_new[a]] = -1
+                occ_now[q_from[a]] = -1
+            continue
+
+        # low-level expansion: the next agent in order gets each of its choices that does not
+        # already clash with these constraints
         if d < n:
             if n_ll + 6 > ll_cap or n_edges + 2 > ll_cap:
                 if ll_cap >= max_ll:
+                    for a in range(n):
+                        if q_new[a] != -1:
+                            occ_next[q_new[a]] = -1
+                        occ_now[q_from[a]] = -1
                     out_of_memory = True
                     break
                 ll_cap = min(2 * ll_cap, max_ll)
@@ -269,7 +299,7 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
                 e_next = _grow1(e_next, ll_cap)
                 e_cost = _grow1(e_cost, ll_cap)
             i = order[node, d]
-            v = cfg[node, i]
+            v = q_from[i]
             k = 0
             cells[k] = v
             k += 1
@@ -284,10 +314,16 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
                 cells[a] = cells[b]
                 cells[b] = tmp
             for a in range(k):
+                u = cells[a]
+                if occ_next[u] != -1:
+                    continue  # vertex conflict with a constraint
+                j = occ_now[u]
+                if j != -1 and j != i and q_new[j] == v:
+                    continue  # swap with a constraint
                 m = n_ll
                 n_ll += 1
                 ll_parent[m] = c
-                ll_cell[m] = cells[a]
+                ll_cell[m] = u
                 ll_depth[m] = d + 1
                 ll_next[m] = -1
                 if ll_tail[node] == -1:
@@ -296,30 +332,9 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
                     ll_next[ll_tail[node]] = m
                 ll_tail[node] = m
 
-        # successor: constraints along the low-level path, PIBT for the rest
-        q_from = cfg[node]
-        for a in range(n):
-            occ_now[q_from[a]] = a
-            q_new[a] = -1
-        ok = True
-        m = c
-        while ll_depth[m] > 0:
-            a = order[node, ll_depth[m] - 1]
-            cons[a] = ll_cell[m]
-            m = ll_parent[m]
-        # apply constraints in priority order so that swap checks see earlier ones
-        for idx in range(d):
-            a = order[node, idx]
-            if ok and not apply_constraint(a, cons[a], q_from, q_new, occ_now, occ_next):
-                ok = False
-            cons[a] = -1
-        if ok:
-            ok = pibt_config(q_from, q_new, order[node], nbr, dist, goals, occ_now, occ_next,
-                             cand, ncand, ci, stack, swap_with, use_swap, rng)
-        else:
-            for a in range(n):
-                if q_new[a] != -1:
-                    occ_next[q_new[a]] = -1
+        # successor: PIBT for the unconstrained agents
+        ok = pibt_config(q_from, q_new, order[node], nbr, dist, goals, occ_now, occ_next,
+                         cand, ncand, ci, stack, swap_with, use_swap, rng)
         for a in range(n):
             occ_now[q_from[a]] = -1
         if not ok:

@@ -1,0 +1,114 @@
+"""Benchmark of the expert (LaCAM* + LNS by default): success rate, SoC / lower bound and time
+to first solution on seeded instances, at 2 s and 10 s.
+
+    .venv/bin/python benchmarks/bench_expert.py            # 10 seeds per row, 2 s and 10 s
+    .venv/bin/python benchmarks/bench_expert.py --quick    # 3 seeds, 2 s only
+    .venv/bin/python benchmarks/bench_expert.py --output benchmarks/results/expert.md
+
+The lower bound is the sum of single-agent shortest distances, so SoC / LB >= 1 and the
+optimum itself is usually above 1. Every solved plan is checked with validate_plan.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from mapf_gpt_core.expert import solve, validate_plan  # noqa: E402
+from mapf_gpt_core.instances import make_instance  # noqa: E402
+
+ROWS = [
+    ("random 20x20 d=0.2", "random:20x20:0.2", 32),
+    ("random 20x20 d=0.2", "random:20x20:0.2", 64),
+    ("maze 21x21", "maze:21x21", 32),
+    ("maze 21x21", "maze:21x21", 64),
+    ("warehouse 33x46", "warehouse", 64),
+    ("warehouse 33x46", "warehouse", 128),
+    ("empty 64x64", "empty:64x64", 256),
+]
+
+
+def run(seeds, limits, algorithm, rows):
+    results = []
+    for label, spec, n in rows:
+        insts = [make_instance(spec, n, seed) for seed in seeds]
+        for limit in limits:
+            solved, ratios, firsts, runtimes = 0, [], [], []
+            for seed, inst in zip(seeds, insts):
+                sol = solve(inst.grid, inst.starts, inst.goals, time_limit=limit, seed=seed,
+                            algorithm=algorithm)
+                runtimes.append(sol.runtime)
+                if sol.status == "solved":
+                    validate_plan(inst.grid, inst.starts, inst.goals, sol.paths)
+                    solved += 1
+                    ratios.append(sol.soc / max(sol.lower_bound, 1))
+                    firsts.append(sol.time_to_first_solution)
+            row = dict(label=label, agents=n, limit=limit, count=len(seeds), solved=solved,
+                       ratio=float(np.mean(ratios)) if ratios else float("nan"),
+                       ratio_max=float(np.max(ratios)) if ratios else float("nan"),
+                       first_mean=float(np.mean(firsts)) if firsts else float("nan"),
+                       first_max=float(np.max(firsts)) if firsts else float("nan"),
+                       runtime=float(np.mean(runtimes)))
+            results.append(row)
+            print(format_row(row), flush=True)
+    return results
+
+
+HEADER = ("| map | agents | limit (s) | solved | mean SoC/LB | max SoC/LB | first solution mean (s) "
+          "| first solution max (s) | mean runtime (s) |\n"
+          "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+
+
+def format_row(r) -> str:
+    return (f"| {r['label']} | {r['agents']} | {r['limit']:g} | {r['solved']}/{r['count']} | "
+            f"{r['ratio']:.3f} | {r['ratio_max']:.3f} | {r['first_mean']:.4f} | "
+            f"{r['first_max']:.4f} | {r['runtime']:.2f} |")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="3 seeds and the 2 s limit only")
+    p.add_argument("--seeds", type=int, default=None, help="instances per row (default 10, quick 3)")
+    p.add_argument("--limits", type=float, nargs="+", default=None,
+                   help="time limits in seconds (default 2 10, quick 2)")
+    p.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"])
+    p.add_argument("--rows", type=int, nargs="+", default=None,
+                   help="indices of the rows to run (default all): " +
+                   ", ".join(f"{i}={label} {n}" for i, (label, _, n) in enumerate(ROWS)))
+    p.add_argument("--output", default=None, help="also write the table (markdown) to this file")
+    args = p.parse_args(argv)
+    seeds = list(range(args.seeds if args.seeds else (3 if args.quick else 10)))
+    limits = args.limits if args.limits else ([2.0] if args.quick else [2.0, 10.0])
+    rows = [ROWS[i] for i in args.rows] if args.rows else ROWS
+    # compile (or load the Numba cache) outside the timings
+    warm = make_instance("random:8x8:0.1", 4, 0)
+    for alg in ("pibt", "lacam", "lacam*"):
+        solve(warm.grid, warm.starts, warm.goals, time_limit=0.2, algorithm=alg)
+    print(f"algorithm {args.algorithm}, seeds {seeds[0]}..{seeds[-1]}, limits {limits}", flush=True)
+    print(HEADER, flush=True)
+    t0 = time.perf_counter()
+    results = run(seeds, limits, args.algorithm, rows)
+    wall = time.perf_counter() - t0
+    if args.output:
+        machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores "
+                   f"(shared with other jobs while measured), Python {platform.python_version()}")
+        with open(args.output, "w") as f:
+            f.write(f"# Expert benchmark ({args.algorithm})\n\n")
+            f.write(f"`{' '.join(['benchmarks/bench_expert.py'] + (argv if argv is not None else sys.argv[1:]))}`"
+                    f" on {machine}; {len(seeds)} seeded instances per row (instance seed = "
+                    f"map seed = solver seed), {wall:.0f} s in all.\n\n")
+            f.write(HEADER + "\n")
+            for r in results:
+                f.write(format_row(r) + "\n")
+        print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
