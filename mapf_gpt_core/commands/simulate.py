@@ -81,7 +81,10 @@ def main(args) -> int:
     wall = time.perf_counter() - t0
     metrics = sim.metrics()
     h, w = inst.grid.shape
-    print(f"map {map_spec or args.scen} ({h}x{w}), {inst.num_agents} agents, seed {args.seed}, "
+    source = f"map {map_spec}" if map_spec is not None else "the map"
+    if args.scen is not None:
+        source += f" with scen {args.scen}"
+    print(f"{source} ({h}x{w}), {inst.num_agents} agents, seed {args.seed}, "
           f"{'terminated' if sim.terminated else 'truncated'} after {sim.step_count} steps "
           f"in {wall:.3f} s")
     print(format_metrics(metrics))
