@@ -74,10 +74,13 @@ def run_one(name: str, spec: dict) -> dict:
     from mapf_gpt_core.tokenizer import Tokenizer
 
     rng = np.random.default_rng(0)
-    # compile outside the timing (numba caches to disk, this is only the load)
-    warm = Tokenizer(np.zeros((16, 16), dtype=bool))
-    warm.reset([[1, 1], [3, 4]], [[9, 9], [0, 0]])
-    warm.update([[1, 1], [3, 4]], [[9, 9], [0, 0]], [-1, -1])
+    # load the compiled kernels (serial and parallel variants) outside the timing
+    for warm_spec in (dict(map="random", side=96, agents=5000, goal_radius=None),
+                      dict(map="random", side=32, agents=50, goal_radius=None)):
+        grid, positions, goals = _instance(warm_spec, rng)
+        warm = Tokenizer(grid)
+        warm.reset(positions, goals)
+        warm.update(positions, goals, np.full(len(positions), -1))
     grid, positions, goals = _instance(spec, rng)
     rss_before = _peak_rss_mb()
     tok = Tokenizer(grid)
@@ -119,10 +122,15 @@ def main() -> int:
     if args.child:
         print(json.dumps(run_one(args.child, scenarios[args.child])))
         return 0
+    print(f"load average before: {os.getloadavg()[0]:.1f}", file=sys.stderr)
     rows = []
+    env = dict(os.environ)
+    # On a CPU shared with other jobs, spinning OpenMP workers make every parallel launch
+    # wait for a time slice (~10 ms); passive waiting costs microseconds.
+    env.setdefault("OMP_WAIT_POLICY", "passive")
     for name in args.only or scenarios:
         cmd = [sys.executable, __file__, "--child", name] + (["--quick"] if args.quick else [])
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
         print(f"done {name}", file=sys.stderr, flush=True)
     header = ("| scenario | map | agents | steps | first step µs/agent | later steps µs/agent-step "
@@ -137,7 +145,8 @@ def main() -> int:
     table = "\n".join(lines)
     import numba
     print(f"numba threads: {numba.config.NUMBA_NUM_THREADS}, cpus: {os.cpu_count()}, "
-          f"load average before: {os.getloadavg()[0]:.1f}")
+          f"OMP_WAIT_POLICY={env['OMP_WAIT_POLICY']}, load average after: "
+          f"{os.getloadavg()[0]:.1f}")
     print(table)
     if args.markdown:
         with open(args.markdown, "w") as f:

@@ -176,45 +176,61 @@ def _fill_unreachable(out, i, labels, r, c, goal_label, h, w):
             t += 1
 
 
-@njit(cache=True, parallel=True)
-def _classify_and_fill(prefix, labels, positions, goals, order, slot_of, slot_origin,
-                       slot_goal, pool, mode, valid, out, bits):
-    # positions and goals are in `order` (row k belongs to agent order[k]); the rest by agent
-    """Mode per agent; windows of Manhattan and unreachable agents are written at once;
-    valid[i] for patch agents whose slot already covers the window. Agents go in `order`
-    (sorted by row, so neighbouring agents share cache lines)."""
+@njit(cache=True, inline="always")
+def _classify_one(k, prefix, labels, positions, goals, order, slot_of, slot_origin, slot_goal,
+                  pool, mode, valid, out, bits, pos_s, goals_s):
+    """Agent order[k]: its mode; the window of Manhattan and unreachable agents, and of patch
+    agents whose slot still covers the window (valid). Also writes rank-ordered copies of the
+    cells (pos_s, goals_s) for the agent-block pass."""
     h, w = labels.shape
     side = pool.shape[1]
+    i = order[k]
+    r, c = positions[i, 0], positions[i, 1]
+    gr, gc = goals[i, 0], goals[i, 1]
+    pos_s[k, 0], pos_s[k, 1] = r, c
+    goals_s[k, 0], goals_s[k, 1] = gr, gc
+    wr0, wr1 = max(r - WINDOW_RADIUS, 0), min(r + WINDOW_RADIUS, h - 1)
+    wc0, wc1 = max(c - WINDOW_RADIUS, 0), min(c + WINDOW_RADIUS, w - 1)
+    valid[i] = False
+    if _obstacles_in(prefix, min(wr0, gr), max(wr1, gr), min(wc0, gc), max(wc1, gc)) == 0:
+        mode[i] = MODE_MANHATTAN
+        _fill_manhattan(out, i, r, c, gr, gc, h, w)
+        bits[i] = greedy_bits(out[i])
+        return
+    goal_label = labels[gr, gc]
+    if labels[r, c] != goal_label:
+        mode[i] = MODE_UNREACHABLE
+        _fill_unreachable(out, i, labels, r, c, goal_label, h, w)
+        bits[i] = 0
+        return
+    mode[i] = MODE_PATCH
+    s = slot_of[i]
+    if s < 0 or slot_goal[s, 0] != gr or slot_goal[s, 1] != gc:
+        return
+    # the whole window, off-map part included, must lie in the patch (stored undefined there)
+    pr, pc = r - slot_origin[s, 0], c - slot_origin[s, 1]
+    if pr < WINDOW_RADIUS or pc < WINDOW_RADIUS or pr + WINDOW_RADIUS >= side \
+            or pc + WINDOW_RADIUS >= side:
+        return
+    valid[i] = _fill_from_patch(out, i, pool[s], pr, pc)
+    if valid[i]:
+        bits[i] = greedy_bits(out[i])
+
+
+@njit(cache=True, parallel=True)
+def _classify_parallel(prefix, labels, positions, goals, order, slot_of, slot_origin, slot_goal,
+                       pool, mode, valid, out, bits, pos_s, goals_s):
     for k in prange(order.shape[0]):
-        i = order[k]
-        r, c = positions[k, 0], positions[k, 1]
-        gr, gc = goals[k, 0], goals[k, 1]
-        wr0, wr1 = max(r - WINDOW_RADIUS, 0), min(r + WINDOW_RADIUS, h - 1)
-        wc0, wc1 = max(c - WINDOW_RADIUS, 0), min(c + WINDOW_RADIUS, w - 1)
-        valid[i] = False
-        if _obstacles_in(prefix, min(wr0, gr), max(wr1, gr), min(wc0, gc), max(wc1, gc)) == 0:
-            mode[i] = MODE_MANHATTAN
-            _fill_manhattan(out, i, r, c, gr, gc, h, w)
-            bits[i] = greedy_bits(out[i])
-            continue
-        goal_label = labels[gr, gc]
-        if labels[r, c] != goal_label:
-            mode[i] = MODE_UNREACHABLE
-            _fill_unreachable(out, i, labels, r, c, goal_label, h, w)
-            bits[i] = 0
-            continue
-        mode[i] = MODE_PATCH
-        s = slot_of[i]
-        if s < 0 or slot_goal[s, 0] != gr or slot_goal[s, 1] != gc:
-            continue
-        # the whole window, off-map part included, must lie in the patch (stored undefined there)
-        pr, pc = r - slot_origin[s, 0], c - slot_origin[s, 1]
-        if pr < WINDOW_RADIUS or pc < WINDOW_RADIUS or pr + WINDOW_RADIUS >= side \
-                or pc + WINDOW_RADIUS >= side:
-            continue
-        valid[i] = _fill_from_patch(out, i, pool[s], pr, pc)
-        if valid[i]:
-            bits[i] = greedy_bits(out[i])
+        _classify_one(k, prefix, labels, positions, goals, order, slot_of, slot_origin,
+                      slot_goal, pool, mode, valid, out, bits, pos_s, goals_s)
+
+
+@njit(cache=True)
+def _classify_serial(prefix, labels, positions, goals, order, slot_of, slot_origin, slot_goal,
+                     pool, mode, valid, out, bits, pos_s, goals_s):
+    for k in range(order.shape[0]):
+        _classify_one(k, prefix, labels, positions, goals, order, slot_of, slot_origin,
+                      slot_goal, pool, mode, valid, out, bits, pos_s, goals_s)
 
 
 @njit(cache=True, inline="always")
@@ -343,26 +359,23 @@ def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
 
 @njit(cache=True, parallel=True)
 def _compute_patches(free, labels, positions, goals, agents, slot_of, slot_origin, slot_goal,
-                     pool, first_margin):
+                     pool, first_margin, out, bits):
+    """Patch of every agent in `agents` (each owns slot_of[i]), then its window."""
     for k in prange(agents.shape[0]):
         i = agents[k]
         s = slot_of[i]
-        o_r, o_c = _compute_patch(free, labels, goals[i, 0], goals[i, 1], positions[i, 0],
-                                  positions[i, 1], pool[s], first_margin)
+        r, c = positions[i, 0], positions[i, 1]
+        o_r, o_c = _compute_patch(free, labels, goals[i, 0], goals[i, 1], r, c, pool[s],
+                                  first_margin)
         slot_origin[s, 0] = o_r
         slot_origin[s, 1] = o_c
         slot_goal[s, 0] = goals[i, 0]
         slot_goal[s, 1] = goals[i, 1]
-
-
-@njit(cache=True, parallel=True)
-def _fill_patch_windows(positions, agents, slot_of, slot_origin, pool, out, bits):
-    for k in prange(agents.shape[0]):
-        i = agents[k]
-        s = slot_of[i]
-        _fill_from_patch(out, i, pool[s], positions[i, 0] - slot_origin[s, 0],
-                         positions[i, 1] - slot_origin[s, 1])
+        _fill_from_patch(out, i, pool[s], r - o_r, c - o_c)
         bits[i] = greedy_bits(out[i])
+
+
+PARALLEL_MIN_AGENTS = 4096  # below this a serial pass beats waking the worker threads
 
 
 class CostToGo:
@@ -435,19 +448,21 @@ class CostToGo:
              bits: np.ndarray, order: np.ndarray | None = None,
              ordered: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Write window tokens into out[:, :121] and greedy bits (uint8) into bits. `order`
-        (a permutation of the agents, e.g. sorted by row) is the processing order; `ordered`
-        may give (positions[order], goals[order]) when the caller already has them."""
-        if positions.shape[0] == 0:
+        (a permutation of the agents, e.g. sorted by row) is the processing order; if
+        `ordered` is given, (positions[order], goals[order]) are written into its two arrays."""
+        n = positions.shape[0]
+        if n == 0:
             return
         if order is None:
-            order = np.arange(positions.shape[0])
+            order = np.arange(n)
         if ordered is None:
-            ordered = (positions[order], goals[order])
+            ordered = (np.empty((n, 2), np.int64), np.empty((n, 2), np.int64))
         self.clock += 1
         pool = self.pool if self.pool.shape[0] else np.empty((1, self.side, self.side), np.int32)
-        _classify_and_fill(self.prefix, self.labels, ordered[0], ordered[1], order, self.slot_of,
-                           self.slot_origin, self.slot_goal, pool, self.mode, self.valid, out,
-                           bits)
+        classify = _classify_parallel if n >= PARALLEL_MIN_AGENTS else _classify_serial
+        classify(self.prefix, self.labels, positions, goals, order, self.slot_of,
+                 self.slot_origin, self.slot_goal, pool, self.mode, self.valid, out, bits,
+                 ordered[0], ordered[1])
         todo = order[(self.mode[order] == MODE_PATCH) & ~self.valid[order]]
         done = order[self.valid[order]]
         self.slot_used[self.slot_of[done]] = self.clock  # windows already written from them
@@ -456,8 +471,7 @@ class CostToGo:
             chunk = todo[begin:begin + self.max_slots]
             self._assign_slots(chunk)
             _compute_patches(self.free, self.labels, positions, goals, chunk, self.slot_of,
-                             self.slot_origin, self.slot_goal, self.pool, self.first_margin)
+                             self.slot_origin, self.slot_goal, self.pool, self.first_margin,
+                             out, bits)
             self.patches_computed += int(chunk.size)
-            _fill_patch_windows(positions, chunk, self.slot_of, self.slot_origin, self.pool,
-                                out, bits)
             self.slot_used[self.slot_of[chunk]] = self.clock

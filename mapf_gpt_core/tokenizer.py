@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .costtogo import WINDOW_CELLS, WINDOW_RADIUS, CostToGo
+from .costtogo import PARALLEL_MIN_AGENTS, WINDOW_CELLS, WINDOW_RADIUS, CostToGo
 
 VOCAB_SIZE = 67
 NUM_TOKENS = 256
@@ -116,8 +116,9 @@ def _square_bits(bitmap, r, c):
 def _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys, found,
                     out):
     """Agent blocks of the observer of rank k: the agents in the Chebyshev square, ordered by
-    Manhattan distance then agent index. Per-agent arrays here are in rank order (neighbours
-    are near in rank, so near in memory); the sort key packs (distance, index, rank)."""
+    Manhattan distance then agent index. positions and goals are rank-ordered copies
+    (neighbours are near in rank, so near in memory), history and bits are by agent; the sort
+    key packs (distance, agent index, rank)."""
     h, w = occupancy.shape
     i = order[k]
     r, c = positions[k, 0], positions[k, 1]
@@ -146,13 +147,14 @@ def _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits
         base = _FIRST_BLOCK + BLOCK * b
         if b < count:
             j = found[b]
+            agent = order[j]
             out[i, base + 0] = positions[j, 0] - r + GOAL_LIMIT
             out[i, base + 1] = positions[j, 1] - c + GOAL_LIMIT
             out[i, base + 2] = _clamp(goals[j, 0] - r, GOAL_LIMIT) + GOAL_LIMIT
             out[i, base + 3] = _clamp(goals[j, 1] - c, GOAL_LIMIT) + GOAL_LIMIT
             for t in range(HISTORY):
-                out[i, base + 4 + t] = history[j, t]
-            out[i, base + 9] = TOKEN_BITS + bits[j]
+                out[i, base + 4 + t] = history[agent, t]
+            out[i, base + 9] = TOKEN_BITS + bits[agent]
         else:
             for t in range(BLOCK):
                 out[i, base + t] = TOKEN_PAD
@@ -165,27 +167,7 @@ MAX_AGENTS = 1 << 29  # the sort key packs agent index and rank into 29 bits eac
 
 
 @njit(cache=True, parallel=True)
-def _gather_cells(order, positions, goals, pos_s, goals_s):
-    for k in prange(order.shape[0]):
-        i = order[k]
-        pos_s[k, 0] = positions[i, 0]
-        pos_s[k, 1] = positions[i, 1]
-        goals_s[k, 0] = goals[i, 0]
-        goals_s[k, 1] = goals[i, 1]
-
-
-@njit(cache=True, parallel=True)
-def _gather_agent_data(order, history, bits, history_s, bits_s):
-    for k in prange(order.shape[0]):
-        i = order[k]
-        for t in range(HISTORY):
-            history_s[k, t] = history[i, t]
-        bits_s[k] = bits[i]
-
-
-@njit(cache=True, parallel=True)
-def _fill_agent_blocks(occupancy, bitmap, order, positions, goals, history, bits, out):
-    """Blocks for every agent; positions..bits are rank-ordered copies (see _gather)."""
+def _fill_agent_blocks_parallel(occupancy, bitmap, order, positions, goals, history, bits, out):
     n = order.shape[0]
     for chunk in prange((n + _CHUNK - 1) // _CHUNK):
         found = np.empty(NUM_NEIGHBOURS, dtype=np.int64)
@@ -193,6 +175,15 @@ def _fill_agent_blocks(occupancy, bitmap, order, positions, goals, history, bits
         for k in range(chunk * _CHUNK, min(n, (chunk + 1) * _CHUNK)):
             _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys,
                             found, out)
+
+
+@njit(cache=True)
+def _fill_agent_blocks_serial(occupancy, bitmap, order, positions, goals, history, bits, out):
+    found = np.empty(NUM_NEIGHBOURS, dtype=np.int64)
+    keys = np.empty((2 * AGENTS_RADIUS + 1) ** 2, dtype=np.int64)
+    for k in range(order.shape[0]):
+        _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys,
+                        found, out)
 
 
 def _as_cells(name: str, values, n: int | None) -> np.ndarray:
@@ -285,14 +276,14 @@ class Tokenizer:
             self._history[:, :-1] = self._history[:, 1:]
             self._history[:, -1] = (actions + (TOKEN_NO_ACTION + 1)).astype(np.uint8)
             self._goals = goals
-            # rank-ordered copies: agents near on the map are then near in memory
+            # rank-ordered copies (written by the cost-to-go pass): agents near on the map are
+            # then near in memory
             pos_s, goals_s = np.empty((n, 2), np.int64), np.empty((n, 2), np.int64)
-            _gather_cells(order, positions, goals, pos_s, goals_s)
             self._costtogo.fill(positions, goals, out, self._bits, order, (pos_s, goals_s))
-            history_s, bits_s = np.empty((n, HISTORY), np.uint8), np.empty(n, np.uint8)
-            _gather_agent_data(order, self._history, self._bits, history_s, bits_s)
-            _fill_agent_blocks(self._occupancy, self._bitmap, order, pos_s, goals_s, history_s,
-                               bits_s, out)
+            blocks = (_fill_agent_blocks_parallel if n >= PARALLEL_MIN_AGENTS
+                      else _fill_agent_blocks_serial)
+            blocks(self._occupancy, self._bitmap, order, pos_s, goals_s, self._history,
+                   self._bits, out)
         finally:
             _clear_agents(self._occupancy, self._bitmap, positions, order)
         return out
