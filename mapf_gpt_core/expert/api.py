@@ -35,8 +35,36 @@ STATUSES = ("solved", "timeout", "infeasible")
 # the rest goes to LNS refinement, much faster at polishing plans on open maps
 _LACAM_STAR_SHARE = 0.1
 _LNS_SIZE = 16
+# then independent LaCAM restarts until this share of the time limit has passed
+_RESTART_SHARE = 0.2
+_RESTART_PATIENCE = 6  # ... or until this many restarts in a row gave nothing better
 # LaCAM3's swap emulation inside PIBT: needed in corridors (mazes), where PIBT deadlocks
 _USE_SWAP = True
+
+
+def _restarts(plan, start_cells, goal_cells, nbr, dist, rng, node_cap, ll_cap, deadline, stats):
+    """More LaCAM first solutions from fresh random streams until `deadline`; keep the plan
+    with the lowest sum of costs. Their quality varies a lot on corridor maps (a factor of 2
+    on mazes), and LNS polishes a good start much faster than a bad one."""
+    best, best_soc = plan, int(path_soc(plan, goal_cells))
+    count = 0
+    since_gain = 0
+    while since_gain < _RESTART_PATIENCE:
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            break
+        sub = np.array([rng[0] ^ np.uint64(0x9E3779B97F4A7C15 * (count + 1) % 2**64)], np.uint64)
+        cand, st = lacam_search(nbr, dist, start_cells, goal_cells, sub, left, False, node_cap,
+                                ll_cap, 0.001, 0.0, _USE_SWAP)
+        count += 1
+        since_gain += 1
+        if st[ST_FOUND]:
+            soc = int(path_soc(cand, goal_cells))
+            if soc < best_soc:
+                best, best_soc = cand, soc
+                since_gain = 0
+    stats.update(restarts=count, restart_best_soc=best_soc)
+    return best
 
 
 def _lns_slack(plan, h, w):
@@ -221,6 +249,9 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
             stats["first_soc"] = int(st[ST_FIRST_SOC])
             stats["lacam_star_soc"] = int(path_soc(plan, goal_cells))
             stats["optimal_loss"] = bool(st[ST_EXHAUSTED]) and anytime
+            if anytime and not stats["optimal_loss"]:
+                plan = _restarts(plan, start_cells, goal_cells, nbr, dist, rng, node_cap, ll_cap,
+                                 t0 + _RESTART_SHARE * time_limit, stats)
             left = time_limit - (time.perf_counter() - t0)
             if anytime and left > 0.001 and not stats["optimal_loss"]:
                 plan, it, acc = lns_refine(plan, goal_cells, nbr, dist, left, rng, _LNS_SIZE,
