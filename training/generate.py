@@ -188,10 +188,34 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     return tokens, actions, stats
 
 
+_WARM = {"done": False}
+
+
+def warm_up(algorithm: str = "lacam*") -> None:
+    """Compile the solver, simulator and tokenizer on a toy instance first: the first call
+    compiles (seconds), and that time must not eat the first real instance's time limit."""
+    if _WARM["done"]:
+        return
+    from mapf_gpt_core.expert import solve
+    from mapf_gpt_core.instances import Instance
+
+    grid = np.zeros((4, 4), bool)
+    inst = Instance(grid, np.array([[0, 0], [3, 3]]), np.array([[3, 3], [0, 0]]), name="warm-up")
+    # a short limit: compilation happens before the search clock matters, and LaCAM* being
+    # anytime would otherwise search the toy instance for the whole limit
+    for algo in sorted({algorithm, "pibt"}):
+        sol = solve(inst.grid, inst.starts, inst.goals, time_limit=0.05, seed=0, algorithm=algo)
+        if sol.status == "solved":
+            expert_pairs(inst, np.asarray(sol.paths), 8)
+    _WARM["done"] = True
+
+
 def _work(job):
     """Worker entry: build and write one shard; return its manifest entry."""
     root, settings, split, index = job
     from training.dataset import write_shard
+
+    warm_up(settings["solver"]["algorithm"])
 
     tokens, actions, stats = build_shard(settings, split, index)
     entry = write_shard(Path(root), split, index, tokens, actions)

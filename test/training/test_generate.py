@@ -1,0 +1,117 @@
+"""Expert data generation: valid shards whose actions are the expert's plan, resumable, with a manifest."""
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from training import dataset as ds
+from training import generate as gen
+
+
+def _settings(**over):
+    p = argparse.ArgumentParser()
+    gen.add_arguments(p)
+    argv = ["--agents", "4,6", "--sizes", "8,9", "--maze-ratio", "0.5", "--instances-per-shard", "2",
+            "--algorithm", "lacam", "--time-limit", "1.0", "--max-steps", "64", "--dedupe", "none"]
+    for k, v in over.items():
+        argv += [f"--{k.replace('_', '-')}", str(v)]
+    return gen.settings_from_args(p.parse_args(argv))
+
+
+def test_shards_hold_the_expert_plan_step_by_step(tmp_path):
+    from mapf_gpt_core.expert import paths_to_actions, solve, validate_plan
+    from mapf_gpt_core.tokenizer import Tokenizer
+
+    settings = _settings()
+    manifest = gen.generate(tmp_path, settings, shards=1, val_shards=1, workers=1, progress=False)
+    ds.verify_dataset(tmp_path)
+    entry = manifest["splits"]["train"]["shards"][0]
+    tokens, actions = ds.open_npy_pair(tmp_path / entry["tokens"], tmp_path / entry["actions"])
+    assert entry["num_solved"] >= 1 and len(actions) == entry["num_samples"] > 0
+    # rebuild the same instances, plan them again (LaCAM with a seed is deterministic) and check
+    # the stored rows are each agent's observation and the plan's action, step by step
+    offset = 0
+    for seed in range(entry["seed_start"], entry["seed_stop"]):
+        inst, kind, spec = gen.instance_for_seed(settings, seed)
+        sol = solve(inst.grid, inst.starts, inst.goals, time_limit=1.0, seed=seed, algorithm="lacam")
+        if sol.status != "solved":
+            continue
+        validate_plan(inst.grid, inst.starts, inst.goals, sol.paths)
+        plan_actions = paths_to_actions(sol.paths)
+        n, steps = inst.num_agents, len(plan_actions)
+        np.testing.assert_array_equal(actions[offset:offset + steps * n], plan_actions.reshape(-1))
+        # first step: tokens of the start positions with no history
+        tok = Tokenizer(inst.grid)
+        tok.reset(inst.starts, inst.goals)
+        first = tok.update(inst.starts, inst.goals, np.full(n, -1))
+        np.testing.assert_array_equal(tokens[offset:offset + n], first)
+        # the last step's tokens see the plan's second-to-last positions and its history
+        tok2 = Tokenizer(inst.grid)
+        tok2.reset(inst.starts, inst.goals)
+        last = np.full(n, -1)
+        for t in range(steps):
+            obs = tok2.update(sol.paths[t], inst.goals, last)
+            last = plan_actions[t]
+        np.testing.assert_array_equal(tokens[offset + (steps - 1) * n:offset + steps * n], obs)
+        offset += steps * n
+    assert offset == len(actions)
+    # the manifest records what made the data
+    m = json.loads((tmp_path / ds.MANIFEST).read_text())
+    assert m["settings"] == settings
+    assert m["counts"]["train"]["samples"] == len(actions)
+    assert m["counts"]["val"]["instances"] == 2
+    val = m["splits"]["val"]["shards"][0]
+    assert val["seed_start"] >= gen.VAL_SEED_BASE  # validation seeds never overlap training seeds
+    assert entry["sha256"]["tokens"] == ds.sha256_file(tmp_path / entry["tokens"])
+
+
+def test_resume_and_extend_neither_duplicate_nor_lose_shards(tmp_path):
+    settings = _settings(agents=4)
+    gen.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
+    first = ds.read_manifest(tmp_path)["splits"]["train"]["shards"][0]
+    # an interrupted run: shard 1's files exist but the manifest never recorded it
+    manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
+    shard1 = manifest["splits"]["train"]["shards"][1]
+    m = ds.read_manifest(tmp_path)
+    m["splits"]["train"]["shards"] = m["splits"]["train"]["shards"][:1]
+    ds.atomic_write_json(tmp_path / ds.MANIFEST, ds.update_counts(m))
+    manifest = gen.generate(tmp_path, settings, shards=3, val_shards=0, workers=2, progress=False)
+    shards = manifest["splits"]["train"]["shards"]
+    assert [s["index"] for s in shards] == [0, 1, 2]
+    assert shards[0]["sha256"] == first["sha256"]          # untouched
+    assert shards[1]["sha256"] == shard1["sha256"]         # rebuilt identically (deterministic seeds)
+    assert [s["seed_start"] for s in shards] == [0, 2, 4]
+    assert manifest["counts"]["train"]["samples"] == sum(s["num_samples"] for s in shards)
+    ds.verify_dataset(tmp_path)
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_other_settings_refuse_to_mix(tmp_path):
+    gen.generate(tmp_path, _settings(agents=4), shards=1, val_shards=0, workers=1, progress=False)
+    with pytest.raises(ds.DatasetError, match="other settings"):
+        gen.generate(tmp_path, _settings(agents=5), shards=2, val_shards=0, workers=1, progress=False)
+
+
+def test_dedupe_removes_repeated_pairs_within_a_shard(tmp_path):
+    settings = _settings(agents=4, dedupe="pair")
+    manifest = gen.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
+    e = manifest["splits"]["train"]["shards"][0]
+    tokens, actions = ds.load_all(tmp_path)
+    rows = np.concatenate([tokens, actions[:, None]], 1)
+    assert len({r.tobytes() for r in rows}) == len(rows)
+    assert e["samples_before_dedupe"] == e["num_samples"] + e["duplicates_removed"]
+
+
+def test_cli_help_and_bad_options(capsys):
+    from mapf_gpt_core import cli
+
+    with pytest.raises(SystemExit):
+        cli.main(["generate", "--help"])
+    text = capsys.readouterr().out
+    for opt in ("--maze-ratio", "--workers", "--dedupe", "--val-shards", "--time-limit"):
+        assert opt in text
+    p = argparse.ArgumentParser()
+    gen.add_arguments(p)
+    assert gen.main(p.parse_args(["--densities", "0.5,0.1", "--out", "/nonexistent/x"])) == 1
+    assert "--densities" in capsys.readouterr().err
