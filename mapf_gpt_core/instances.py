@@ -24,7 +24,7 @@ from .maps import MapData, connected_components, load_map
 _MAX_ROUNDS = 64
 
 
-@dataclass
+@dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
 class Instance:
     """grid (H, W) bool, True = obstacle; starts / goals (N, 2) int64 (row, col). Validated on
     construction: starts distinct, goals distinct, all on free cells inside the map, and each
@@ -60,7 +60,7 @@ class Instance:
         return len(self.starts)
 
 
-@dataclass
+@dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
 class ScenData:
     """What a `.scen` file holds: the map file named in it, starts / goals (N, 2) (row, col),
     the optimal lengths (N,) float, plus the bucket and map size columns."""

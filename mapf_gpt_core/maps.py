@@ -34,7 +34,7 @@ _MOVINGAI_FREE = set(".GS")
 _MOVINGAI_BLOCKED = set("@OTW")
 
 
-@dataclass
+@dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
 class MapData:
     """A grid plus where starts and goals may go.
 
