@@ -126,6 +126,38 @@ def dedupe_pairs(tokens: np.ndarray, actions: np.ndarray, key: str = "pair") -> 
     return tokens[first], actions[first], len(tokens) - len(first)
 
 
+# Observer block of the tokens: [dr, dc, goal_dr, goal_dc, ...] at 121..; value = token - 20.
+_OWN_GOAL_DR, _OWN_GOAL_DC, _ZERO = 123, 124, 20
+
+
+def on_goal_mask(tokens: np.ndarray) -> np.ndarray:
+    """Rows whose observer stands on its goal (its relative goal is (0, 0))."""
+    return (tokens[:, _OWN_GOAL_DR] == _ZERO) & (tokens[:, _OWN_GOAL_DC] == _ZERO)
+
+
+def balance_waits(tokens: np.ndarray, actions: np.ndarray, max_fraction: float, seed) -> tuple[np.ndarray, np.ndarray, int]:
+    """Drop random 'wait on my goal' rows until waits are at most `max_fraction` of the rows.
+
+    Expert plans end with most agents parked on their goals, so about half of all raw pairs
+    are waits; MAPF-GPT's reference likewise caps waits at 1/5 of a file by discarding
+    at-goal waits. Waits away from the goal (yielding to others) are always kept.
+    Returns (tokens, actions, number_dropped); the order of kept rows is unchanged."""
+    if max_fraction >= 1.0 or len(actions) == 0:
+        return tokens, actions, 0
+    waits = actions == 0
+    parked = np.flatnonzero(waits & on_goal_mask(tokens))
+    n, w = len(actions), int(waits.sum())
+    # dropping k parked rows: (w - k) / (n - k) <= f  <=>  k >= (w - f n) / (1 - f)
+    need = int(np.ceil((w - max_fraction * n) / (1.0 - max_fraction))) if w > max_fraction * n else 0
+    k = min(max(need, 0), len(parked))
+    if k == 0:
+        return tokens, actions, 0
+    drop = np.random.default_rng(seed).choice(parked, size=k, replace=False)
+    keep = np.ones(n, bool)
+    keep[drop] = False
+    return tokens[keep], actions[keep], k
+
+
 # ----------------------------------------------------------------------------- shards and manifest
 
 def shard_names(split: str, index: int) -> tuple[str, str]:
@@ -478,6 +510,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("out", help="output dataset folder (must not exist yet)")
     p.add_argument("--val-arrow", default=None, help="optional .arrow file or folder for the val split")
     p.add_argument("--rows-per-shard", type=int, default=1_000_000, help="rows per output shard")
+    p = sub.add_parser("rebalance", help="copy a generated dataset with at-goal waits capped, as `generate --max-wait-fraction` would have written it")
+    p.add_argument("dataset", help="dataset folder made by `mapf-gpt generate` (with max_wait_fraction 1 or unset)")
+    p.add_argument("out", help="output dataset folder (must not exist yet); extend it later with `generate --out OUT`")
+    p.add_argument("--max-wait-fraction", type=float, default=0.2, help="cap on the fraction of wait actions per shard")
 
 
 def _import_arrow(src: str, out: Path, split: str, manifest: dict, rows_per_shard: int) -> None:
@@ -524,10 +560,32 @@ def main(args: argparse.Namespace) -> int:
                 _import_arrow(args.val_arrow, out, "val", manifest, args.rows_per_shard)
             atomic_write_json(out / MANIFEST, update_counts(manifest))
             print(f"wrote {out}: {json.dumps(manifest['counts'])}")
+        elif args.tool == "rebalance":
+            rebalance(Path(args.dataset), Path(args.out), args.max_wait_fraction)
+            print(f"wrote {args.out}: {json.dumps(read_manifest(Path(args.out))['counts'])}")
     except DatasetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0
+
+
+def rebalance(src: Path, out: Path, max_fraction: float) -> None:
+    """Apply balance_waits to every shard of a generated dataset (same per-shard seeds as generate.py)."""
+    manifest = verify_dataset(src, checksums=False)
+    if manifest["settings"].get("max_wait_fraction", 1.0) < 1.0:
+        raise DatasetError(f"{src} is already balanced (max_wait_fraction {manifest['settings']['max_wait_fraction']})")
+    if out.exists():
+        raise DatasetError(f"{out} already exists; choose a new folder")
+    new = empty_manifest(dict(manifest["settings"], max_wait_fraction=max_fraction))
+    for split, info in manifest["splits"].items():
+        for s in info["shards"]:
+            tokens, actions = open_npy_pair(src / s["tokens"], src / s["actions"])
+            t, a, dropped = balance_waits(np.asarray(tokens), np.asarray(actions), max_fraction, [s["seed_start"], 0xBA1])
+            entry = dict(s)
+            entry.update(write_shard(out, split, s["index"], t, a))
+            entry.update(parked_waits_dropped=dropped, action_counts=np.bincount(a, minlength=NUM_ACTIONS).tolist())
+            new["splits"][split]["shards"].append(entry)
+    atomic_write_json(out / MANIFEST, update_counts(new))
 
 
 if __name__ == "__main__":

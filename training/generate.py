@@ -43,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-limit", type=float, default=2.0, help="expert time limit per instance, seconds")
     p.add_argument("--dedupe", choices=["pair", "observation", "none"], default="pair",
                    help="remove repeated rows within a shard: identical (observation, action) pairs, identical observations (MAPF-GPT's reference), or nothing")
+    p.add_argument("--max-wait-fraction", type=float, default=0.2,
+                   help="per shard, drop random rows of agents waiting on their own goal until waits are at most this fraction (MAPF-GPT caps them at 0.2); 1 keeps all")
     p.add_argument("--seed", type=int, default=0, help="dataset seed: shifts every instance seed (train and val)")
     p.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
@@ -61,6 +63,8 @@ def settings_from_args(args) -> dict:
         dens = dens * 2
     if len(dens) != 2 or not 0 <= dens[0] <= dens[1] < 1:
         raise ValueError(f"--densities must be MIN,MAX with 0 <= MIN <= MAX < 1, got {args.densities!r}")
+    if not 0.0 < args.max_wait_fraction <= 1.0:
+        raise ValueError(f"--max-wait-fraction must be in (0, 1], got {args.max_wait_fraction}")
     if not 0.0 <= args.maze_ratio <= 1.0:
         raise ValueError(f"--maze-ratio must be in [0, 1], got {args.maze_ratio}")
     if args.instances_per_shard < 1 or args.max_steps < 1 or args.time_limit <= 0:
@@ -73,6 +77,7 @@ def settings_from_args(args) -> dict:
         "seeds": {"dataset_seed": args.seed, "train_base": TRAIN_SEED_BASE + args.seed,
                   "val_base": VAL_SEED_BASE + args.seed, "instances_per_shard": args.instances_per_shard},
         "dedupe": args.dedupe,
+        "max_wait_fraction": args.max_wait_fraction,
     }
 
 
@@ -142,7 +147,7 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     """All pairs of one shard (deterministic), plus its manifest statistics."""
     from mapf_gpt_core.expert import solve
 
-    from training.dataset import NUM_ACTIONS, dedupe_pairs
+    from training.dataset import NUM_ACTIONS, balance_waits, dedupe_pairs
 
     per = settings["seeds"]["instances_per_shard"]
     base = settings["seeds"]["train_base" if split == "train" else "val_base"]
@@ -181,9 +186,10 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     removed = 0
     if settings["dedupe"] != "none":
         tokens, actions, removed = dedupe_pairs(tokens, actions, settings["dedupe"])
+    tokens, actions, dropped = balance_waits(tokens, actions, settings.get("max_wait_fraction", 1.0), [seed_start, 0xBA1])
     ms = stats.pop("makespans")
     stats.update(seed_start=seed_start, seed_stop=seed_start + per, samples_before_dedupe=before,
-                 duplicates_removed=removed, action_counts=np.bincount(actions, minlength=NUM_ACTIONS).tolist(),
+                 duplicates_removed=removed, parked_waits_dropped=dropped, action_counts=np.bincount(actions, minlength=NUM_ACTIONS).tolist(),
                  mean_makespan=float(np.mean(ms)) if ms else None, seconds=time.time() - t0)
     return tokens, actions, stats
 

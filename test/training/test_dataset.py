@@ -150,3 +150,22 @@ def test_loader_ranks_get_disjoint_batches(tmp_path):
         per_rank.append({r.tobytes() for _ in range(7) for r in next(it)[0]})
     assert per_rank[0].isdisjoint(per_rank[1])
     assert len(per_rank[0]) + len(per_rank[1]) == 140
+
+
+def test_balance_waits_drops_only_parked_waits_down_to_the_cap():
+    tokens, actions = _pairs(1000, seed=7)
+    actions[:600] = 0                       # 60 % waits
+    actions[600:] = 1 + actions[600:] % 4   # the rest are moves
+    tokens[:500, 123] = 20                  # 500 of them parked on their goal (relative goal 0, 0)
+    tokens[:500, 124] = 20
+    tokens[500:, 123] = 30                  # the rest are not on their goal
+    t, a, dropped = ds.balance_waits(tokens, actions, 0.2, seed=1)
+    assert (a == 0).mean() <= 0.2 + 1e-9
+    assert dropped == 1000 - len(a) and dropped == 500  # capped by the 500 parked rows: (600-k)/(1000-k) <= .2 needs k=500
+    assert (a == 0).sum() == 100
+    # the waits away from the goal all survive, and so does every move
+    assert ((t[:, 123] == 30) & (a == 0)).sum() == 100
+    assert (a != 0).sum() == 400
+    t2, a2, _ = ds.balance_waits(tokens, actions, 0.5, seed=1)
+    assert abs((a2 == 0).mean() - 0.5) < 0.002
+    np.testing.assert_array_equal(ds.balance_waits(tokens, actions, 0.5, seed=1)[0], t2)  # seeded
