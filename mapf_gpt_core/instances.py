@@ -257,75 +257,108 @@ def _sample_anywhere(grid, start_ok, goal_ok, k, rng):
 
 @njit(cache=True)
 def _within_distance(free, starts, goals, limit, stamp, dist, queue, out):
-    """out[i] = BFS distance start->goal if <= limit, else -1. Early-exit BFS per pair; the
-    stamp array avoids clearing the grid between searches."""
+    """out[i] = shortest-path distance start->goal if <= limit, else -1, by A* with the
+    Manhattan heuristic. The heuristic is consistent and every f value has the parity of the
+    start's, so two LIFO buckets (f and f + 2) replace a priority queue. `queue` holds 2*H*W
+    cells; the stamp array (stamp[0] is the search counter) avoids clearing between pairs."""
     h, w = free.shape
+    half = h * w
     for i in range(starts.shape[0]):
         s, g = starts[i], goals[i]
         out[i] = -1
         mark = stamp[0] + 1
         stamp[0] = mark
-        if s == g:
-            out[i] = 0
-            continue
         gr, gc = g // w, g % w
-        sr, sc = s // w, s % w
-        if abs(gr - sr) + abs(gc - sc) > limit:
+        f_now = abs(gr - s // w) + abs(gc - s % w)
+        if f_now > limit:
             continue
         stamp[s + 1] = mark
         dist[s] = 0
-        queue[0] = s
-        head, tail = 0, 1
-        found = False
-        while head < tail and not found:
-            cell = queue[head]
-            head += 1
-            d = dist[cell] + 1
+        cur, nxt_base = 0, half          # bucket f_now at queue[cur:], bucket f_now + 2 at queue[nxt_base:]
+        n_cur, n_next = 1, 0
+        queue[cur] = s
+        while True:
+            if n_cur == 0:
+                if n_next == 0:
+                    break
+                cur, nxt_base = nxt_base, cur
+                n_cur, n_next = n_next, 0
+                f_now += 2
+                if f_now > limit:
+                    break
+            n_cur -= 1
+            cell = queue[cur + n_cur]
             r, c = cell // w, cell % w
-            # Prune cells that cannot reach the goal within the limit.
+            gcell = dist[cell]
+            if gcell + abs(gr - r) + abs(gc - c) != f_now:
+                continue                 # stale: improved since it was pushed
+            if cell == g:
+                out[i] = gcell
+                break
+            ng = gcell + 1
             for k in range(4):
                 if k == 0:
                     if r == 0:
                         continue
-                    nxt = cell - w
+                    nb = cell - w
                 elif k == 1:
                     if r + 1 >= h:
                         continue
-                    nxt = cell + w
+                    nb = cell + w
                 elif k == 2:
                     if c == 0:
                         continue
-                    nxt = cell - 1
+                    nb = cell - 1
                 else:
                     if c + 1 >= w:
                         continue
-                    nxt = cell + 1
-                if stamp[nxt + 1] == mark or not free[nxt // w, nxt % w]:
+                    nb = cell + 1
+                if not free[nb // w, nb % w]:
                     continue
-                stamp[nxt + 1] = mark
-                if nxt == g:
-                    out[i] = d
-                    found = True
-                    break
-                nr, nc = nxt // w, nxt % w
-                if d + abs(gr - nr) + abs(gc - nc) > limit:
+                if stamp[nb + 1] == mark and dist[nb] <= ng:
                     continue
-                dist[nxt] = d
-                queue[tail] = nxt
-                tail += 1
+                stamp[nb + 1] = mark
+                dist[nb] = ng
+                if ng + abs(gr - nb // w) + abs(gc - nb % w) == f_now:
+                    queue[cur + n_cur] = nb
+                    n_cur += 1
+                else:
+                    queue[nxt_base + n_next] = nb
+                    n_next += 1
+
+
+def _obstacle_prefix_sums(grid: np.ndarray) -> np.ndarray:
+    csum = np.zeros((grid.shape[0] + 1, grid.shape[1] + 1), np.int32)
+    csum[1:, 1:] = np.cumsum(np.cumsum(grid, 0, dtype=np.int32), 1, dtype=np.int32)
+    return csum
+
+
+def _rectangle_blocked(csum, r_a, c_a, r_b, c_b) -> np.ndarray:
+    """Whether the rectangle spanned by cells a and b holds an obstacle (vectorized, O(1) each).
+    If it does not, their BFS distance is the Manhattan distance (a staircase path exists)."""
+    r0, r1 = np.minimum(r_a, r_b), np.maximum(r_a, r_b) + 1
+    c0, c1 = np.minimum(c_a, c_b), np.maximum(c_a, c_b) + 1
+    return (csum[r1, c1] - csum[r0, c1] - csum[r1, c0] + csum[r0, c0]) > 0
 
 
 def pair_distances(grid: np.ndarray, starts: np.ndarray, goals: np.ndarray, limit: int | None = None) -> np.ndarray:
     """BFS distance from each start to its own goal ((N,) int64; -1 if unreachable or above
-    `limit`). Each search stops at the goal, so short pairs are cheap."""
+    `limit`). Pairs with an obstacle-free bounding rectangle get their Manhattan distance
+    directly; the others an early-exit BFS each, so short pairs are cheap."""
     grid = np.ascontiguousarray(np.asarray(grid, bool))
     h, w = grid.shape
     s = np.asarray(starts, np.int64).reshape(-1, 2)
     g = np.asarray(goals, np.int64).reshape(-1, 2)
-    out = np.empty(len(s), np.int64)
-    _within_distance(~grid, s[:, 0] * w + s[:, 1], g[:, 0] * w + g[:, 1],
-                     h * w if limit is None else int(limit), np.zeros(h * w + 1, np.int64),
-                     np.empty(h * w, np.int64), np.empty(h * w, np.int64), out)
+    cap = h * w if limit is None else int(limit)
+    out = np.abs(s - g).sum(1)
+    blocked = _rectangle_blocked(_obstacle_prefix_sums(grid), s[:, 0], s[:, 1], g[:, 0], g[:, 1])
+    out[out > cap] = -1
+    todo = np.flatnonzero(blocked & (out >= 0))
+    if todo.size:
+        d = np.empty(todo.size, np.int64)
+        _within_distance(~grid, s[todo, 0] * w + s[todo, 1], g[todo, 0] * w + g[todo, 1], cap,
+                         np.zeros(h * w + 1, np.int64), np.empty(h * w, np.int64), np.empty(2 * h * w, np.int64), d)
+        out[todo] = d
     return out
 
 
@@ -335,10 +368,8 @@ def _sample_near(grid, start_ok, goal_ok, k, limit, rng):
     for pairs whose bounding rectangle contains an obstacle (otherwise distance = Manhattan)."""
     h, w = grid.shape
     free = ~grid
-    # Prefix sums of obstacles for O(1) "is this rectangle obstacle-free" tests.
-    csum = np.zeros((h + 1, w + 1), np.int32)
-    csum[1:, 1:] = np.cumsum(np.cumsum(grid, 0, dtype=np.int32), 1, dtype=np.int32)
-    scratch = (np.zeros(h * w + 1, np.int64), np.empty(h * w, np.int64), np.empty(h * w, np.int64))
+    csum = _obstacle_prefix_sums(grid)
+    scratch = (np.zeros(h * w + 1, np.int64), np.empty(h * w, np.int64), np.empty(2 * h * w, np.int64))
     goal_ok = goal_ok.copy()
     start_free = start_ok.copy()
     starts = np.empty(0, np.int64)
@@ -365,11 +396,7 @@ def _sample_near(grid, start_ok, goal_ok, k, limit, rng):
             cell = np.where(ok, r * w + c, 0)
             ok &= goal_ok[cell] & (cell != pending[todo])
             # Exact distance: rectangle obstacle-free -> Manhattan; else bounded BFS.
-            r0 = np.minimum(r, pr[todo]).clip(0, h - 1)
-            r1 = np.maximum(r, pr[todo]).clip(0, h - 1) + 1
-            c0 = np.minimum(c, pc[todo]).clip(0, w - 1)
-            c1 = np.maximum(c, pc[todo]).clip(0, w - 1) + 1
-            blocked = (csum[r1, c1] - csum[r0, c1] - csum[r1, c0] + csum[r0, c0]) > 0
+            blocked = _rectangle_blocked(csum, r.clip(0, h - 1), c.clip(0, w - 1), pr[todo], pc[todo])
             check = np.flatnonzero(ok & blocked)
             if check.size:
                 d = np.empty(check.size, np.int64)

@@ -56,13 +56,18 @@ def test_unmasked_instances_are_pogemas(load_fixture):
         assert inst.goals.tolist() == case["goals"], case["case_id"]
 
 
-def test_pair_distances_are_bfs_distances():
-    inst = make_instance("random:20x20:0.3", 25, 4)
+@pytest.mark.parametrize("spec", ["random:20x20:0.3", "maze:31x31:1:1:0.1", "warehouse"])
+def test_pair_distances_are_bfs_distances(spec):
+    inst = make_instance(spec, 40, 4)
     d = pair_distances(inst.grid, inst.starts, inst.goals)
-    for i in range(25):
+    for i in range(40):
         assert d[i] == bfs_distance(inst.grid, inst.goals[i])[tuple(inst.starts[i])]
-    limited = pair_distances(inst.grid, inst.starts, inst.goals, limit=5)
-    np.testing.assert_array_equal(limited, np.where(d <= 5, d, -1))
+    limited = pair_distances(inst.grid, inst.starts, inst.goals, limit=12)
+    np.testing.assert_array_equal(limited, np.where(d <= 12, d, -1))
+    # Unreachable pairs are -1.
+    walled = np.zeros((3, 3), bool)
+    walled[:, 1] = True
+    assert pair_distances(walled, [[0, 0], [0, 0]], [[0, 2], [2, 0]]).tolist() == [-1, 2]
 
 
 def test_distance_limit_on_obstacle_maps_uses_bfs_not_manhattan():
