@@ -69,6 +69,24 @@ def _choose_actions(tokens, rng):
     return np.where(rng.random(len(tokens)) < 0.8, greedy, random)
 
 
+def calibration_ns() -> float:
+    """ns per element of a trivial compiled loop: how fast (or how loaded) this CPU is now."""
+    from numba import njit
+
+    @njit
+    def loop(a):
+        s = 0
+        for i in range(a.shape[0]):
+            s += a[i] * 3
+        return s
+
+    a = np.arange(10**7)
+    loop(a)
+    t0 = time.perf_counter()
+    loop(a)
+    return (time.perf_counter() - t0) / a.size * 1e9
+
+
 def run_one(name: str, spec: dict) -> dict:
     from mapf_gpt_core.simulator import soft_step
     from mapf_gpt_core.tokenizer import Tokenizer
@@ -122,7 +140,7 @@ def main() -> int:
     if args.child:
         print(json.dumps(run_one(args.child, scenarios[args.child])))
         return 0
-    print(f"load average before: {os.getloadavg()[0]:.1f}", file=sys.stderr)
+    before = (os.getloadavg()[0], calibration_ns())
     rows = []
     env = dict(os.environ)
     # On a CPU shared with other jobs, spinning OpenMP workers make every parallel launch
@@ -144,13 +162,16 @@ def main() -> int:
                      f"{r['patches']:,} | {r['peak_rss_mb']:.0f} ({r['rss_before_tokenizer_mb']:.0f}) |")
     table = "\n".join(lines)
     import numba
-    print(f"numba threads: {numba.config.NUMBA_NUM_THREADS}, cpus: {os.cpu_count()}, "
-          f"OMP_WAIT_POLICY={env['OMP_WAIT_POLICY']}, load average after: "
-          f"{os.getloadavg()[0]:.1f}")
+    machine = (f"numba threads: {numba.config.NUMBA_NUM_THREADS}, cpus: {os.cpu_count()}, "
+               f"OMP_WAIT_POLICY={env['OMP_WAIT_POLICY']}; load average before "
+               f"{before[0]:.1f}, after {os.getloadavg()[0]:.1f}; trivial compiled loop "
+               f"{before[1]:.2f} ns/element before, {calibration_ns():.2f} after "
+               "(an idle modern core: ~0.3-0.5)")
+    print(machine)
     print(table)
     if args.markdown:
         with open(args.markdown, "w") as f:
-            f.write(table + "\n")
+            f.write(machine + "\n\n" + table + "\n")
     return 0
 
 

@@ -298,11 +298,26 @@ def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
             cell = queue[head]
             head += 1
             d = dist[cell] + 1
-            for nb in (cell - stride, cell + stride, cell - 1, cell + 1):
-                if dist[nb] == -1:
-                    dist[nb] = d
-                    queue[tail] = nb
-                    tail += 1
+            nb = cell - stride
+            if dist[nb] == -1:
+                dist[nb] = d
+                queue[tail] = nb
+                tail += 1
+            nb = cell + stride
+            if dist[nb] == -1:
+                dist[nb] = d
+                queue[tail] = nb
+                tail += 1
+            nb = cell - 1
+            if dist[nb] == -1:
+                dist[nb] = d
+                queue[tail] = nb
+                tail += 1
+            nb = cell + 1
+            if dist[nb] == -1:
+                dist[nb] = d
+                queue[tail] = nb
+                tail += 1
         # Lower bounds on paths leaving the box through each side (infinite on a map border).
         top = np.full(bw, _INF, dtype=np.int64)
         bottom = np.full(bw, _INF, dtype=np.int64)

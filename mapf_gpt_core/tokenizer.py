@@ -35,8 +35,6 @@ _FIRST_BLOCK = WINDOW_CELLS  # 121
 _ACTION_LETTERS = "nwudlr"
 
 
-
-
 # Occupancy is kept twice: agent index per cell, and a bit per cell (rows of uint64 words,
 # shifted by _BIT_PAD columns so that the 11 columns of a square never start off the row).
 _BIT_PAD = 8
@@ -202,7 +200,11 @@ class Tokenizer:
     """MAPF-GPT observations for all agents of one grid ((H, W) bool, True = obstacle).
 
     Call reset(positions, goals) once, then update(positions, goals, actions) every step;
-    actions are the last intended actions (-1 = none, e.g. all -1 right after reset).
+    actions are the last intended actions (-1 = none, e.g. all -1 right after reset). Goals
+    may change between steps. Agents must be on distinct free cells.
+
+    memory_budget_bytes bounds the cost-to-go patch pool (default 512 MiB); tokens never
+    depend on it, only the amount of recomputation does.
     """
 
     def __init__(self, grid: np.ndarray, memory_budget_bytes: int | None = None):
@@ -246,7 +248,8 @@ class Tokenizer:
         self._costtogo.reset(self.num_agents)
 
     def update(self, positions, goals, actions, out: np.ndarray | None = None) -> np.ndarray:
-        """Record this step's actions and return the (N, 256) uint8 observations."""
+        """Record this step's actions and return the (N, 256) uint8 observations (written into
+        `out` when given, e.g. to reuse one buffer across steps)."""
         if self._goals is None:
             raise ValueError("update() called before reset()")
         n = self.num_agents
@@ -313,6 +316,10 @@ def decode(tokens_row) -> dict:
         blk = row[_FIRST_BLOCK + BLOCK * b:_FIRST_BLOCK + BLOCK * (b + 1)]
         if np.all(blk == TOKEN_PAD):
             continue
+        if not np.all((blk[4:9] >= TOKEN_NO_ACTION) & (blk[4:9] < TOKEN_BITS)):
+            raise ValueError(f"agent block {b}: history tokens must lie in 44..49")
+        if not TOKEN_BITS <= blk[9] < TOKEN_PAD:
+            raise ValueError(f"agent block {b}: next-action token must lie in 50..65")
         hist = "".join(_ACTION_LETTERS[int(t) - TOKEN_NO_ACTION] for t in blk[4:9])
         bits = int(blk[9]) - TOKEN_BITS
         agents.append({

@@ -46,12 +46,16 @@ def test_fixture_replay_is_exact(load_fixture, group):
                             f"got {tokens[agent, pos]}, expected {expected[agent, pos]}")
 
 
-def test_fixture_tokens_do_not_depend_on_memory_budget(load_fixture):
-    # one patch slot: agents take turns, patches are evicted and recomputed every step
+@pytest.mark.parametrize("budget, groups", [
+    (1, ("goal_change", "unreachable", "at_goal")),
+    (60_000, ("large_random", "goal_change", "unreachable")),
+])
+def test_fixture_tokens_do_not_depend_on_memory_budget(load_fixture, budget, groups):
+    # 1 or 5 patch slots: agents take turns, patches are evicted and recomputed every step
     for case in load_fixture(FIXTURE):
-        if case["group"] not in ("large_random", "goal_change", "unreachable"):
+        if case["group"] not in groups:
             continue
-        for step, tokens in _replay(case, memory_budget_bytes=1):
+        for step, tokens in _replay(case, memory_budget_bytes=budget):
             assert np.array_equal(tokens, np.array(step["tokens"], dtype=np.uint8)), \
                 f"{case['case_id']} t={step['t']} differs with a one-slot memory budget"
 
@@ -78,19 +82,27 @@ def _reference_window(grid, pos, goal):
     return list(values.ravel()), bits
 
 
-def _reference_tokens(grid, positions, goals, history):
+def _reference_tokens(grid, positions, goals, history, rows=None):
+    """Observations of the agents in `rows` (default all) by the stated rules."""
     n = len(positions)
-    windows, bits = zip(*(_reference_window(grid, positions[i], goals[i]) for i in range(n)))
-    out = np.full((n, NUM_TOKENS), 66, dtype=np.uint8)
-    for i in range(n):
-        out[i, :121] = windows[i]
+    rows = range(n) if rows is None else rows
+    cache = {}
+
+    def window(j):
+        if j not in cache:
+            cache[j] = _reference_window(grid, positions[j], goals[j])
+        return cache[j]
+
+    out = np.full((len(rows), NUM_TOKENS), 66, dtype=np.uint8)
+    for row, i in enumerate(rows):
+        out[row, :121] = window(i)[0]
         rel = positions - positions[i]
         near = np.flatnonzero(np.abs(rel).max(axis=1) <= 5)
         near = sorted(near, key=lambda j: (np.abs(rel[j]).sum(), j))[:13]
         for b, j in enumerate(near):
             goal_rel = np.clip(goals[j] - positions[i], -20, 20)
             block = [rel[j][0] + 20, rel[j][1] + 20, goal_rel[0] + 20, goal_rel[1] + 20]
-            out[i, 121 + 10 * b:131 + 10 * b] = block + list(history[j]) + [50 + bits[j]]
+            out[row, 121 + 10 * b:131 + 10 * b] = block + list(history[j]) + [50 + window(j)[1]]
     return out
 
 
@@ -266,3 +278,31 @@ def test_history_and_decode_roundtrip():
     assert decode(tokens[1])["agents"][0]["history"] == "nnwul"
     with pytest.raises(ValueError):
         decode(tokens[0][:10])
+
+
+def test_parallel_kernels_match_serial_kernels(monkeypatch):
+    # many agents take the parallel (prange) kernels; the same episode forced serial must agree
+    rng = np.random.default_rng(11)
+    grid = rng.random((90, 100)) < 0.2
+    episode = list(_random_walk_episode(grid, 5000, 2, rng))
+
+    def run():
+        tok = Tokenizer(grid)
+        tok.reset(episode[0][0], episode[0][1])
+        return [tok.update(p, g, a) for p, g, a in episode]
+
+    parallel = run()
+    import mapf_gpt_core.costtogo as costtogo_module
+    import mapf_gpt_core.tokenizer as tokenizer_module
+    monkeypatch.setattr(costtogo_module, "PARALLEL_MIN_AGENTS", 10**9)
+    monkeypatch.setattr(tokenizer_module, "PARALLEL_MIN_AGENTS", 10**9)
+    serial = run()
+    for t, (a, b) in enumerate(zip(parallel, serial)):
+        assert np.array_equal(a, b), f"step {t}"
+    pos, goals, _ = episode[-1]
+    history = np.full((len(pos), 5), 44)
+    for _, _, actions in episode:
+        history = np.concatenate([history[:, 1:], (actions + 45)[:, None]], axis=1)
+    sample = rng.choice(len(pos), 40, replace=False)
+    expected = _reference_tokens(grid, pos, goals, history, rows=sample)
+    assert np.array_equal(parallel[-1][sample], expected)
