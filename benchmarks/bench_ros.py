@@ -52,7 +52,9 @@ def in_process(spec: str, n: int, seed: int, weights: str, steps: int, threads: 
                      callback=lambda s, tok, act: marks.append(time.perf_counter()))
     total = time.perf_counter() - t0
     step_times = np.diff(np.asarray(marks)) * 1e3 if len(marks) > 2 else np.asarray([total * 1e3])
-    return {"median_ms": float(np.median(step_times)), "mean_ms": total * 1e3 / max(1, result.metrics["ep_length"]),
+    steps_done = max(1, result.metrics["ep_length"])
+    return {"median_ms": float(np.median(step_times)), "mean_ms": total * 1e3 / steps_done,
+            "policy_ms": result.timings["policy_s"] * 1e3 / steps_done,
             "episode_s": total, "steps": int(result.metrics["ep_length"]), "trajectory": result.trajectory}
 
 
@@ -72,7 +74,13 @@ def ros_fleet(spec: str, n: int, seed: int, weights: str, steps: int, mode: str,
         return {"error": (proc.stdout + proc.stderr)[-1500:]}
     r = json.loads(out.read_text())
     lat = np.asarray(r["step_latency_ms"])
+    timing = {k: np.asarray(v) for k, v in r["step_timing_ms"].items()}
+    # What ROS adds to a step: publishing the observations plus the part of the wait that
+    # is not the policy node's own decision (serialization, DDS, wake-ups, executor).
+    overhead = timing["publish_ms"] + timing["wait_ms"] - timing["decision_ms"]
     return {"median_ms": float(np.median(lat)), "mean_ms": float(lat.mean()), "max_ms": float(lat.max()),
+            "decision_ms": float(np.median(timing["decision_ms"])),
+            "overhead_ms": float(np.median(overhead)), "overhead_p90_ms": float(np.percentile(overhead, 90)),
             "episode_s": float(lat.sum() / 1e3), "wall_s": wall, "steps": len(lat),
             "missed": r["metrics"]["missed_actions"], "processes": r["fleet"]["processes"],
             "trajectory": np.asarray(r["trajectory"])}
@@ -99,10 +107,13 @@ def main() -> int:
         from mapf_gpt_core.model import random_model, save_checkpoint
         weights = str(save_checkpoint(workdir / "bench.pt", random_model(args.preset, seed=1)))
     rows = []
-    header = ("| agents | mode | processes | in-process median / mean ms | ROS median / mean / max ms "
-              "| overhead (median) ms | episode in-process / ROS s | ROS wall incl. start-up s | missed | same trajectory |")
+    header = ("| agents | mode | processes | in-process step median / mean ms (policy part) "
+              "| ROS step median / mean / max ms | ROS decision median ms | ROS overhead median / p90 ms "
+              "| ROS - in-process (medians) ms | episode in-process / ROS s | ROS wall incl. start-up s "
+              "| missed | same trajectory | load avg |")
+    ncol = header.count("|") - 1
     print(header)
-    print("|" + "---|" * 10)
+    print("|" + "---|" * ncol)
     for n in args.agents:
         spec, per_process, shards = layout(n)
         base = in_process(spec, n, args.seed, weights, args.steps, args.threads)
@@ -112,20 +123,25 @@ def main() -> int:
             r = ros_fleet(spec, n, args.seed, weights, args.steps, mode, per_process, shards,
                           args.domain_id, args.threads, workdir)
             label = (f"per-agent ({per_process}/process)" if mode == "per-agent" else f"{shards} shards")
+            load = open("/proc/loadavg").read().split()[0]
             if "error" in r:
-                line = f"| {n} | {label} | - | {base['median_ms']:.1f} / {base['mean_ms']:.1f} | FAILED | | | | | |"
+                line = (f"| {n} | {label} | - | {base['median_ms']:.1f} / {base['mean_ms']:.1f} "
+                        f"({base['policy_ms']:.1f}) | FAILED |" + " |" * (ncol - 5))
                 print(line, flush=True)
                 print(r["error"], file=sys.stderr)
             else:
                 same = np.array_equal(r["trajectory"], base["trajectory"])
-                line = (f"| {n} | {label} | {r['processes']} | {base['median_ms']:.1f} / {base['mean_ms']:.1f} "
+                line = (f"| {n} | {label} | {r['processes']} "
+                        f"| {base['median_ms']:.1f} / {base['mean_ms']:.1f} ({base['policy_ms']:.1f}) "
                         f"| {r['median_ms']:.1f} / {r['mean_ms']:.1f} / {r['max_ms']:.0f} "
-                        f"| {r['median_ms'] - base['median_ms']:+.1f} | {base['episode_s']:.2f} / {r['episode_s']:.2f} "
-                        f"| {r['wall_s']:.0f} | {r['missed']} | {'yes' if same else 'NO'} |")
+                        f"| {r['decision_ms']:.1f} | {r['overhead_ms']:.1f} / {r['overhead_p90_ms']:.1f} "
+                        f"| {r['median_ms'] - base['median_ms']:+.1f} "
+                        f"| {base['episode_s']:.2f} / {r['episode_s']:.2f} | {r['wall_s']:.0f} "
+                        f"| {r['missed']} | {'yes' if same else 'NO'} | {load} |")
                 print(line, flush=True)
             rows.append(line)
     if args.markdown:
-        Path(args.markdown).write_text("\n".join([header, "|" + "---|" * 10, *rows]) + "\n")
+        Path(args.markdown).write_text("\n".join([header, "|" + "---|" * ncol, *rows]) + "\n")
     return 0
 
 

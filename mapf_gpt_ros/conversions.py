@@ -105,7 +105,7 @@ def read_observation(msg) -> np.ndarray:
     return tokens
 
 
-def make_action(agent_id: int, step: int, action: int, checkpoint_id: str):
+def make_action(agent_id: int, step: int, action: int, checkpoint_id: str, decision_ms: float = 0.0):
     from mapf_gpt_msgs.msg import AgentAction
 
     action = int(action)
@@ -114,6 +114,7 @@ def make_action(agent_id: int, step: int, action: int, checkpoint_id: str):
     msg = AgentAction()
     msg.agent_id, msg.step, msg.action = int(agent_id), int(step), action
     msg.checkpoint_id = checkpoint_id
+    msg.decision_ms = float(decision_ms)
     return msg
 
 
@@ -147,7 +148,7 @@ def read_observation_array(msg) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_action_array(shard_id: int, step: int, agent_ids: np.ndarray, actions: np.ndarray,
-                      checkpoint_id: str):
+                      checkpoint_id: str, decision_ms: float = 0.0):
     from mapf_gpt_msgs.msg import ActionArray
 
     ids = np.ascontiguousarray(agent_ids, dtype=np.uint32).reshape(-1)
@@ -161,6 +162,7 @@ def make_action_array(shard_id: int, step: int, agent_ids: np.ndarray, actions: 
     msg.agent_ids = _u32(ids)
     msg.actions = _u8(actions)
     msg.checkpoint_id = checkpoint_id
+    msg.decision_ms = float(decision_ms)
     return msg
 
 

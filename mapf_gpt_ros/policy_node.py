@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import time
 
 import numpy as np
 
@@ -204,9 +205,12 @@ def _make_node_class():
             self._apply_staged(msg.step)
             if self.last_step < 0:
                 self.get_logger().info(f"first observation (step {msg.step})")
+            t0 = time.perf_counter()
             action = int(self.policy.act(tokens[None, :])[0])
+            decision_ms = (time.perf_counter() - t0) * 1e3
             self.last_step = max(self.last_step, int(msg.step))
-            self.act_pub.publish(self._conv.make_action(self.agent, msg.step, action, self.policy.checkpoint_id))
+            self.act_pub.publish(self._conv.make_action(self.agent, msg.step, action,
+                                                        self.policy.checkpoint_id, decision_ms))
 
         def _on_shard_observation(self, msg) -> None:
             try:
@@ -218,10 +222,12 @@ def _make_node_class():
                 self.get_logger().warning(f"step {msg.step}: shard {self.shard} got agent ids "
                                           f"{ids[:4].tolist()}..., not its own; answering them anyway")
             self._apply_staged(msg.step)
+            t0 = time.perf_counter()
             actions = self.policy.act(tokens) if ids.size else np.zeros(0, np.int64)
+            decision_ms = (time.perf_counter() - t0) * 1e3
             self.last_step = max(self.last_step, int(msg.step))
             self.act_pub.publish(self._conv.make_action_array(
-                self.shard, msg.step, ids, np.asarray(actions), self.policy.checkpoint_id))
+                self.shard, msg.step, ids, np.asarray(actions), self.policy.checkpoint_id, decision_ms))
 
     return PolicyNode
 

@@ -87,6 +87,7 @@ def _make_node_class():
             self.checkpoint_ids: list[str] = []
             self._checkpoint_index: dict[str, int] = {}
             self.missed = self.rejected = self.late = 0
+            self.decision_ms = 0.0  # slowest policy answer of the current step
 
             self.num_shards = int(self.p["shards"])
             if self.num_shards < 0:
@@ -136,12 +137,16 @@ def _make_node_class():
             from mapf_gpt_core.simulator import Simulator
             from mapf_gpt_core.tokenizer import Tokenizer
 
-            Simulator(self.grid, self.instance.starts, self.instance.goals, max_episode_steps=2,
-                      keep_history=False).step(np.zeros(self.num_agents, dtype=np.int64))
+            # The same calls, with the same argument kinds (read-only simulator views, fresh
+            # int64 action arrays), as the episode loop: Numba specializes on both.
+            sim = Simulator(self.grid, self.instance.starts, self.instance.goals, max_episode_steps=2,
+                            keep_history=True)
             tokenizer = Tokenizer(self.grid)
-            tokenizer.reset(self.instance.starts, self.instance.goals)
-            tokenizer.update(self.instance.starts, self.instance.goals,
-                             np.full(self.num_agents, -1, dtype=np.int64))
+            tokenizer.reset(sim.positions, sim.goals)
+            tokenizer.update(sim.positions, sim.goals, np.full(self.num_agents, -1, dtype=np.int64))
+            waits = np.zeros(self.num_agents, dtype=np.int64)
+            sim.step(waits.copy())
+            tokenizer.update(sim.positions, sim.goals, waits.copy())
 
         def missing_peers(self) -> list[str]:
             missing = []
@@ -200,6 +205,7 @@ def _make_node_class():
             self.actions[agent] = msg.action
             self.received[agent] = True
             self.step_checkpoint[agent] = self._checkpoint(msg.checkpoint_id)
+            self.decision_ms = max(self.decision_ms, msg.decision_ms)
 
         def _on_shard_action(self, shard: int, msg) -> None:
             if msg.shard_id != shard:
@@ -221,6 +227,7 @@ def _make_node_class():
             self.actions[ids] = actions
             self.received[ids] = True
             self.step_checkpoint[ids] = self._checkpoint(msg.checkpoint_id)
+            self.decision_ms = max(self.decision_ms, msg.decision_ms)
 
         # ------------------------------------------------------------------ episode
         def _publish_observations(self, tokens: np.ndarray) -> None:
@@ -273,6 +280,9 @@ def _make_node_class():
             tokenizer.reset(sim.positions, sim.goals)
             last_actions = np.full(n, -1, dtype=np.int64)
             actions_log, checkpoint_log, latencies, missed_log = [], [], [], []
+            # Per step: tokenize, publish, wait (until every action is in), simulator step, and
+            # the slowest policy node's own decision time; wait - decision = transport+scheduling.
+            timing = {k: [] for k in ("tokenize_ms", "publish_ms", "wait_ms", "simulate_ms", "decision_ms")}
             self.publish_state(sim, 0, None, 0.0)
             period = float(self.p["step_period"])
             status = 0
@@ -285,9 +295,13 @@ def _make_node_class():
                 self.received[:] = False
                 self.actions[:] = 0
                 self.step_checkpoint[:] = -1
+                self.decision_ms = 0.0
                 tokens = tokenizer.update(sim.positions, sim.goals, last_actions)
+                t1 = time.perf_counter()
                 self._publish_observations(tokens)
+                t2 = time.perf_counter()
                 self._collect_actions(executor)
+                t3 = time.perf_counter()
                 if self.stop_requested:
                     status = 3
                     break
@@ -300,7 +314,12 @@ def _make_node_class():
                 step_actions = self.actions.copy()  # missing ones stay 0 = wait
                 sim.step(step_actions)
                 last_actions = step_actions
-                latency = (time.perf_counter() - t0) * 1e3
+                t4 = time.perf_counter()
+                latency = (t4 - t0) * 1e3
+                for key, value in (("tokenize_ms", t1 - t0), ("publish_ms", t2 - t1),
+                                   ("wait_ms", t3 - t2), ("simulate_ms", t4 - t3)):
+                    timing[key].append(round(value * 1e3, 4))
+                timing["decision_ms"].append(round(self.decision_ms, 4))
                 latencies.append(latency)
                 actions_log.append(step_actions)
                 checkpoint_log.append(self.step_checkpoint.copy())
@@ -316,7 +335,9 @@ def _make_node_class():
                 status = 1 if bool(np.all(sim.on_goal)) else 2
             if status == 3:
                 self.publish_state(sim, 3, None, 0.0)
-            return self._summary(sim, status, actions_log, checkpoint_log, latencies, missed_log)
+            summary = self._summary(sim, status, actions_log, checkpoint_log, latencies, missed_log)
+            summary["step_timing_ms"] = timing
+            return summary
 
         def _idle(self, executor, seconds: float) -> None:
             end = time.monotonic() + seconds

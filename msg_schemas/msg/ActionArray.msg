@@ -5,3 +5,5 @@ uint32[] agent_ids
 # One action per agent id, POGEMA order (0 wait, 1 up, 2 down, 3 left, 4 right).
 uint8[] actions
 string checkpoint_id
+# Wall time the policy node spent deciding (model call), for latency accounting.
+float64 decision_ms

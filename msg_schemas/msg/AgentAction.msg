@@ -6,3 +6,5 @@ uint32 step
 uint8 action
 # Content-hash prefix of the weights that produced the action (Policy.checkpoint_id).
 string checkpoint_id
+# Wall time the policy node spent deciding (model call), for latency accounting.
+float64 decision_ms

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -134,7 +136,7 @@ def test_hot_reload_mid_episode(ros, helpers, watcher, tmp_path):
     wait_id, down_id = Policy(str(wait)).checkpoint_id, Policy(str(down)).checkpoint_id
     n = 4
     fleet = helpers["Fleet"](
-        ["--map", "empty:16x16", "--agents", str(n), "--max-steps", "70", "--step-period", "0.12",
+        ["--map", "empty:16x16", "--agents", str(n), "--max-steps", "100", "--step-period", "0.12",
          "--weights", str(wait), "--greedy", "--shards", "0", "--agents-per-process", "2",
          "--domain-id", str(ros["domain"])], ros["env"], tmp_path / "out.json")
     watcher.wait_step(5, timeout=120)
@@ -142,10 +144,14 @@ def test_hot_reload_mid_episode(ros, helpers, watcher, tmp_path):
     assert len(results) == n and all(r["success"] for r in results), results
     assert {r["checkpoint_id"] for r in results} == {down_id}
     effective = {int(r["node"].rsplit("_", 1)[1]): r["effective_step"] for r in results}
-    # A bad file: every node says why and keeps the weights it has.
-    bad = reload_fleet(watcher.node, watcher.executor, str(broken), expect=n, discovery=20, timeout=20)
-    assert len(bad) == n and not any(r["success"] for r in bad)
-    assert all("truncated or corrupt" in r["message"] for r in bad), bad
+    # A bad file, through the command and the broadcast topic: every node says why and
+    # keeps the weights it has; the command reports it and fails.
+    cli = subprocess.run([sys.executable, "-m", "mapf_gpt_core.cli", "reload", "--weights", str(broken),
+                          "--broadcast", "--expect", str(n), "--discovery", "20", "--timeout", "20"],
+                         env=ros["env"], capture_output=True, text=True, timeout=90)
+    assert cli.returncode == 1, cli.stdout + cli.stderr
+    assert f"0/{n} policy nodes took" in cli.stdout
+    assert cli.stdout.count("truncated or corrupt") == n
     rc, out = fleet.wait()
     assert rc == 0, out
     result = fleet.result()
@@ -154,7 +160,7 @@ def test_hot_reload_mid_episode(ros, helpers, watcher, tmp_path):
     for agent in range(n):
         switch = effective[agent]
         # Mid-episode, from the node's next step: the request came once state 5 was out.
-        assert 5 <= switch < 70, effective
+        assert 5 <= switch < 100, effective
         assert set(used[:switch, agent]) == {wait_id}
         assert set(used[switch:, agent]) == {down_id}  # and the broken file changed nothing
         assert set(actions[:switch, agent]) == {0} and set(actions[switch:, agent]) == {2}
