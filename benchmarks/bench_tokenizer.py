@@ -69,8 +69,8 @@ def _choose_actions(tokens, rng):
     return np.where(rng.random(len(tokens)) < 0.8, greedy, random)
 
 
-def calibration_ns() -> float:
-    """ns per element of a trivial compiled loop: how fast (or how loaded) this CPU is now."""
+def calibration_ns() -> str:
+    """Wall and CPU ns per element of a trivial compiled loop: how loaded this CPU is now."""
     from numba import njit
 
     @njit
@@ -82,9 +82,10 @@ def calibration_ns() -> float:
 
     a = np.arange(10**7)
     loop(a)
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     loop(a)
-    return (time.perf_counter() - t0) / a.size * 1e9
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return f"{wall / a.size * 1e9:.2f} wall / {cpu / a.size * 1e9:.2f} CPU"
 
 
 def run_one(name: str, spec: dict) -> dict:
@@ -165,8 +166,8 @@ def main() -> int:
     machine = (f"numba threads: {numba.config.NUMBA_NUM_THREADS}, cpus: {os.cpu_count()}, "
                f"OMP_WAIT_POLICY={env['OMP_WAIT_POLICY']}; load average before "
                f"{before[0]:.1f}, after {os.getloadavg()[0]:.1f}; trivial compiled loop "
-               f"{before[1]:.2f} ns/element before, {calibration_ns():.2f} after "
-               "(an idle modern core: ~0.3-0.5)")
+               f"{before[1]} ns/element before, {calibration_ns()} after "
+               "(an idle modern core: ~0.3-0.5 both)")
     print(machine)
     print(table)
     if args.markdown:

@@ -20,7 +20,8 @@ modes:
 1. *Own cell unreachable* (different connected components): the window needs only the
    component labels (the goal's component shows as 42, everything else as 41).
 2. *Patch*: the agent owns a slot holding exact distances on a (11+2S)^2 patch around its
-   window (shifted towards the goal). A patch is computed by a BFS from the goal restricted to
+   window, shifted towards the goal (agents mostly walk that way, and the part of the patch
+   between agent and goal costs no extra BFS area). A patch is computed by a BFS from the goal restricted to
    a box R (the box spanned by goal and patch, plus a margin). The restricted distance d_R(x)
    is an upper bound; it is exact when no path that leaves R can be shorter. A path that
    leaves R first crosses R's border from an inside cell b to an outside free cell y, so it is
@@ -268,7 +269,7 @@ def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
     h, w = free.shape
     side = out.shape[0]
     slack = (side - WINDOW_SIDE) // 2
-    half = slack // 2
+    half = (slack * 7) // 10  # shifted towards the goal: agents mostly walk that way
     o_r = r + min(max(gr - r, -half), half) - WINDOW_RADIUS - slack
     o_c = c + min(max(gc - c, -half), half) - WINDOW_RADIUS - slack
     qr0, qr1 = max(o_r, 0), min(o_r + side - 1, h - 1)
