@@ -101,7 +101,7 @@ def evaluate_policy(policy, map_specs: list[str], agent_counts: list[int], insta
         for n in agent_counts:
             insts = held_out_instances(spec, n, instances, seed)
             t0 = time.time()
-            results = rollout_many(insts, policy, max_steps=max_steps)
+            results = rollout_many(insts, policy, max_steps=max_steps, keep_trajectory=False)
             row = {"map": spec, "agents": n, "instances": len(insts),
                    "model": _summary([r.metrics for r in results]), "model_seconds": time.time() - t0}
             if expert is not None:

@@ -1,0 +1,49 @@
+"""Evaluation on the seeded held-out set."""
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from training import evaluate as ev
+
+
+def test_held_out_set_is_fixed_and_separate_from_training_seeds():
+    a = ev.held_out_instances("random:12x12:0.2", 6, 3)
+    b = ev.held_out_instances("random:12x12:0.2", 6, 3)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.grid, y.grid)
+        np.testing.assert_array_equal(x.starts, y.starts)
+        np.testing.assert_array_equal(x.goals, y.goals)
+    assert len({x.grid.tobytes() for x in a}) == 3  # one map per instance
+    seeds = [int(x.name.split("#")[1]) for x in a]
+    assert min(seeds) >= ev.EVAL_SEED_BASE  # generate.py uses seeds below 2e9
+
+
+def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
+    from mapf_gpt_core.model import random_model, save_checkpoint
+
+    weights = tmp_path / "w.pt"
+    save_checkpoint(weights, random_model("tiny", seed=0))
+    p = argparse.ArgumentParser()
+    ev.add_arguments(p)
+    out = tmp_path / "r.json"
+    args = p.parse_args(["--weights", str(weights), "--maps", "random:10x10:0.1", "--agents", "2,4",
+                         "--instances", "2", "--max-steps", "24", "--expert", "--expert-time-limit", "0.2",
+                         "--greedy", "--json", str(out)])
+    assert ev.main(args) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["agents"] for r in rows] == [2, 4]
+    for r in rows:
+        assert 0.0 <= r["model"]["CSR"] <= r["model"]["ISR"] <= 1.0 or r["model"]["CSR"] == 0.0
+        assert r["expert"]["CSR"] == 1.0 and r["expert"]["ISR"] == 1.0  # easy instances
+        assert r["expert"]["SoC"] <= r["model"]["SoC"] or r["model"]["CSR"] == 1.0
+    table = capsys.readouterr().out
+    assert "| random:10x10:0.1 | 4 | 2 |" in table
+
+
+def test_missing_weights_is_a_clear_error(tmp_path, capsys):
+    p = argparse.ArgumentParser()
+    ev.add_arguments(p)
+    assert ev.main(p.parse_args(["--weights", str(tmp_path / "none.pt"), "--instances", "1"])) == 1
+    assert "none.pt" in capsys.readouterr().err
