@@ -87,9 +87,11 @@ def main(argv=None) -> int:
     limits = args.limits if args.limits else ([2.0] if args.quick else [2.0, 10.0])
     rows = [ROWS[i] for i in args.rows] if args.rows else ROWS
     # compile (or load the Numba cache) outside the timings
-    warm = make_instance("random:8x8:0.1", 4, 0)
+    # (an instance big enough that lacam* reaches its LNS stage)
+    warm = make_instance("random:16x16:0.2", 24, 0)
     for alg in ("pibt", "lacam", "lacam*"):
-        solve(warm.grid, warm.starts, warm.goals, time_limit=0.2, algorithm=alg)
+        sol = solve(warm.grid, warm.starts, warm.goals, time_limit=0.5, algorithm=alg)
+    assert "lns_iterations" in sol.stats, sol.stats
     print(f"algorithm {args.algorithm}, seeds {seeds[0]}..{seeds[-1]}, limits {limits}", flush=True)
     print(HEADER, flush=True)
     t0 = time.perf_counter()

@@ -233,7 +233,9 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
         return plan, 0, 0
     kmax = k
     while True:
-        if (iters & 7) == 0 and _now() - t0 > time_limit:
+        # one iteration can take milliseconds on big maps: check the clock every time
+        t_iter = _now()
+        if t_iter - t0 > time_limit:
             break
         iters += 1
         # choose a strategy by weight
@@ -361,8 +363,10 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
             gain = old_sum - new_sum
             soc -= gain
             accepted += 1
-            weights[strategy] = 0.9 * weights[strategy] + 0.1 * (gain + 0.01)
-            size_w[si] = 0.9 * size_w[si] + 0.1 * (gain + 0.01)
+            # reward gain per millisecond, so that sizes that are slow to replan lose weight
+            rate = (gain + 0.01) / max(1000.0 * (_now() - t_iter), 0.01)
+            weights[strategy] = 0.9 * weights[strategy] + 0.1 * rate
+            size_w[si] = 0.9 * size_w[si] + 0.1 * rate
         else:
             for x in range(planned):
                 _release(chosen[x], P, L, goals, res, park)
@@ -371,8 +375,9 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
                 P[i] = old_P[x]
                 L[i] = old_L[x]
                 _reserve(i, P, L, goals, res, park, tmax)
-            weights[strategy] = 0.9 * weights[strategy] + 0.1 * 0.01
-            size_w[si] = 0.9 * size_w[si] + 0.1 * 0.01
+            rate = 0.01 / max(1000.0 * (_now() - t_iter), 0.01)
+            weights[strategy] = 0.9 * weights[strategy] + 0.1 * rate
+            size_w[si] = 0.9 * size_w[si] + 0.1 * rate
         for x in range(cnt):
             mark[chosen[x]] = False
         if stamp_id > 2000000000:
