@@ -88,19 +88,19 @@ def trained_like_model(preset_name: str, steps: int, tokens, labels, log) -> tup
         f"{len(tokens)} observations ...")
     torch.manual_seed(0)
     model = GPT(preset(preset_name)).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=0.1)
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=0.1)
     x_all = torch.from_numpy(tokens).long()
     y_all = torch.from_numpy(labels).long()
     gen = torch.Generator().manual_seed(0)
     t0 = time.perf_counter()
     for step in range(steps):
-        idx = torch.randint(0, len(x_all), (128,), generator=gen)
+        idx = torch.randint(0, len(x_all), (64,), generator=gen)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=native_bf16(torch.device("cpu"))):
             loss = torch.nn.functional.cross_entropy(model(x_all[idx]).float(), y_all[idx])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        if step % 25 == 0 or step == steps - 1:
+        if step % 10 == 0 or step == steps - 1:
             log(f"  step {step}: loss {loss.item():.3f} ({time.perf_counter() - t0:.0f} s)")
     model.eval()
     save_checkpoint(cache, model, bc_steps=steps)
@@ -195,7 +195,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="timed repeats per cell")
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     ap.add_argument("--compile", action="store_true", help="also time torch.compile'd bf16")
-    ap.add_argument("--bc-steps", type=int, default=150,
+    ap.add_argument("--bc-steps", type=int, default=60,
                     help="behavioural-cloning steps of the trained-like model (no default.pt)")
     ap.add_argument("--skip-agreement", action="store_true")
     ap.add_argument("--write", default=None, help="also write the report to this .md file")
@@ -214,12 +214,14 @@ def main(argv=None) -> int:
     table, note, _ = speed_table(model, [int(b) for b in args.batch_sizes.split(",")],
                                  args.repeats, cpu, args.compile, "ms", 1e3, log)
     report += ["## CPU", "", note + ".", "", table, ""]
+    log(table)
     if torch.cuda.is_available():
         gpu = torch.device("cuda")
         log("CUDA speed ...")
         table, note, _ = speed_table(model, [int(b) for b in args.cuda_batch_sizes.split(",")],
                                      args.repeats, gpu, args.compile, "µs", 1e6, log)
         report += [f"## CUDA: {torch.cuda.get_device_name()}", "", note + ".", "", table, ""]
+        log(table)
     else:
         report += ["## CUDA", "", "No CUDA device on this machine: not measured "
                    "(the script prints this table when one exists).", ""]

@@ -131,9 +131,10 @@ class SelfAttention(nn.Module):
         q = F.linear(x[:, -1:], w[:c], None if bias is None else bias[:c])
         kv = F.linear(x, w[c:], None if bias is None else bias[c:])
         k, v = kv.split(c, dim=2)
-        y = F.scaled_dot_product_attention(self._heads(q), self._heads(k), self._heads(v),
-                                           attn_mask=None, is_causal=False)
-        return self.c_proj(y.transpose(1, 2).reshape(b, 1, c))
+        y = F.scaled_dot_product_attention(
+            self._heads(q), self._heads(k), self._heads(v), attn_mask=None,
+            dropout_p=self.dropout if self.training else 0.0, is_causal=False)
+        return self.resid_dropout(self.c_proj(y.transpose(1, 2).reshape(b, 1, c)))
 
 
 class MLP(nn.Module):

@@ -172,7 +172,7 @@ def test_bad_files_raise_checkpoint_error(tmp_path):
     (tmp_path / "text.pt").write_text("hello, not a checkpoint\n")
     cases["text"] = (tmp_path / "text.pt", "not a")
     with open(tmp_path / "pickle.pt", "wb") as f:
-        pickle.dump({"model": _Foreign(), "model_args": {}}, f)
+        pickle.dump({"model": _Foreign(), "model_args": {}}, f, protocol=2)
     cases["unsafe pickle"] = (tmp_path / "pickle.pt", "weights-only|not a readable")
     torch.save({"state_dict": {}}, tmp_path / "foreign.pt")
     cases["foreign dict"] = (tmp_path / "foreign.pt", "expected a dict with 'model'")
