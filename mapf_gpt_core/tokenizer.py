@@ -111,36 +111,49 @@ def _square_bits(bitmap, r, c):
 
 
 @njit(cache=True, inline="always")
-def _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys, found,
-                    out):
+def _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, masks, keys,
+                    found, out):
     """Agent blocks of the observer of rank k: the agents in the Chebyshev square, ordered by
     Manhattan distance then agent index. positions and goals are rank-ordered copies
-    (neighbours are near in rank, so near in memory), history and bits are by agent; the sort
-    key packs (distance, agent index, rank)."""
+    (neighbours are near in rank, so near in memory), history and bits are by agent.
+    The square's occupancy is read once as 11 row masks; cells are then visited ring by
+    ring (Manhattan distance d), each ring's agents sorted by index (key: index << 29 | rank),
+    stopping after the ring that completes 13."""
     h, w = occupancy.shape
     i = order[k]
     r, c = positions[k, 0], positions[k, 1]
-    g = 0
-    for rr in range(max(r - AGENTS_RADIUS, 0), min(r + AGENTS_RADIUS, h - 1) + 1):
-        row_bits = _square_bits(bitmap, rr, c)
-        dr = abs(rr - r)
-        col = 0
-        while row_bits != 0:
-            if row_bits & np.uint64(1):
-                cc = c - AGENTS_RADIUS + col
-                q = occupancy[rr, cc]
-                key = ((dr + abs(col - AGENTS_RADIUS)) << 58) | (order[q] << 29) | q
-                p = g  # insertion sort, ascending
-                while p > 0 and keys[p - 1] > key:
-                    keys[p] = keys[p - 1]
-                    p -= 1
-                keys[p] = key
-                g += 1
-            row_bits >>= np.uint64(1)
-            col += 1
-    count = min(g, NUM_NEIGHBOURS)
-    for p in range(count):
-        found[p] = keys[p] & _RANK_MASK
+    for a in range(2 * AGENTS_RADIUS + 1):
+        rr = r - AGENTS_RADIUS + a
+        masks[a] = _square_bits(bitmap, rr, c) if 0 <= rr < h else np.uint64(0)
+    count = 0
+    for d in range(2 * AGENTS_RADIUS + 1):
+        g = 0
+        for dr in range(-min(d, AGENTS_RADIUS), min(d, AGENTS_RADIUS) + 1):
+            rem = d - abs(dr)
+            if rem > AGENTS_RADIUS:
+                continue
+            row_mask = masks[dr + AGENTS_RADIUS]
+            if row_mask == 0:
+                continue
+            for dc in (-rem, rem):
+                if (row_mask >> np.uint64(dc + AGENTS_RADIUS)) & np.uint64(1):
+                    q = occupancy[r + dr, c + dc]
+                    key = (order[q] << 29) | q
+                    p = g  # insertion sort of this ring, ascending
+                    while p > 0 and keys[p - 1] > key:
+                        keys[p] = keys[p - 1]
+                        p -= 1
+                    keys[p] = key
+                    g += 1
+                if rem == 0:
+                    break
+        p = 0
+        while p < g and count < NUM_NEIGHBOURS:
+            found[count] = keys[p] & _RANK_MASK
+            count += 1
+            p += 1
+        if count >= NUM_NEIGHBOURS:
+            break
     for b in range(NUM_NEIGHBOURS):
         base = _FIRST_BLOCK + BLOCK * b
         if b < count:
@@ -169,19 +182,21 @@ def _fill_agent_blocks_parallel(occupancy, bitmap, order, positions, goals, hist
     n = order.shape[0]
     for chunk in prange((n + _CHUNK - 1) // _CHUNK):
         found = np.empty(NUM_NEIGHBOURS, dtype=np.int64)
-        keys = np.empty((2 * AGENTS_RADIUS + 1) ** 2, dtype=np.int64)
+        keys = np.empty(4 * (2 * AGENTS_RADIUS + 1), dtype=np.int64)
+        masks = np.empty(2 * AGENTS_RADIUS + 1, dtype=np.uint64)
         for k in range(chunk * _CHUNK, min(n, (chunk + 1) * _CHUNK)):
-            _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys,
-                            found, out)
+            _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, masks,
+                            keys, found, out)
 
 
 @njit(cache=True)
 def _fill_agent_blocks_serial(occupancy, bitmap, order, positions, goals, history, bits, out):
     found = np.empty(NUM_NEIGHBOURS, dtype=np.int64)
-    keys = np.empty((2 * AGENTS_RADIUS + 1) ** 2, dtype=np.int64)
+    keys = np.empty(4 * (2 * AGENTS_RADIUS + 1), dtype=np.int64)
+    masks = np.empty(2 * AGENTS_RADIUS + 1, dtype=np.uint64)
     for k in range(order.shape[0]):
-        _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, keys,
-                        found, out)
+        _fill_blocks_of(k, order, occupancy, bitmap, positions, goals, history, bits, masks,
+                        keys, found, out)
 
 
 def _as_cells(name: str, values, n: int | None) -> np.ndarray:
