@@ -115,19 +115,24 @@ def sync(device):
 
 
 def time_variants(variants: dict, batch: np.ndarray, repeats: int, device) -> dict:
-    """{name: (best, median) seconds per agent}, variants interleaved to share the noise."""
-    times = {name: [] for name in variants}
+    """{name: (best wall, median wall, best CPU time) seconds per agent}, variants interleaved
+    to share the noise. CPU time (all threads of this process) is much less sensitive than
+    wall time to other jobs on a shared machine."""
+    wall = {name: [] for name in variants}
+    cpu = {name: [] for name in variants}
     for fn in variants.values():   # warm-up (oneDNN primitives, CUDA kernels, compile)
         fn(batch)
         fn(batch)
     sync(device)
     for _ in range(repeats):
         for name, fn in variants.items():
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             fn(batch)
             sync(device)
-            times[name].append((time.perf_counter() - t0) / len(batch))
-    return {name: (min(t), statistics.median(t)) for name, t in times.items()}
+            wall[name].append((time.perf_counter() - t0) / len(batch))
+            cpu[name].append((time.process_time() - c0) / len(batch))
+    return {name: (min(wall[name]), statistics.median(wall[name]), min(cpu[name]))
+            for name in variants}
 
 
 def naive_forward(model, device):
@@ -161,10 +166,17 @@ def speed_table(model, batch_sizes, repeats, device, with_compile, unit, scale, 
         variants.update({name: p.act for name, p in policies.items()})
         log(f"  timing batch {bs} ...")
         res = time_variants(variants, tokens, repeats, device)
-        cells = [f"{res[k][0] * scale:.3f} ({res[k][1] * scale:.3f})" for k in variants]
+        if device.type == "cpu":
+            cells = [f"{res[k][0] * scale:.3f} ({res[k][1] * scale:.3f}) [{res[k][2] * scale:.3f}]"
+                     for k in variants]
+        else:
+            cells = [f"{res[k][0] * scale:.3f} ({res[k][1] * scale:.3f})" for k in variants]
         lines.append(f"| {bs} | " + " | ".join(cells) + " |")
         rows.append((bs, res))
-    note = f"{unit} per agent decision, best (median) of {repeats} interleaved repeats"
+    note = f"{unit} per agent decision, wall-clock best (median) of {repeats} interleaved repeats"
+    if device.type == "cpu":
+        note += (f"; [CPU time of all {torch.get_num_threads()} threads, best]: on an idle "
+                 f"machine wall time is at most this")
     return "\n".join(lines), note, rows
 
 

@@ -95,7 +95,8 @@ def _colors(n):
 
 
 def save_png(path, grid, trajectory, goals, title=""):
-    """Map, each agent's path (a line in its colour), starts (dots) and goals (crosses)."""
+    """Map, each agent's path (a line in its colour), starts (dots), goals (crosses) and
+    final positions (squares)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -110,7 +111,9 @@ def save_png(path, grid, trajectory, goals, title=""):
                edgecolors="black", linewidths=0.5, zorder=3, label="start")
     ax.scatter(goals[:, 1], goals[:, 0], s=size * 6, c=colors, marker="X", edgecolors="black",
                linewidths=0.5, zorder=3, label="goal")
-    ax.set_title(title, fontsize=8)
+    ax.scatter(trajectory[-1, :, 1], trajectory[-1, :, 0], s=size * 2, c=colors, marker="s",
+               edgecolors="black", linewidths=0.4, zorder=4, label="end")
+    ax.set_title(f"{title}\n(dot start, cross goal, square end)".strip(), fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
