@@ -22,6 +22,7 @@ import subprocess
 import sys
 import time
 
+import numba
 import numpy as np
 
 SCENARIOS = {
@@ -152,17 +153,17 @@ def main() -> int:
         out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
         print(f"done {name}", file=sys.stderr, flush=True)
-    header = ("| scenario | map | agents | steps | first step µs/agent | later steps µs/agent-step "
-              "| amortised µs/agent-step | amortised CPU µs/agent-step (all threads) "
+    header = ("| scenario | map | agents | steps | first step µs/agent "
+              "| later steps µs/agent-step | amortised µs/agent-step | amortised CPU µs/agent-step (all threads) "
               "| patches computed | peak RSS MB (before tokenizer) |")
     lines = [header, "|" + " --- |" * 10]
     for r in rows:
         lines.append(f"| {r['scenario']} | {r['map']} | {r['agents']:,} | {r['steps']} | "
                      f"{r['first_us']:.3f} | {r['later_us']:.3f} | {r['amortised_us']:.3f} | "
                      f"{r['cpu_amortised_us']:.3f} | "
-                     f"{r['patches']:,} | {r['peak_rss_mb']:.0f} ({r['rss_before_tokenizer_mb']:.0f}) |")
+                     f"{r['patches']:,} | {r['peak_rss_mb']:.0f} "
+                     f"({r['rss_before_tokenizer_mb']:.0f}) |")
     table = "\n".join(lines)
-    import numba
     machine = (f"numba threads: {numba.config.NUMBA_NUM_THREADS}, cpus: {os.cpu_count()}, "
                f"OMP_WAIT_POLICY={env['OMP_WAIT_POLICY']}; load average before "
                f"{before[0]:.1f}, after {os.getloadavg()[0]:.1f}; trivial compiled loop "

@@ -20,9 +20,9 @@ modes:
 1. *Own cell unreachable* (different connected components): the window needs only the
    component labels (the goal's component shows as 42, everything else as 41).
 2. *Patch*: the agent owns a slot holding exact distances on a (11+2S)^2 patch around its
-   window, shifted towards the goal (agents mostly walk that way, and the part of the patch
-   between agent and goal costs no extra BFS area). A patch is computed by a BFS from the goal restricted to
-   a box R (the box spanned by goal and patch, plus a margin). The restricted distance d_R(x)
+   window, shifted towards the goal (agents mostly walk that way, and the part of the
+   patch between agent and goal costs no extra BFS area). A patch is computed by a BFS from
+   the goal restricted to a box R (the box spanned by goal and patch, plus a margin). The restricted distance d_R(x)
    is an upper bound; it is exact when no path that leaves R can be shorter. A path that
    leaves R first crosses R's border from an inside cell b to an outside free cell y, so it is
    at least d_R(b) + 1 + |y - x|_1 long; the minimum of that over each border is a 1-D L1
@@ -56,7 +56,6 @@ _UNKNOWN = -2  # patch value: not certified exact
 _INF = np.int64(1) << 40
 
 PATCH_SLACK = 20  # cells of patch beyond the window on each side
-PATCH_SIDE = WINDOW_SIDE + 2 * PATCH_SLACK
 FIRST_MARGIN = 8  # initial margin of the BFS box around goal and patch (grows x4)
 DEFAULT_MEMORY_BUDGET = 512 * 2**20
 
@@ -373,22 +372,36 @@ def _compute_patch(free, labels, gr, gc, r, c, out, first_margin):
         margin *= 4
 
 
+@njit(cache=True, inline="always")
+def _compute_patch_of(i, free, labels, positions, goals, slot_of, slot_origin, slot_goal, pool,
+                      first_margin, out, bits):
+    """Patch of agent i (it owns slot_of[i]), then its window."""
+    s = slot_of[i]
+    r, c = positions[i, 0], positions[i, 1]
+    o_r, o_c = _compute_patch(free, labels, goals[i, 0], goals[i, 1], r, c, pool[s],
+                              first_margin)
+    slot_origin[s, 0] = o_r
+    slot_origin[s, 1] = o_c
+    slot_goal[s, 0] = goals[i, 0]
+    slot_goal[s, 1] = goals[i, 1]
+    _fill_from_patch(out, i, pool[s], r - o_r, c - o_c)
+    bits[i] = greedy_bits(out[i])
+
+
 @njit(cache=True, parallel=True)
-def _compute_patches(free, labels, positions, goals, agents, slot_of, slot_origin, slot_goal,
-                     pool, first_margin, out, bits):
-    """Patch of every agent in `agents` (each owns slot_of[i]), then its window."""
+def _compute_patches_parallel(free, labels, positions, goals, agents, slot_of, slot_origin,
+                              slot_goal, pool, first_margin, out, bits):
     for k in prange(agents.shape[0]):
-        i = agents[k]
-        s = slot_of[i]
-        r, c = positions[i, 0], positions[i, 1]
-        o_r, o_c = _compute_patch(free, labels, goals[i, 0], goals[i, 1], r, c, pool[s],
-                                  first_margin)
-        slot_origin[s, 0] = o_r
-        slot_origin[s, 1] = o_c
-        slot_goal[s, 0] = goals[i, 0]
-        slot_goal[s, 1] = goals[i, 1]
-        _fill_from_patch(out, i, pool[s], r - o_r, c - o_c)
-        bits[i] = greedy_bits(out[i])
+        _compute_patch_of(agents[k], free, labels, positions, goals, slot_of, slot_origin,
+                          slot_goal, pool, first_margin, out, bits)
+
+
+@njit(cache=True)
+def _compute_patches_serial(free, labels, positions, goals, agents, slot_of, slot_origin,
+                            slot_goal, pool, first_margin, out, bits):
+    for k in range(agents.shape[0]):
+        _compute_patch_of(agents[k], free, labels, positions, goals, slot_of, slot_origin,
+                          slot_goal, pool, first_margin, out, bits)
 
 
 PARALLEL_MIN_AGENTS = 4096  # below this a serial pass beats waking the worker threads
@@ -486,8 +499,8 @@ class CostToGo:
         for begin in range(0, todo.size, self.max_slots):
             chunk = todo[begin:begin + self.max_slots]
             self._assign_slots(chunk)
-            _compute_patches(self.free, self.labels, positions, goals, chunk, self.slot_of,
-                             self.slot_origin, self.slot_goal, self.pool, self.first_margin,
-                             out, bits)
+            compute = _compute_patches_parallel if chunk.size > 1 else _compute_patches_serial
+            compute(self.free, self.labels, positions, goals, chunk, self.slot_of,
+                    self.slot_origin, self.slot_goal, self.pool, self.first_margin, out, bits)
             self.patches_computed += int(chunk.size)
             self.slot_used[self.slot_of[chunk]] = self.clock
