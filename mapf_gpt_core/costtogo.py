@@ -409,10 +409,17 @@ PARALLEL_MIN_AGENTS = 4096  # below this a serial pass beats waking the worker t
 
 class CostToGo:
     """Fills the cost-to-go part of the tokens for all agents of one grid, exactly, with
-    bounded memory (see the module docstring)."""
+    bounded memory (see the module docstring).
+
+    memory_budget_bytes caps the patch pool (at least one patch is always kept); besides it
+    the object holds O(H*W) int32 maps (component labels, obstacle prefix sums).
+    patch_slack and first_margin only trade memory against recomputation; tokens do not
+    depend on them."""
 
     def __init__(self, grid: np.ndarray, memory_budget_bytes: int | None = None,
                  patch_slack: int = PATCH_SLACK, first_margin: int = FIRST_MARGIN):
+        if int(patch_slack) < 0 or int(first_margin) < 1:
+            raise ValueError("patch_slack must be >= 0 and first_margin >= 1")
         self.grid = np.ascontiguousarray(grid, dtype=bool)
         self.free = ~self.grid
         self.labels = component_labels(self.free)
