@@ -40,8 +40,10 @@ COMMAND = NodeCommand(
         Param("precision", "auto", "inference precision: auto (bf16 where native), float32, bfloat16",
               choices=["auto", "float32", "bfloat16"]),
         Param("batch_size", 0, "agents per model call (0: the Policy's default for the device)"),
-        Param("greedy", True, "argmax decisions; false samples from the policy's distribution"),
-        Param("seed", 0, "sampling seed (with greedy=false)"),
+        Param("greedy", False, "argmax decisions; false samples from the policy's distribution "
+              "(as MAPF-GPT does)"),
+        Param("seed", 0, "sampling seed; each node adds its agent id (or shard id), so agents do "
+              "not share one random stream while shard 0 keeps exactly `seed`"),
         Param("watch_weights", False, "reload when the weights file is replaced on disk"),
         Param("watch_period", 0.5, "seconds between checks of the weights file (watch_weights)"),
         Param("threads", 1, "torch intra-op threads per process (0: torch's default)"),
@@ -89,6 +91,7 @@ def _make_node_class():
             self.policy = self._new_policy(self.weights_path)  # CheckpointError -> exit
             self._warm_up(self.policy)
             self.staged = None  # (path, from_step, checkpoint_id) checked, not yet in use
+            self.batcher = None  # AgentBatcher when several per-agent nodes share the process
             self.last_step = -1
             self._watch_sig = _file_signature(self.weights_path)
             self.get_logger().info(f"serving {'agent ' + str(agent) if agent >= 0 else 'shard ' + str(shard)} "
@@ -123,8 +126,9 @@ def _make_node_class():
 
         def _new_policy(self, path: str):
             threads = int(self.values["threads"])
+            offset = self.agent if self.agent >= 0 else self.shard
             return Policy(path, device=self.values["device"] or None, greedy=bool(self.values["greedy"]),
-                          seed=int(self.values["seed"]), num_threads=threads if threads > 0 else None,
+                          seed=int(self.values["seed"]) + offset, num_threads=threads if threads > 0 else None,
                           precision=self.values["precision"],
                           batch_size=int(self.values["batch_size"]) or None)
 
@@ -205,11 +209,16 @@ def _make_node_class():
             self._apply_staged(msg.step)
             if self.last_step < 0:
                 self.get_logger().info(f"first observation (step {msg.step})")
+            self.last_step = max(self.last_step, int(msg.step))
+            if self.batcher is not None:  # decided together with this process's other agents
+                self.batcher.add(self, int(msg.step), tokens)
+                return
             t0 = time.perf_counter()
             action = int(self.policy.act(tokens[None, :])[0])
-            decision_ms = (time.perf_counter() - t0) * 1e3
-            self.last_step = max(self.last_step, int(msg.step))
-            self.act_pub.publish(self._conv.make_action(self.agent, msg.step, action,
+            self.publish_action(int(msg.step), action, (time.perf_counter() - t0) * 1e3)
+
+        def publish_action(self, step: int, action: int, decision_ms: float) -> None:
+            self.act_pub.publish(self._conv.make_action(self.agent, step, action,
                                                         self.policy.checkpoint_id, decision_ms))
 
         def _on_shard_observation(self, msg) -> None:
@@ -230,6 +239,47 @@ def _make_node_class():
                 self.shard, msg.step, ids, np.asarray(actions), self.policy.checkpoint_id, decision_ms))
 
     return PolicyNode
+
+
+class AgentBatcher:
+    """Per-agent nodes hosted by one process decide together: their observations for a step
+    are gathered (briefly, from what the executor has ready) and decided in one batched call
+    per set of nodes that hold the same weights. Each agent still decides from its own
+    observation only; batching is how the process spends its CPU, not what it computes
+    (with sampling, a group draws from its first node's random stream)."""
+
+    def __init__(self, nodes: list, gather_s: float = 0.005):
+        self.nodes = nodes
+        self.gather_s = gather_s
+        self.pending: list[tuple] = []
+        for node in nodes:
+            node.batcher = self
+
+    def add(self, node, step: int, tokens: np.ndarray) -> None:
+        self.pending.append((node, step, tokens))
+
+    def gather(self, executor) -> None:
+        """Take what else is ready now (and for a few ms while agents of the newest step are
+        missing), so that one wake-up serves every hosted agent."""
+        deadline = time.monotonic() + self.gather_s
+        while self.pending:
+            newest = max(step for _, step, _ in self.pending)
+            have = sum(1 for _, step, _ in self.pending if step == newest)
+            if have >= len(self.nodes) or time.monotonic() >= deadline:
+                return
+            executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
+
+    def flush(self) -> None:
+        groups: dict[str, list] = {}
+        for item in self.pending:
+            groups.setdefault(item[0].policy.checkpoint_id, []).append(item)
+        self.pending = []
+        for items in groups.values():
+            t0 = time.perf_counter()
+            actions = items[0][0].policy.act(np.stack([tokens for _, _, tokens in items]))
+            decision_ms = (time.perf_counter() - t0) * 1e3
+            for (node, step, _), action in zip(items, actions):
+                node.publish_action(step, int(action), decision_ms)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -266,8 +316,12 @@ def main(argv: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
+        batcher = AgentBatcher(nodes) if len(nodes) > 1 and agents else None
         while not stop["flag"]:
             executor.spin_once(timeout_sec=0.1)
+            if batcher is not None and batcher.pending:
+                batcher.gather(executor)
+                batcher.flush()
         return 0
     except ExternalShutdownException:
         return 0
