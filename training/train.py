@@ -378,7 +378,10 @@ def train(args) -> dict:
             # make sure the final state is on disk even when the last step was not a checkpoint step
             if not (out / CHECKPOINT_NAME).exists():
                 save(CHECKPOINT_NAME)
-            log({"event": "end", **summary}, f"done: step {step}, best val loss {best_val:.4f}")
+            rate = (step - first_step) * args.batch_size * args.grad_accum * world_size / max(train_seconds, 1e-9)
+            summary["samples_per_s"] = rate
+            log({"event": "end", **summary},
+                f"done: step {step}, best val loss {best_val:.4f}, {rate:,.0f} samples/s over this run")
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
         return summary
