@@ -412,6 +412,7 @@ class BatchLoader:
         self.mix_sources = max(1, mix_sources)
         self.drop_last = drop_last
         self.sizes = np.array([len(s) for s in sources], dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes)])  # global row = offsets[source] + row
         self.num_samples = int(self.sizes.sum())
         if drop_last and self.num_samples < batch_size * world_size:
             raise DatasetError(f"dataset has {self.num_samples} samples, fewer than one batch "
@@ -431,13 +432,13 @@ class BatchLoader:
         order = rng.permutation(len(self.sources))
         for g in range(0, len(order), self.mix_sources):
             members = order[g:g + self.mix_sources]
-            index = np.concatenate([np.stack([np.full(self.sizes[m], m, np.int64),
-                                              np.arange(self.sizes[m], dtype=np.int64)], 1) for m in members])
+            # one int64 global row number per row (8 bytes a row for the group, nothing more)
+            index = np.concatenate([np.arange(self.offsets[m], self.offsets[m + 1], dtype=np.int64) for m in members])
             yield index[rng.permutation(len(index))]
 
     def _epoch_batches(self, epoch: int):
-        """All batches of an epoch as (source, row) index arrays, in global order."""
-        carry = np.empty((0, 2), np.int64)
+        """All batches of an epoch as arrays of global row numbers, in global order."""
+        carry = np.empty(0, np.int64)
         for index in self._epoch_groups(epoch):
             index = np.concatenate([carry, index]) if len(carry) else index
             n_full = len(index) // self.batch_size
@@ -453,13 +454,13 @@ class BatchLoader:
         return -(-self.num_samples // self.batch_size)
 
     def gather(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Copy the rows named by (source, row) pairs out of the memory maps."""
+        """Copy the rows named by global row numbers out of the memory maps."""
         tokens = np.empty((len(index), NUM_TOKENS), np.uint8)
         actions = np.empty(len(index), np.uint8)
-        src = index[:, 0]
+        src = np.searchsorted(self.offsets, index, side="right") - 1
         for m in np.unique(src):
             sel = np.flatnonzero(src == m)
-            rows = index[sel, 1]
+            rows = index[sel] - self.offsets[m]
             order = np.argsort(rows, kind="stable")  # ascending rows read the map sequentially
             s = self.sources[m]
             tokens[sel[order]] = s.tokens[rows[order]]
