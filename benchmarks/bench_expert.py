@@ -21,7 +21,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from mapf_gpt_core.expert import solve, validate_plan  # noqa: E402
-from mapf_gpt_core.instances import make_instance  # noqa: E402
+from mapf_gpt_core.instances import generate_instance, make_instance  # noqa: E402
+from mapf_gpt_core.maps import maze_grid  # noqa: E402
 
 ROWS = [
     ("random 20x20 d=0.2", "random:20x20:0.2", 32),
@@ -31,13 +32,39 @@ ROWS = [
     ("warehouse 33x46", "warehouse", 64),
     ("warehouse 33x46", "warehouse", 128),
     ("empty 64x64", "empty:64x64", 256),
+    # not part of the targets: the project's maze is a perfect maze (a tree of 1-wide corridors),
+    # much harder than POGEMA's mazes, which have loops; these rows show how much that matters
+    ("maze 21x21, 20% walls removed", "braided-maze", 32),
+    ("maze 21x21, 20% walls removed", "braided-maze", 64),
 ]
+TARGET_ROWS = 7
+
+
+def braided_maze(seed: int, share: float = 0.2) -> np.ndarray:
+    """maze:21x21 with each wall cell that separates two corridor cells (in a straight line)
+    removed with probability `share`, which creates loops."""
+    g = maze_grid(21, 21, seed=seed)
+    free = ~g
+    rng = np.random.default_rng(seed)
+    between = np.zeros_like(g)
+    between[1:-1, 1:-1] = g[1:-1, 1:-1] & (
+        (free[:-2, 1:-1] & free[2:, 1:-1] & g[1:-1, :-2] & g[1:-1, 2:])
+        | (free[1:-1, :-2] & free[1:-1, 2:] & g[:-2, 1:-1] & g[2:, 1:-1]))
+    g = g.copy()
+    g[between & (rng.random(g.shape) < share)] = False
+    return g
+
+
+def build_instance(spec: str, n: int, seed: int):
+    if spec == "braided-maze":
+        return generate_instance(braided_maze(seed), n, seed)
+    return make_instance(spec, n, seed)
 
 
 def run(seeds, limits, algorithm, rows):
     results = []
     for label, spec, n in rows:
-        insts = [make_instance(spec, n, seed) for seed in seeds]
+        insts = [build_instance(spec, n, seed) for seed in seeds]
         for limit in limits:
             solved, ratios, firsts, runtimes = 0, [], [], []
             for seed, inst in zip(seeds, insts):
@@ -79,13 +106,13 @@ def main(argv=None) -> int:
                    help="time limits in seconds (default 2 10, quick 2)")
     p.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"])
     p.add_argument("--rows", type=int, nargs="+", default=None,
-                   help="indices of the rows to run (default all): " +
+                   help="indices of the rows to run (default 0-6, the target rows): " +
                    ", ".join(f"{i}={label} {n}" for i, (label, _, n) in enumerate(ROWS)))
     p.add_argument("--output", default=None, help="also write the table (markdown) to this file")
     args = p.parse_args(argv)
     seeds = list(range(args.seeds if args.seeds else (3 if args.quick else 10)))
     limits = args.limits if args.limits else ([2.0] if args.quick else [2.0, 10.0])
-    rows = [ROWS[i] for i in args.rows] if args.rows else ROWS
+    rows = [ROWS[i] for i in args.rows] if args.rows else ROWS[:TARGET_ROWS]
     # compile (or load the Numba cache) outside the timings
     # (an instance big enough that lacam* reaches its LNS stage)
     warm = make_instance("random:16x16:0.2", 24, 0)

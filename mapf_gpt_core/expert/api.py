@@ -273,7 +273,7 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
             limit = (horizon if horizon is not None else default_horizon) - (len(plan) - 1)
             if limit > 0:
                 tail, done = pibt_rollout(last, goal_cells, nbr, dist, limit,
-                                          max(0.05, 0.1 * time_limit), rng, prio, _USE_SWAP)
+                                          max(0.01, 0.05 * time_limit), rng, prio, _USE_SWAP)
                 plan = np.concatenate([plan, tail[1:]], axis=0)
                 if done:
                     status = "solved"
