@@ -75,6 +75,7 @@ def _lns_slack(plan, h, w):
 # memory the high-level search may address (virtual; pages are only touched as it grows)
 _NODE_BYTES_BUDGET = 400e6
 _LL_BYTES_BUDGET = 200e6
+_LNS_BYTES_BUDGET = 600e6
 
 
 @dataclass
@@ -253,9 +254,14 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
                 plan = _restarts(plan, start_cells, goal_cells, nbr, dist, rng, node_cap, ll_cap,
                                  t0 + _RESTART_SHARE * time_limit, stats)
             left = time_limit - (time.perf_counter() - t0)
-            if anytime and left > 0.001 and not stats["optimal_loss"]:
+            slack = _lns_slack(plan, h, w)
+            # LNS keeps three (horizon x cells) int32 tables: skip it where they would not fit
+            lns_bytes = 12 * (len(plan) + slack) * h * w
+            if anytime and lns_bytes > _LNS_BYTES_BUDGET:
+                stats["lns_skipped"] = f"needs {lns_bytes / 1e6:.0f} MB of tables"
+            elif anytime and left > 0.001 and not stats["optimal_loss"]:
                 plan, it, acc = lns_refine(plan, goal_cells, nbr, dist, left, rng, _LNS_SIZE,
-                                           _lns_slack(plan, h, w))
+                                           slack)
                 stats.update(lns_iterations=int(it), lns_accepted=int(acc))
         elif st[ST_EXHAUSTED]:
             stats["reason"] = ("LaCAM explored every reachable configuration without reaching "
