@@ -18,7 +18,7 @@ import numpy as np
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
 EVAL_SEED_BASE = 2_000_000_000  # disjoint from generate.py's train (0..) and val (1e9..) seeds
-DEFAULT_MAPS = "maze:21x21,random:20x20:0.2"
+DEFAULT_MAPS = "maze:21x21:2:1,random:20x20:0.2"  # 2-wide maze corridors, as in the generated data
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -137,12 +137,13 @@ def table_header(expert: bool) -> str:
 
 def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int = 128) -> dict:
     """The small held-out check used during training: 21x21 mazes with 32 agents and 20x20
-    random maps with 16 agents (the project's targets), greedy actions."""
+    random maps with 16 agents (the project's targets), sampled actions with a fixed seed
+    (greedy actions deadlock far more often: CSR 0 vs 0.5 on random 16 agents at 400 steps)."""
     from mapf_gpt_core.policy import Policy
 
-    policy = Policy(model, device=device, greedy=True, seed=0)
+    policy = Policy(model, device=device, greedy=False, seed=0)
     out = {}
-    for key, spec, n in (("maze32", "maze:21x21", 32), ("random16", "random:20x20:0.2", 16)):
+    for key, spec, n in (("maze32", "maze:21x21:2:1", 32), ("random16", "random:20x20:0.2", 16)):
         row = evaluate_policy(policy, [spec], [n], instances, max_steps)[0]
         out[f"CSR_{key}"] = row["model"]["CSR"]
         out[f"ISR_{key}"] = row["model"]["ISR"]
