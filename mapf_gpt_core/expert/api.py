@@ -184,7 +184,12 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
     `time_limit` (seconds) bounds the whole call; LaCAM* returns its best plan at the limit
     (or earlier when it proves the plan optimal for its objective). `max_steps` is the episode
     length limit and `steps_taken` the steps of that episode already done: a plan may use at
-    most max_steps - steps_taken steps (longer ones are cut there, status "timeout")."""
+    most max_steps - steps_taken steps (longer ones are cut there, status "timeout").
+
+    Determinism: for a seed, "pibt" and "lacam" return the same plan every time (unless they
+    hit the time limit); "lacam*" always reaches the same first solution (stats["first_soc"]),
+    and how far it improves on it depends on how much work fits in the time limit.
+    Memory: the distance table takes 4 * N * H * W bytes."""
     t0 = time.perf_counter()
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
