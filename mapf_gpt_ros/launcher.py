@@ -17,6 +17,7 @@ import ctypes
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -368,6 +369,8 @@ def main(args) -> int:
         rc = c.poll()
         if c.role != "policy" and rc not in (0, None) or any(c.name in f for f in failures):
             print(f"[fleet] --- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr, flush=True)
+    if not failures and interrupted["sig"] is None and args.log_dir is None:
+        shutil.rmtree(workdir, ignore_errors=True)  # kept (logs, weights) when something failed
     if interrupted["sig"] is not None:
         return 130
     return 1 if failures else 0

@@ -101,7 +101,7 @@ def _make_node_class():
                 n = int(values["num_agents"]) or agent + 1
                 if agent >= n:
                     raise ValueError(f"agent_id {agent} is not below num_agents {n}")
-                self.act_pub = self.create_publisher(AgentAction, agent_topic(agent, n, "action"), qos.STEP_QOS)
+                self.act_pub = self.create_publisher(AgentAction, agent_topic(agent, n, "action"), qos.ACTION_QOS)
                 self.create_subscription(AgentObservation, agent_topic(agent, n, "observation"),
                                          self._on_agent_observation, qos.STEP_QOS)
             else:
@@ -113,7 +113,7 @@ def _make_node_class():
                     self.expected_ids = np.arange(b[shard], b[shard + 1])
                 else:
                     self.expected_ids = None
-                self.act_pub = self.create_publisher(ActionArray, shard_topic(shard, k, "action"), qos.STEP_QOS)
+                self.act_pub = self.create_publisher(ActionArray, shard_topic(shard, k, "action"), qos.ACTION_QOS)
                 self.create_subscription(ObservationArray, shard_topic(shard, k, "observation"),
                                          self._on_shard_observation, qos.STEP_QOS)
             self.create_service(ReloadWeights, "~/" + qos.RELOAD_SERVICE, self._on_reload_service)
@@ -241,6 +241,9 @@ def _make_node_class():
     return PolicyNode
 
 
+SPIN_TIMEOUT = 0.05  # seconds; also how often an idle node looks at its stop flag
+
+
 class AgentBatcher:
     """Per-agent nodes hosted by one process decide together: their observations for a step
     are gathered (briefly, from what the executor has ready) and decided in one batched call
@@ -248,7 +251,7 @@ class AgentBatcher:
     observation only; batching is how the process spends its CPU, not what it computes
     (with sampling, a group draws from its first node's random stream)."""
 
-    def __init__(self, nodes: list, gather_s: float = 0.005):
+    def __init__(self, nodes: list, gather_s: float = 0.01):
         self.nodes = nodes
         self.gather_s = gather_s
         self.pending: list[tuple] = []
@@ -267,7 +270,9 @@ class AgentBatcher:
             have = sum(1 for _, step, _ in self.pending if step == newest)
             if have >= len(self.nodes) or time.monotonic() >= deadline:
                 return
-            executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
+            # Same timeout as the main loop: rclpy keeps its ready-callback generator only
+            # while spin_once's arguments stay equal, else it rebuilds the wait set each call.
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
 
     def flush(self) -> None:
         groups: dict[str, list] = {}
@@ -318,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
             executor.add_node(node)
         batcher = AgentBatcher(nodes) if len(nodes) > 1 and agents else None
         while not stop["flag"]:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
             if batcher is not None and batcher.pending:
                 batcher.gather(executor)
                 batcher.flush()

@@ -27,6 +27,14 @@ STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
+# Actions: the same, but transient local. The simulator can see its own reader match a policy
+# node's writer, not the writer match the reader; an action written in that gap would reach no
+# one under VOLATILE (that stalled step 0 for a whole timeout). With TRANSIENT_LOCAL the reader
+# gets the writer's last samples once matched; stale ones are dropped by their step number.
+ACTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
 # The recorder must see every step to rebuild the trajectories: a deep reliable history.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,

@@ -97,7 +97,7 @@ def _make_node_class():
                     AgentObservation, agent_topic(i, n, "observation"), qos.STEP_QOS) for i in range(n)]
                 self.act_subs = [self.create_subscription(
                     AgentAction, agent_topic(i, n, "action"),
-                    lambda msg, i=i: self._on_agent_action(i, msg), qos.STEP_QOS) for i in range(n)]
+                    lambda msg, i=i: self._on_agent_action(i, msg), qos.ACTION_QOS) for i in range(n)]
             else:
                 k = self.num_shards
                 self.bounds = shard_bounds(n, k)
@@ -105,7 +105,7 @@ def _make_node_class():
                     ObservationArray, shard_topic(s, k, "observation"), qos.STEP_QOS) for s in range(k)]
                 self.act_subs = [self.create_subscription(
                     ActionArray, shard_topic(s, k, "action"),
-                    lambda msg, s=s: self._on_shard_action(s, msg), qos.STEP_QOS) for s in range(k)]
+                    lambda msg, s=s: self._on_shard_action(s, msg), qos.ACTION_QOS) for s in range(k)]
             self._OccupancyGrid = OccupancyGrid
             self._conv = conv
             self._EpisodeResult = EpisodeResult

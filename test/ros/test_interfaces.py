@@ -125,3 +125,21 @@ def test_topic_names_and_shards():
     assert b[0] == 0 and b[-1] == 1024 and np.all(np.diff(b) >= 341)
     with pytest.raises(ValueError, match="shards must be in"):
         shard_bounds(4, 5)
+
+
+def test_fleet_environment_is_loopback_only_by_default():
+    from mapf_gpt_ros.environment import LOCALHOST_PROFILE, fleet_environment
+
+    env = fleet_environment(42, allow_network=False, base={"ROS_STATIC_PEERS": "10.0.0.1"})
+    assert env["ROS_DOMAIN_ID"] == "42"
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(LOCALHOST_PROFILE)
+    assert "ROS_STATIC_PEERS" not in env
+    profile = LOCALHOST_PROFILE.read_text()
+    import xml.etree.ElementTree as ET
+    ET.fromstring(profile)  # well-formed, or Fast DDS would silently fall back to its defaults
+    assert "<address>127.0.0.1</address>" in profile and "<useBuiltinTransports>false" in profile
+    open_env = fleet_environment(None, allow_network=True, base={})
+    assert "ROS_AUTOMATIC_DISCOVERY_RANGE" not in open_env and "FASTRTPS_DEFAULT_PROFILES_FILE" not in open_env
+    with pytest.raises(ValueError, match="0..232"):
+        fleet_environment(300)

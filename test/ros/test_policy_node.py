@@ -34,7 +34,7 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     answers = []
-    node.create_subscription(AgentAction, "/agent_02/action", answers.append, qos.STEP_QOS)
+    node.create_subscription(AgentAction, "/agent_02/action", answers.append, qos.ACTION_QOS)
     obs_pub = node.create_publisher(AgentObservation, "/agent_02/observation", qos.STEP_QOS)
 
     def spin_until(predicate, timeout, what):

@@ -37,7 +37,7 @@ def test_bad_actions_are_counted_and_dropped(ros, tmp_path):
     node = rclpy.create_node("fake_policy", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    pubs = [node.create_publisher(AgentAction, f"/agent_{i}/action", qos.STEP_QOS) for i in range(2)]
+    pubs = [node.create_publisher(AgentAction, f"/agent_{i}/action", qos.ACTION_QOS) for i in range(2)]
     seen = []
 
     def on_obs(msg):
