@@ -183,6 +183,9 @@ def speed_table(model, batch_sizes, repeats, device, with_compile, unit, scale, 
 # ------------------------------------------------------------------------------ agreement
 
 def agreement(model, tokens, device="cpu", seed=0) -> dict:
+    """bf16 vs fp32 on the same rows. Sampled agreement uses one shared Exp(1) draw per row
+    and vocabulary entry, i.e. exactly torch.multinomial's draw (argmax of p / q), so both
+    precisions see the same random numbers."""
     fp32 = Policy(model, device=device, greedy=True, precision="float32", batch_size=256)
     bf16 = Policy(model, device=device, greedy=True, precision="bfloat16", batch_size=256)
     lf, lb = fp32.logits(tokens), bf16.logits(tokens)
@@ -190,10 +193,10 @@ def agreement(model, tokens, device="cpu", seed=0) -> dict:
     pb = torch.softmax(torch.from_numpy(lb), 1)
     tv = 0.5 * (pf - pb).abs().sum(1)
     greedy = float((lf.argmax(1) == lb.argmax(1)).mean())
-    sf = Policy(model, device=device, seed=seed, precision="float32", batch_size=256).act(tokens)
-    sb = Policy(model, device=device, seed=seed, precision="bfloat16", batch_size=256).act(tokens)
+    q = torch.empty_like(pf).exponential_(1, generator=torch.Generator().manual_seed(seed))
+    sampled = float(((pf / q).argmax(1) == (pb / q).argmax(1)).float().mean())
     top2 = np.sort(lf, axis=1)[:, -2:]
-    return {"greedy": greedy, "sampled": float((sf == sb).mean()), "tv_mean": float(tv.mean()),
+    return {"greedy": greedy, "sampled": sampled, "tv_mean": float(tv.mean()),
             "tv_max": float(tv.max()), "margin_median": float(np.median(top2[:, 1] - top2[:, 0])),
             "n": len(tokens)}
 
@@ -210,6 +213,8 @@ def main(argv=None) -> int:
     ap.add_argument("--bc-steps", type=int, default=60,
                     help="behavioural-cloning steps of the trained-like model (no default.pt)")
     ap.add_argument("--skip-agreement", action="store_true")
+    ap.add_argument("--skip-speed", action="store_true")
+    ap.add_argument("--rows", type=int, default=2048, help="token rows per agreement test")
     ap.add_argument("--write", default=None, help="also write the report to this .md file")
     args = ap.parse_args(argv)
     if args.threads:
@@ -222,12 +227,15 @@ def main(argv=None) -> int:
               f"Machine: {machine()}.", ""]
     model = random_model(args.preset, seed=0)
     cpu = torch.device("cpu")
-    log("CPU speed ...")
-    table, note, _ = speed_table(model, [int(b) for b in args.batch_sizes.split(",")],
-                                 args.repeats, cpu, args.compile, "ms", 1e3, log)
-    report += ["## CPU", "", note + ".", "", table, ""]
-    log(table)
-    if torch.cuda.is_available():
+    if not args.skip_speed:
+        log("CPU speed ...")
+        table, note, _ = speed_table(model, [int(b) for b in args.batch_sizes.split(",")],
+                                     args.repeats, cpu, args.compile, "ms", 1e3, log)
+        report += ["## CPU", "", note + ".", "", table, ""]
+        log(table)
+    if args.skip_speed:
+        pass
+    elif torch.cuda.is_available():
         gpu = torch.device("cuda")
         log("CUDA speed ...")
         table, note, _ = speed_table(model, [int(b) for b in args.cuda_batch_sizes.split(",")],
@@ -240,12 +248,14 @@ def main(argv=None) -> int:
     if not args.skip_agreement:
         log("agreement: random tokens, random-init model ...")
         rng = np.random.default_rng(1)
-        rand_tokens = rng.integers(0, 67, size=(2048, 256), dtype=np.uint8)
+        rand_tokens = rng.integers(0, 67, size=(args.rows, 256), dtype=np.uint8)
         rows = [("random tokens, random-init model", agreement(model, rand_tokens))]
         log("agreement: real observations ...")
         tokens, labels = real_observations(6, 48)
         trained, what = trained_like_model(args.preset, args.bc_steps, tokens, labels, log)
         eval_tokens, eval_labels = real_observations(2, 48, seed=100)
+        pick = np.random.default_rng(2).permutation(len(eval_tokens))[:args.rows]
+        eval_tokens, eval_labels = eval_tokens[pick], eval_labels[pick]
         rows.append((f"real observations, random-init model", agreement(model, eval_tokens)))
         rows.append((f"real observations, {what}", agreement(trained, eval_tokens)))
         acc = float((Policy(trained, device="cpu", greedy=True, precision="float32")
