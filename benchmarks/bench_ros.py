@@ -93,6 +93,8 @@ def main() -> int:
     parser.add_argument("--skip", nargs="*", default=["1024:per-agent"],
                         help="N:mode pairs not to run (1,024 per-agent nodes do not fit this machine)")
     parser.add_argument("--steps", type=int, default=64)
+    parser.add_argument("--per-process", type=int, default=None,
+                        help="per-agent nodes per policy process (default: the LAYOUT table)")
     parser.add_argument("--preset", default="tiny", help="model preset of the random-init weights")
     parser.add_argument("--weights", default=None, help="checkpoint (default: random-init --preset)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per process (both paths)")
@@ -116,6 +118,7 @@ def main() -> int:
     print("|" + "---|" * ncol)
     for n in args.agents:
         spec, per_process, shards = layout(n)
+        per_process = args.per_process or per_process
         base = in_process(spec, n, args.seed, weights, args.steps, args.threads)
         for mode in args.modes:
             if f"{n}:{mode}" in args.skip:
