@@ -260,8 +260,8 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
                                  t0 + _RESTART_SHARE * time_limit, stats)
             left = time_limit - (time.perf_counter() - t0)
             slack = _lns_slack(plan, h, w)
-            # LNS keeps three (horizon x cells) int32 tables: skip it where they would not fit
-            lns_bytes = 12 * (len(plan) + slack) * h * w
+            # LNS keeps six (horizon x cells) int32 tables: skip it where they would not fit
+            lns_bytes = 24 * (len(plan) + slack) * h * w
             if anytime and lns_bytes > _LNS_BYTES_BUDGET:
                 stats["lns_skipped"] = f"needs {lns_bytes / 1e6:.0f} MB of tables"
             elif anytime and left > 0.001 and not stats["optimal_loss"]:
