@@ -266,7 +266,7 @@ def main(args) -> int:
     mode = "per-agent" if shards == 0 else f"{shards} shards"
     print(f"[fleet] {n} agents on {args.map} ({mode}), weights: {weights_text}, "
           f"domain {env.get('ROS_DOMAIN_ID', '0')}, {'network allowed' if args.allow_network else 'loopback only'}, "
-          f"logs in {log_dir}", flush=True)
+          f"logs in {log_dir}" + ("" if args.log_dir else " (removed after a clean run)"), flush=True)
     failures: list[str] = []
     try:
         simulator = Child("simulator", sim_argv, env, log_dir, "simulator")

@@ -98,7 +98,10 @@ def _make_node_class():
                                    f"with {self.weights_path} (checkpoint {self.policy.checkpoint_id})")
 
             if agent >= 0:
-                n = int(values["num_agents"]) or agent + 1
+                n = int(values["num_agents"])
+                if n < 1:
+                    raise ValueError("num_agents (the fleet size) is required: it fixes the zero "
+                                     "padding of the /agent_<id> topic names")
                 if agent >= n:
                     raise ValueError(f"agent_id {agent} is not below num_agents {n}")
                 self.act_pub = self.create_publisher(AgentAction, agent_topic(agent, n, "action"), qos.ACTION_QOS)

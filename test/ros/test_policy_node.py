@@ -77,10 +77,15 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
     assert "outside the vocabulary" in out and "changed on disk" in out
 
 
-def test_bad_weights_file_is_a_clear_error(ros, tmp_path):
+def test_bad_weights_file_is_a_clear_error(ros, helpers, tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     out = subprocess.run([sys.executable, "-m", "mapf_gpt_ros.policy_node", "--weights", str(bad),
-                          "--agent-id", "0"], env=ros["env"], capture_output=True, text=True, timeout=90)
+                          "--agent-id", "0", "--num-agents", "4"], env=ros["env"], capture_output=True,
+                         text=True, timeout=90)
     assert out.returncode == 2
     assert "CheckpointError" in out.stderr and str(bad) in out.stderr
+    good = helpers["random_checkpoint"](tmp_path / "good.pt")
+    out = subprocess.run([sys.executable, "-m", "mapf_gpt_ros.policy_node", "--weights", str(good),
+                          "--agent-id", "3"], env=ros["env"], capture_output=True, text=True, timeout=90)
+    assert out.returncode == 2 and "num_agents (the fleet size) is required" in out.stderr
