@@ -1,8 +1,10 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- Fast DDS profile of the fleet suite's default, loopback-only mode (set by the launcher via
      FASTRTPS_DEFAULT_PROFILES_FILE unless `mapf-gpt fleet allow-network` is given):
-     - the only network transport is UDPv4 whitelisted to 127.0.0.1, plus shared memory, so
-       discovery and data never leave the host;
+     - the only transport is UDPv4 whitelisted to 127.0.0.1, so discovery and data never
+       leave the host. No shared-memory transport: a SIGKILLed participant can leave its SHM
+       port behind, and in tests that delayed other agents' messages past the step timeout;
+       UDP on loopback does not care who died;
      - a short participant lease, so the simulator notices a killed policy node within
        seconds instead of Fast DDS's default 20 s;
      - a 50 ms writer heartbeat (default 3 s): a sample sent while the other side was still
@@ -18,16 +20,11 @@
           <address>127.0.0.1</address>
         </interfaceWhiteList>
       </transport_descriptor>
-      <transport_descriptor>
-        <transport_id>mapf_gpt_shm</transport_id>
-        <type>SHM</type>
-      </transport_descriptor>
     </transport_descriptors>
     <participant profile_name="mapf_gpt_localhost" is_default_profile="true">
       <rtps>
         <userTransports>
           <transport_id>mapf_gpt_loopback_udp</transport_id>
-          <transport_id>mapf_gpt_shm</transport_id>
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
         <builtin>

@@ -185,7 +185,7 @@ def test_killed_policy_node_is_survived(ros, helpers, watcher, tmp_path, restart
     result = fleet.result()
     assert result["metrics"]["ep_length"] == steps  # the episode ran to its end
     missed = np.asarray(result["action_checkpoints"]) < 0
-    assert missed[:, [0, 2, 3]].sum() == 0 and missed[:, 1].sum() > 0
+    assert missed[:, [0, 2, 3]].sum() == 0 and missed[:, 1].sum() > 0, np.argwhere(missed).tolist()
     assert result["metrics"]["missed_actions"] == missed.sum()
     if restart:
         assert rc == 0, out
