@@ -148,12 +148,14 @@ def speed_table(model, batch_sizes, repeats, device, with_compile, unit, scale, 
     rows = []
     policies = {
         "optimised fp32": Policy(model, device=device, greedy=True, precision="float32"),
-        "optimised bf16": Policy(model, device=device, greedy=True, precision="bfloat16"),
+        "optimised bf16 autocast": Policy(model, device=device, greedy=True, precision="bfloat16"),
+        "optimised bf16 full": Policy(model, device=device, greedy=True,
+                                      precision="bfloat16-full"),
     }
     if with_compile:
         log("compiling (one-off cost, not in the table) ...")
-        policies["optimised bf16 + compile"] = Policy(model, device=device, greedy=True,
-                                                      precision="bfloat16", compile=True)
+        policies["optimised bf16 full + compile"] = Policy(
+            model, device=device, greedy=True, precision="bfloat16-full", compile=True)
     naive_model = policies["optimised fp32"].model
     rng = np.random.default_rng(0)
     header = ["batch", "naive fp32 (full forward)"] + list(policies)
@@ -182,12 +184,12 @@ def speed_table(model, batch_sizes, repeats, device, with_compile, unit, scale, 
 
 # ------------------------------------------------------------------------------ agreement
 
-def agreement(model, tokens, device="cpu", seed=0) -> dict:
+def agreement(model, tokens, precision="bfloat16", device="cpu", seed=0) -> dict:
     """bf16 vs fp32 on the same rows. Sampled agreement uses one shared Exp(1) draw per row
     and vocabulary entry, i.e. exactly torch.multinomial's draw (argmax of p / q), so both
     precisions see the same random numbers."""
     fp32 = Policy(model, device=device, greedy=True, precision="float32", batch_size=256)
-    bf16 = Policy(model, device=device, greedy=True, precision="bfloat16", batch_size=256)
+    bf16 = Policy(model, device=device, greedy=True, precision=precision, batch_size=256)
     lf, lb = fp32.logits(tokens), bf16.logits(tokens)
     pf = torch.softmax(torch.from_numpy(lf), 1)
     pb = torch.softmax(torch.from_numpy(lb), 1)
@@ -198,7 +200,7 @@ def agreement(model, tokens, device="cpu", seed=0) -> dict:
     top2 = np.sort(lf, axis=1)[:, -2:]
     return {"greedy": greedy, "sampled": sampled, "tv_mean": float(tv.mean()),
             "tv_max": float(tv.max()), "margin_median": float(np.median(top2[:, 1] - top2[:, 0])),
-            "n": len(tokens)}
+            "n": len(tokens), "max_logit_diff": float(np.abs(lf - lb).max())}
 
 
 def main(argv=None) -> int:
@@ -249,23 +251,31 @@ def main(argv=None) -> int:
         log("agreement: random tokens, random-init model ...")
         rng = np.random.default_rng(1)
         rand_tokens = rng.integers(0, 67, size=(args.rows, 256), dtype=np.uint8)
-        rows = [("random tokens, random-init model", agreement(model, rand_tokens))]
-        log("agreement: real observations ...")
         tokens, labels = real_observations(6, 48)
         trained, what = trained_like_model(args.preset, args.bc_steps, tokens, labels, log)
         eval_tokens, eval_labels = real_observations(2, 48, seed=100)
         pick = np.random.default_rng(2).permutation(len(eval_tokens))[:args.rows]
         eval_tokens, eval_labels = eval_tokens[pick], eval_labels[pick]
-        rows.append((f"real observations, random-init model", agreement(model, eval_tokens)))
-        rows.append((f"real observations, {what}", agreement(trained, eval_tokens)))
+        rows = []
+        for precision in ("bfloat16", "bfloat16-full"):
+            label = {"bfloat16": "autocast", "bfloat16-full": "full"}[precision]
+            log(f"agreement ({precision}) ...")
+            rows.append((f"{label}: random tokens, random-init model",
+                         agreement(model, rand_tokens, precision)))
+            rows.append((f"{label}: real observations, random-init model",
+                         agreement(model, eval_tokens, precision)))
+            rows.append((f"{label}: real observations, {what}",
+                         agreement(trained, eval_tokens, precision)))
         acc = float((Policy(trained, device="cpu", greedy=True, precision="float32")
                      .act(eval_tokens) == eval_labels).mean())
-        lines = ["| tokens, model | rows | greedy agree | sampled agree | mean TV | max TV | "
-                 "median top-2 logit margin |", "|---|---|---|---|---|---|---|"]
+        lines = ["| bf16 mode: tokens, model | rows | greedy agree | sampled agree | mean TV | "
+                 "max TV | max logit diff | median top-2 logit margin |",
+                 "|---|---|---|---|---|---|---|---|"]
         for name, r in rows:
             lines.append(f"| {name} | {r['n']} | {r['greedy']:.4f} | {r['sampled']:.4f} | "
-                         f"{r['tv_mean']:.2e} | {r['tv_max']:.2e} | {r['margin_median']:.3g} |")
-        report += ["## bf16 autocast vs fp32 decisions", "", "\n".join(lines), "",
+                         f"{r['tv_mean']:.2e} | {r['tv_max']:.2e} | {r['max_logit_diff']:.2e} | "
+                         f"{r['margin_median']:.3g} |")
+        report += ["## bf16 (autocast and full) vs fp32 decisions", "", "\n".join(lines), "",
                    f"Trained-like model: {what}; its greedy fp32 actions match the baseline's "
                    f"on {acc:.1%} of the held-out observations.", ""]
     text = "\n".join(report)

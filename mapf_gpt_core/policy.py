@@ -28,7 +28,9 @@ from mapf_gpt_core.model import (GPT, CheckpointError, _unwrap, read_checkpoint,
                                  state_dict_digest)
 
 ID_LENGTH = 12  # hex characters of sha256 kept in checkpoint_id
-PRECISIONS = ("auto", "float32", "bfloat16")
+# "bfloat16": autocast (fp32 weights, LayerNorm and residual stream; bf16 matmuls).
+# "bfloat16-full": weights and activations in bf16 (faster on CPU, measured in the benchmark).
+PRECISIONS = ("auto", "float32", "bfloat16", "bfloat16-full")
 # Per-call batch sizes that measured best (benchmarks/results/policy.md): small batches keep a
 # CPU's activations in cache, a GPU wants as many rows as memory allows.
 DEFAULT_BATCH_SIZE = {"cpu": 64, "cuda": 8192, "mps": 1024}
@@ -79,9 +81,9 @@ def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     if precision == "float32":
         return torch.float32
-    if precision == "bfloat16":
+    if precision in ("bfloat16", "bfloat16-full"):
         if device.type == "mps":
-            raise ValueError("bfloat16 autocast is not supported on MPS; use float32")
+            raise ValueError("bfloat16 is not supported on MPS here; use float32")
         return torch.bfloat16
     # auto: bf16 only where it is native; test_policy/bench measure that decisions agree.
     return torch.bfloat16 if native_bf16(device) else torch.float32
@@ -95,7 +97,8 @@ class Policy:
     and the old model stays). `checkpoint_id` is a sha256 prefix of the weights file, or of
     the state dict for a model given in memory.
 
-    precision: "auto" (bf16 autocast where native, else fp32), "float32" or "bfloat16".
+    precision: "auto" (bf16 autocast where native, else fp32), "float32", "bfloat16"
+    (autocast) or "bfloat16-full" (bf16 weights and activations: fastest on CPU).
     compile: wrap the model with torch.compile (slow first call; worth it for long runs).
     num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
     """
@@ -108,6 +111,7 @@ class Policy:
         self.greedy = bool(greedy)
         self.seed = int(seed)
         self.precision = resolve_precision(precision, self.device)
+        self.full_bf16 = precision == "bfloat16-full"
         self.compile = bool(compile)
         if batch_size is None:
             batch_size = DEFAULT_BATCH_SIZE.get(self.device.type, 1024)
@@ -140,6 +144,8 @@ class Policy:
     def _prepare(self, model: GPT):
         """Move to the device in eval mode; returns (model, callable used for inference)."""
         model = model.to(self.device).eval()
+        if self.full_bf16:
+            model = model.to(torch.bfloat16)
         runner = torch.compile(model) if self.compile else model
         return model, runner
 
@@ -187,7 +193,7 @@ class Policy:
 
     # ------------------------------------------------------------------ inference
     def _autocast(self):
-        if self.precision == torch.float32:
+        if self.precision == torch.float32 or self.full_bf16:
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=self.precision)
 
@@ -247,8 +253,9 @@ class Policy:
 
     def __repr__(self) -> str:
         c = self._model.config
+        precision = str(self.precision).replace("torch.", "") + ("-full" if self.full_bf16 else "")
         return (f"Policy(layers={c.n_layer}, width={c.n_embd}, device={self.device}, "
-                f"precision={str(self.precision).replace('torch.', '')}, greedy={self.greedy}, "
+                f"precision={precision}, greedy={self.greedy}, "
                 f"checkpoint_id={self._checkpoint_id})")
 
 

@@ -54,9 +54,11 @@ def add_arguments(parser) -> None:
     g.add_argument("--greedy", action="store_true",
                    help="take the most likely action (default: sample from the policy, "
                         "seeded by --seed, as MAPF-GPT does)")
-    g.add_argument("--precision", default="auto", choices=["auto", "float32", "bfloat16"],
-                   help="inference precision; auto = bf16 autocast where the hardware has "
-                        "native bf16, else float32")
+    g.add_argument("--precision", default="auto",
+                   choices=["auto", "float32", "bfloat16", "bfloat16-full"],
+                   help="inference precision; bfloat16 = autocast (fp32 weights, bf16 matmuls), "
+                        "bfloat16-full = bf16 weights and activations (fastest on CPU); auto = "
+                        "bf16 autocast where the hardware has native bf16, else float32")
     g.add_argument("--batch-size", type=int, default=None,
                    help="agents per model call (default: 64 on CPU, 8192 on CUDA)")
     g.add_argument("--threads", type=int, default=None,
@@ -232,7 +234,8 @@ def main(args) -> int:
             "num_agents": inst.num_agents, "max_steps": args.max_steps, "height": h, "width": w,
             "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
             "greedy": policy.greedy, "device": str(policy.device),
-            "precision": str(policy.precision).replace("torch.", ""),
+            "precision": str(policy.precision).replace("torch.", "")
+            + ("-full" if policy.full_bf16 else ""),
             "metrics": metrics, "terminated": terminated, "truncated": not terminated,
             "wall_s": wall, "timings": result.timings,
             "starts": inst.starts.tolist(), "goals": inst.goals.tolist(),

@@ -42,8 +42,9 @@ def test_2m_preset_has_the_published_parameter_count():
     model = GPT(PRESETS["2M"])
     assert model.get_num_params() == 5 * (12 * 160 ** 2 + 2 * 160) + 67 * 160 + 160 == 1_548_480
     assert model.get_num_params(non_embedding=False) == 1_548_480 + 256 * 160
-    assert round(GPT(PRESETS["6M"]).get_num_params() / 1e6, 1) == 6.3
-    assert round(GPT(PRESETS["85M"]).get_num_params() / 1e6) == 85
+    with torch.device("meta"):  # shapes only: no memory, no initialisation
+        assert GPT(PRESETS["6M"]).get_num_params() == 6_312_960
+        assert GPT(PRESETS["85M"]).get_num_params() == 85_005_312
 
 
 def test_parameter_names_are_the_references():

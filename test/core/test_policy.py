@@ -166,10 +166,13 @@ def test_bfloat16_keeps_confident_decisions():
     model = confident(random_model("tiny", 6))
     x = tokens(160, 6)
     fp32 = Policy(model, device="cpu", greedy=True, precision="float32")
-    bf16 = Policy(model, device="cpu", greedy=True, precision="bfloat16")
     logits = torch.from_numpy(fp32.logits(x))
     top2 = logits.topk(2, dim=1).values
     clear = (top2[:, 0] - top2[:, 1]) > 0.5
     assert clear.sum() > 60
-    agree = fp32.act(x) == bf16.act(x)
-    assert agree[clear.numpy()].all()
+    for precision in ("bfloat16", "bfloat16-full"):
+        bf16 = Policy(model, device="cpu", greedy=True, precision=precision)
+        agree = fp32.act(x) == bf16.act(x)
+        assert agree[clear.numpy()].all(), precision
+        assert np.abs(bf16.logits(x) - logits.numpy()).max() < 0.25, precision
+    assert next(model.parameters()).dtype == torch.float32  # the caller's model untouched
