@@ -13,7 +13,7 @@ fi
 VPY=$ROOT/.venv/bin/python
 
 stamp=.venv/.setup-stamp
-want=$(cat requirements.txt setup.py scripts/setup.sh msg_schemas/CMakeLists.txt msg_schemas/msg/* msg_schemas/srv/* 2>/dev/null | sha256sum | cut -c1-16)
+want=$(cat requirements.txt setup.py scripts/setup.sh scripts/build_msgs.sh msg_schemas/CMakeLists.txt msg_schemas/msg/* msg_schemas/srv/* 2>/dev/null | sha256sum | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   echo "[setup] .venv is up to date"
   exit 0
