@@ -8,10 +8,15 @@ Map specs understood by `load_map` (the first ':'-separated token decides; sizes
 | spec | meaning | defaults |
 | --- | --- | --- |
 | `random:HxW[:density]` | i.i.d. obstacles, exactly POGEMA's random map for the same seed | density 0.2 |
-| `maze:HxW[:corridor[:wall[:loops]]]` | a maze, corridors and walls of the given widths; `loops` opens that fraction of the extra walls between rooms | 21x21, 1, 1, 0 (perfect maze) |
+| `maze:HxW[:density[:components[:go_straight]]]` | a POGEMA-toolbox (PRIMAL-style) maze, see `pogema_maze_grid`; fields left out are drawn from the seed in the toolbox's ranges | 21x21; density U(0, 1), components 1-8, go_straight U(0.75, 0.85) |
+| `perfect-maze:HxW[:corridor[:wall[:loops]]]` | a maze of corridors and walls of the given widths (a tree); `loops` opens that fraction of the extra walls between rooms | 21x21, 1, 1, 0 |
 | `warehouse[:ROWSxCOLS]` | ROWS x COLS shelf blocks; starts on the left/right edges, goals next to shelves | 6x5 (33x46 cells) |
 | `empty:HxW` | no obstacles | 64x64 |
 | anything else | a file path | |
+
+`maze:` densities are written with a decimal point (`0.5`, `1.0`): a bare integer >= 1 there (as in
+`maze:21x21:2:1`) is the older corridor / wall form and means `perfect-maze:21x21:2:1`, so
+specs written before the POGEMA-style maze keep their maps.
 
 Files: a file whose first non-blank line starts with `type` (the MovingAI `type/height/width/map`
 header) is read as MovingAI; every other file as a POGEMA map string. The two formats disagree
@@ -26,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-GENERATORS = ("random", "maze", "warehouse", "empty")
+GENERATORS = ("random", "maze", "perfect-maze", "warehouse", "empty")
 
 # POGEMA map-string characters (lowercase / uppercase letters are handled separately).
 _POGEMA_FREE = {".": (True, True), "@": (True, False), "$": (False, True), "!": (False, False)}
@@ -238,7 +243,8 @@ def random_grid(height: int, width: int, density: float = 0.2, seed: int = 0) ->
 
 def maze_grid(height: int = 21, width: int = 21, corridor_width: int = 1, wall_width: int = 1,
               seed: int = 0, loops: float = 0.0) -> np.ndarray:
-    """A maze: randomized depth-first search over a lattice of rooms, plus optional loops.
+    """A maze (the `perfect-maze:` spec): randomized depth-first search over a lattice of
+    rooms, plus optional loops.
 
     Rooms are `corridor_width` square and separated by walls `wall_width` thick; rows / columns
     left over at the bottom / right are walls. Every free cell is connected to every other.
@@ -270,6 +276,103 @@ def maze_grid(height: int = 21, width: int = 21, corridor_width: int = 1, wall_w
         c0, c1 = min(c, pc) * step, max(c, pc) * step + cw
         grid[r0:r1, c0:c1] = False
     return grid
+
+
+# POGEMA-toolbox maze parameter ranges (MazeRangeSettings); `maze:HxW` samples the missing ones.
+POGEMA_MAZE_DENSITY = (0.0, 1.0)
+POGEMA_MAZE_COMPONENTS = (1, 8)
+POGEMA_MAZE_GO_STRAIGHT = (0.75, 0.85)
+
+
+def sample_pogema_maze_params(seed: int) -> dict:
+    """obstacle_density, wall_components, go_straight drawn as POGEMA-toolbox's
+    MazeRangeSettings.sample(seed) draws them (its width / height draws come first and are
+    skipped here, since the spec fixes the size)."""
+    rng = np.random.default_rng(seed)
+    rng.integers(5, 10), rng.integers(5, 10)   # the toolbox's width, height draws
+    density = float(rng.uniform(*POGEMA_MAZE_DENSITY))
+    components = int(rng.integers(POGEMA_MAZE_COMPONENTS[0], POGEMA_MAZE_COMPONENTS[1] + 1))
+    go_straight = float(rng.uniform(*POGEMA_MAZE_GO_STRAIGHT))
+    return {"obstacle_density": density, "wall_components": components, "go_straight": go_straight}
+
+
+def pogema_maze_grid(height: int = 21, width: int = 21, obstacle_density: float = 0.5,
+                     wall_components: int = 4, go_straight: float = 0.8, seed: int = 0) -> np.ndarray:
+    """A POGEMA-toolbox-style (PRIMAL-style) maze: random walls grown on a lattice, with loops
+    and open areas, exactly `height` x `width`.
+
+    The walls live on a frame one cell larger on every side (its ring is wall): frame cells at
+    (even, even) are wall joints. `floor(frame area * obstacle_density / wall_components)` walls
+    are grown, each from a random joint, taking `wall_components` 2-cell steps to a neighbouring
+    joint (the joint and the cell between become wall; a step onto a joint that is already wall
+    leaves the wall where it is). The first step's direction is uniform; later the previous
+    direction is kept with weight `go_straight`, every other one (back included) weighs
+    1 - go_straight. The ring is then cut off, as in the toolbox, so walls reach the edges.
+    Cells at (even, even) of the result are never walls, and the free cells always form one
+    connected component: a step never joins two walls, so every wall is a tree touching the
+    ring at most once. For odd sizes this is the toolbox's generate_maze(width, height, ...,
+    seed) draw for draw (same numpy stream). An even size (where the toolbox returns one more)
+    is generated one smaller and padded with a free last row / column: cropping a larger maze
+    instead would turn walls that ended next to the cut into full separators.
+    """
+    h, w = _positive(height, "height"), _positive(width, "width")
+    if not 0.0 <= obstacle_density <= 1.0:
+        raise ValueError(f"obstacle density must be in [0, 1], got {obstacle_density}")
+    comps = _positive(wall_components, "wall components")
+    if not 0.0 <= go_straight <= 1.0:
+        raise ValueError(f"go_straight must be in [0, 1], got {go_straight}")
+    oh, ow = h - 1 + h % 2, w - 1 + w % 2          # the odd size actually generated
+    fh, fw = oh + 2, ow + 2
+    frame = np.zeros((fh, fw), bool)
+    frame[0, :] = frame[-1, :] = frame[:, 0] = frame[:, -1] = True
+    rng = np.random.default_rng(seed)
+    walls = int(fh * fw * obstacle_density // comps)
+    for _ in range(walls):
+        x = int(rng.integers(0, fw // 2)) * 2
+        y = int(rng.integers(0, fh // 2)) * 2
+        frame[y, x] = True
+        direction = (0, 0)
+        for _ in range(comps):
+            y, x, direction = _grow_wall_step(frame, y, x, direction, go_straight, rng)
+    grid = np.zeros((h, w), bool)
+    grid[:oh, :ow] = frame[1:-1, 1:-1]
+    return grid
+
+
+def _grow_wall_step(frame, y, x, direction, go_straight, rng):
+    """One step of a growing wall from joint (y, x); returns the new joint and direction."""
+    fh, fw = frame.shape
+    options = []
+    if x > 1:
+        options.append((0, -2))
+    if x < fw - 2:
+        options.append((0, 2))
+    if y > 1:
+        options.append((-2, 0))
+    if y < fh - 2:
+        options.append((2, 0))
+    weights = [go_straight if d == direction else 1.0 - go_straight for d in options]
+    total = sum(weights)
+    if total == 0.0 or all(wt == go_straight for wt in weights):
+        # no previous direction yet, or go_straight = 1 at an edge that blocks the way ahead
+        weights = [1.0 / len(options)] * len(options)
+    else:
+        weights = [wt / total for wt in weights]
+    # Generator.choice(n, p=weights): one uniform draw against the normalised cumulative
+    # weights (plain floats, summed in order, give numpy's cumsum bit for bit)
+    cdf, acc = [], 0.0
+    for wt in weights:
+        acc += wt
+        cdf.append(acc)
+    u = rng.random()
+    pick = sum(1 for c in cdf if c / acc <= u)   # searchsorted(..., side="right")
+    dy, dx = options[min(pick, len(options) - 1)]
+    ny, nx = y + dy, x + dx
+    if frame[ny, nx]:
+        return y, x, (dy, dx)
+    frame[ny, nx] = True
+    frame[y + dy // 2, x + dx // 2] = True
+    return ny, nx, (dy, dx)
 
 
 def _maze_tree(nr: int, nc: int, rng) -> dict:
@@ -406,10 +509,18 @@ def _parse_number(text: str, spec: str, what: str, kind=float):
         raise ValueError(f"map spec {spec!r}: bad {what} {text!r}") from None
 
 
+def _is_legacy_corridor(text: str) -> bool:
+    """A bare positive integer in maze:'s density slot: the older corridor-width field."""
+    text = text.strip()
+    return text.isdigit() and int(text) >= 1
+
+
 def _from_spec(spec: str, seed: int) -> MapData:
     parts = spec.split(":")
     kind, args = parts[0].lower(), parts[1:]
-    limits = {"random": 2, "maze": 4, "warehouse": 1, "empty": 1}
+    if kind == "maze" and len(args) > 1 and _is_legacy_corridor(args[1]):
+        kind = "perfect-maze"   # the older maze:HxW:corridor:wall[:loops] form
+    limits = {"random": 2, "maze": 4, "perfect-maze": 4, "warehouse": 1, "empty": 1}
     if len(args) > limits[kind]:
         raise ValueError(f"map spec {spec!r}: too many fields for {kind!r} "
                          f"(at most {limits[kind]} after the name)")
@@ -420,6 +531,18 @@ def _from_spec(spec: str, seed: int) -> MapData:
             raise ValueError(f"map spec {spec!r}: density {args[1]!r} must be in [0, 1]")
         return MapData(random_grid(h, w, density, seed), name=spec)
     if kind == "maze":
+        h, w = _parse_size(args[0], spec) if args else (21, 21)
+        params = sample_pogema_maze_params(seed)
+        for i, (key, what, cast) in enumerate((("obstacle_density", "density", float),
+                                               ("wall_components", "wall components", int),
+                                               ("go_straight", "go_straight", float)), start=1):
+            if len(args) > i:
+                params[key] = _parse_number(args[i], spec, what, cast)
+        try:
+            return MapData(pogema_maze_grid(h, w, seed=seed, **params), name=spec)
+        except ValueError as e:
+            raise ValueError(f"map spec {spec!r}: {e}") from None
+    if kind == "perfect-maze":
         h, w = _parse_size(args[0], spec) if args else (21, 21)
         cw = _parse_number(args[1], spec, "corridor width", int) if len(args) > 1 else 1
         ww = _parse_number(args[2], spec, "wall width", int) if len(args) > 2 else 1

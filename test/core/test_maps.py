@@ -4,9 +4,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from mapf_gpt_core.distances import UNREACHABLE, bfs_distance
-from mapf_gpt_core.maps import (MapData, connected_components, empty_grid, load_map, maze_grid,
-                                parse_pogema_map, random_grid, read_movingai_map, to_pogema_string,
-                                warehouse_map, write_movingai_map, write_pogema_map)
+from mapf_gpt_core.maps import (POGEMA_MAZE_COMPONENTS, POGEMA_MAZE_GO_STRAIGHT, MapData,
+                                connected_components, empty_grid, load_map, maze_grid,
+                                parse_pogema_map, pogema_maze_grid, random_grid, read_movingai_map,
+                                sample_pogema_maze_params, to_pogema_string, warehouse_map,
+                                write_movingai_map, write_pogema_map)
 
 
 def test_random_grid_is_pogemas_random_map(load_fixture):
@@ -135,8 +137,16 @@ def test_specs_and_defaults():
     ("random:20x20:lots", "bad density 'lots'"),
     ("random:20x20:1.5", "density '1.5' must be in"),
     ("random:0x5", "must be positive"),
-    ("maze:21x21:a", "bad corridor width 'a'"),
-    ("maze:2x2:3:1", "too small"),
+    ("maze:21x21:a", "bad density 'a'"),
+    ("maze:21x21:1.5", "density must be in"),
+    ("maze:21x21:0.5:0", "wall components must be a positive integer"),
+    ("maze:21x21:0.5:2.5", "bad wall components '2.5'"),
+    ("maze:21x21:0.5:2:x", "bad go_straight 'x'"),
+    ("maze:21x21:0.5:2:1.2", "go_straight must be in"),
+    ("maze:21x21:0.5:2:0.8:1", "too many fields"),
+    ("perfect-maze:21x21:a", "bad corridor width 'a'"),
+    ("perfect-maze:2x2:3:1", "too small"),
+    ("maze:2x2:3:1", "too small"),   # the older corridor form still names its problem
     ("empty:4x4:9", "too many fields"),
     ("warehouse:axb", "bad shelf layout 'axb'"),
     ("", "non-empty"),
@@ -167,9 +177,13 @@ def test_maze_loops_open_walls():
     assert (loopy <= perfect).all() and loopy.sum() < perfect.sum()
     rooms = 21 * 21
     assert (~perfect).sum() == rooms + (rooms - 1)
+    np.testing.assert_array_equal(load_map("perfect-maze:41x41:1:1:0.5", seed=3).grid, loopy)
+    np.testing.assert_array_equal(load_map("perfect-maze:41x41", seed=3).grid, perfect)
+    # the older spelling, a bare integer corridor width after maze:, keeps its maze
     np.testing.assert_array_equal(load_map("maze:41x41:1:1:0.5", seed=3).grid, loopy)
+    np.testing.assert_array_equal(load_map("maze:21x21:2:1", seed=4).grid, maze_grid(21, 21, 2, 1, 4))
     with pytest.raises(ValueError, match="bad loop fraction 'x'"):
-        load_map("maze:41x41:1:1:x")
+        load_map("perfect-maze:41x41:1:1:x")
 
 
 def test_maze_corridor_widths():
@@ -217,3 +231,97 @@ def test_empty_grid_and_pogema_string():
     g[1, 2] = True
     assert to_pogema_string(g) == "...\n..#"
     np.testing.assert_array_equal(parse_pogema_map(to_pogema_string(g)).grid, g)
+
+
+# ---------------------------------------------------------------------------------------------
+# POGEMA-toolbox-style mazes
+
+# Reference output of pogema-toolbox 0.1.1, MazeGenerator.generate_maze(width, height,
+# obstacle_density, wall_components, go_straight, seed), '#' = wall.
+TOOLBOX_MAZES = [
+    (dict(height=9, width=11, obstacle_density=0.6, wall_components=3, go_straight=0.8, seed=7),
+     "...........|##.###.###.|.....#.....|...#.#.###.|...#.#.#...|...#.#.#.#.|.........#.|"
+     ".###.#...#.|..........."),
+    (dict(height=13, width=7, obstacle_density=1.0, wall_components=6, go_straight=0.75, seed=123),
+     ".......|.#.###.|.#.....|.#.###.|.#.#...|.###.#.|.....#.|######.|.......|.#.###.|.#.#...|"
+     ".###...|......."),
+]
+
+
+@pytest.mark.parametrize("kwargs, expected", TOOLBOX_MAZES)
+def test_pogema_maze_matches_the_toolbox_draw_for_draw(kwargs, expected):
+    want = np.array([[ch == "#" for ch in row] for row in expected.split("|")])
+    np.testing.assert_array_equal(pogema_maze_grid(**kwargs), want)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 40), st.integers(1, 40), st.floats(0, 1), st.integers(1, 8),
+       st.floats(0.75, 0.85), st.integers(0, 10**6))
+def test_pogema_maze_shape_lattice_connectivity(h, w, density, components, go_straight, seed):
+    g = pogema_maze_grid(h, w, density, components, go_straight, seed)
+    np.testing.assert_array_equal(g, pogema_maze_grid(h, w, density, components, go_straight, seed))
+    assert g.shape == (h, w) and g.dtype == bool
+    # walls only on joints (odd, odd) and the segments between them: (even, even) stays free
+    assert not g[::2, ::2].any()
+    # an even size is the odd maze one smaller plus a free last row / column
+    if h % 2 == 0:
+        assert not g[-1].any()
+    if w % 2 == 0:
+        assert not g[:, -1].any()
+    # growth never closes a wall loop, so all free cells are one component
+    assert connected_components(g)[1] == 1
+
+
+def test_pogema_maze_density_is_honoured():
+    def wall_share(density, components=4):
+        return np.mean([pogema_maze_grid(21, 21, density, components, 0.8, s).mean() for s in range(10)])
+    assert not pogema_maze_grid(21, 21, 0.0, 4, 0.8, 0).any()
+    shares = [wall_share(d) for d in (0.05, 0.2, 0.5, 1.0)]
+    assert all(a < b for a, b in zip(shares, shares[1:])), shares
+    assert 0.05 < shares[0] < 0.15 and 0.3 < shares[-1] < 0.5, shares
+    # walls are at most 1 + 2 * components cells each: the budget bounds the wall count
+    g = pogema_maze_grid(21, 21, 0.1, 2, 0.8, 3)
+    assert g.sum() <= int(23 * 23 * 0.1 // 2) * 5
+
+
+def test_pogema_maze_differs_by_seed_and_goes_straight():
+    a, b = pogema_maze_grid(21, 21, 0.5, 4, 0.8, 1), pogema_maze_grid(21, 21, 0.5, 4, 0.8, 2)
+    assert not np.array_equal(a, b)
+    # go_straight = 1 keeps every wall on one line: no wall joint turns a corner
+    g = pogema_maze_grid(41, 41, 0.05, 8, 1.0, 5)
+    padded = np.pad(g, 1, constant_values=False)
+    joints = padded[2:-1:2, 2:-1:2]
+    vertical = padded[1:-2:2, 2:-1:2] | padded[3::2, 2:-1:2]
+    horizontal = padded[2:-1:2, 1:-2:2] | padded[2:-1:2, 3::2]
+    assert (joints & vertical & horizontal).sum() < (joints & (vertical ^ horizontal)).sum()
+
+
+def test_maze_spec_samples_toolbox_ranges_from_the_seed():
+    seen = set()
+    for seed in range(30):
+        p = sample_pogema_maze_params(seed)
+        assert p == sample_pogema_maze_params(seed)
+        assert 0.0 <= p["obstacle_density"] <= 1.0
+        assert POGEMA_MAZE_COMPONENTS[0] <= p["wall_components"] <= POGEMA_MAZE_COMPONENTS[1]
+        assert POGEMA_MAZE_GO_STRAIGHT[0] <= p["go_straight"] <= POGEMA_MAZE_GO_STRAIGHT[1]
+        seen.add(p["wall_components"])
+        md = load_map("maze:21x21", seed=seed)
+        np.testing.assert_array_equal(md.grid, pogema_maze_grid(21, 21, seed=seed, **p))
+    assert len(seen) >= 5
+    # fields given in the spec replace the sampled ones, left to right
+    p = sample_pogema_maze_params(9)
+    np.testing.assert_array_equal(load_map("maze:15x17:0.3", seed=9).grid,
+                                  pogema_maze_grid(15, 17, 0.3, p["wall_components"], p["go_straight"], 9))
+    np.testing.assert_array_equal(load_map("MAZE:15x17:0.3:2:0.8", seed=9).grid,
+                                  pogema_maze_grid(15, 17, 0.3, 2, 0.8, 9))
+    assert load_map("maze:20x24:0", seed=1).grid.shape == (20, 24)
+    assert not load_map("maze:20x24:0", seed=1).grid.any()   # "0" is a density, not a corridor
+    assert load_map("maze").grid.shape == (21, 21)
+
+
+def test_bad_pogema_maze_arguments():
+    for kwargs, message in ((dict(obstacle_density=-0.1), "obstacle density"),
+                            (dict(wall_components=0), "wall components"),
+                            (dict(go_straight=1.5), "go_straight"), (dict(height=0), "height")):
+        with pytest.raises(ValueError, match=message):
+            pogema_maze_grid(**kwargs)
