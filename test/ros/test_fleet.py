@@ -170,7 +170,10 @@ def test_hot_reload_mid_episode(ros, helpers, watcher, tmp_path):
 @pytest.mark.parametrize("restart", [False, True], ids=["no-restart", "restart"])
 def test_killed_policy_node_is_survived(ros, helpers, watcher, tmp_path, restart):
     weights = helpers["random_checkpoint"](tmp_path / "random.pt", seed=1)
-    n, steps = 4, 45
+    # With restarts the episode must outlast the new process's start-up (torch + rclpy
+    # imports, several seconds on a loaded 2-core machine) plus the 3 s DDS lease during which
+    # the dead node still counts as connected: 45 steps of 0.1 s left too little margin once.
+    n, steps = 4, (70 if restart else 45)
     fleet = helpers["Fleet"](
         ["--map", "empty:10x10", "--agents", str(n), "--max-steps", str(steps), "--step-period", "0.1",
          "--action-timeout", "1.0", "--weights", str(weights), "--greedy", "--shards", "0",
