@@ -105,8 +105,8 @@ def _make_node_class():
                 if agent >= n:
                     raise ValueError(f"agent_id {agent} is not below num_agents {n}")
                 self.act_pub = self.create_publisher(AgentAction, agent_topic(agent, n, "action"), qos.ACTION_QOS)
-                self.create_subscription(AgentObservation, agent_topic(agent, n, "observation"),
-                                         self._on_agent_observation, qos.STEP_QOS)
+                self.obs_sub = self.create_subscription(AgentObservation, agent_topic(agent, n, "observation"),
+                                                        self._on_agent_observation, qos.STEP_QOS)
             else:
                 k = int(values["num_shards"])
                 if not 0 <= shard < k:
@@ -117,8 +117,8 @@ def _make_node_class():
                 else:
                     self.expected_ids = None
                 self.act_pub = self.create_publisher(ActionArray, shard_topic(shard, k, "action"), qos.ACTION_QOS)
-                self.create_subscription(ObservationArray, shard_topic(shard, k, "observation"),
-                                         self._on_shard_observation, qos.STEP_QOS)
+                self.obs_sub = self.create_subscription(ObservationArray, shard_topic(shard, k, "observation"),
+                                                        self._on_shard_observation, qos.STEP_QOS)
             self.create_service(ReloadWeights, "~/" + qos.RELOAD_SERVICE, self._on_reload_service)
             self.create_subscription(WeightsUpdate, qos.RELOAD_TOPIC, self._on_reload_broadcast, qos.CONTROL_QOS)
             self.status_pub = self.create_publisher(WeightsStatus, qos.WEIGHTS_STATUS_TOPIC, qos.CONTROL_QOS)
@@ -264,18 +264,20 @@ class AgentBatcher:
     def add(self, node, step: int, tokens: np.ndarray) -> None:
         self.pending.append((node, step, tokens))
 
-    def gather(self, executor) -> None:
-        """Take what else is ready now (and for a few ms while agents of the newest step are
-        missing), so that one wake-up serves every hosted agent."""
+    def gather(self, waiter, executor) -> None:
+        """Wait a few ms more while agents of the newest step are missing, so that one
+        batched call serves every hosted agent (the simulator publishes a step's
+        observations back to back, so they arrive together)."""
         deadline = time.monotonic() + self.gather_s
         while self.pending:
             newest = max(step for _, step, _ in self.pending)
             have = sum(1 for _, step, _ in self.pending if step == newest)
-            if have >= len(self.nodes) or time.monotonic() >= deadline:
+            remaining = deadline - time.monotonic()
+            if have >= len(self.nodes) or remaining <= 0:
                 return
-            # Same timeout as the main loop: rclpy keeps its ready-callback generator only
-            # while spin_once's arguments stay equal, else it rebuilds the wait set each call.
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            _, others = waiter.wait(remaining)
+            if others:
+                executor.spin_once(timeout_sec=0)
 
     def flush(self) -> None:
         groups: dict[str, list] = {}
@@ -325,10 +327,16 @@ def main(argv: list[str] | None = None) -> int:
         for node in nodes:
             executor.add_node(node)
         batcher = AgentBatcher(nodes) if len(nodes) > 1 and agents else None
+        # Observations are read through one wait set built once (step_wait); the executor
+        # only serves the rare rest (reload service and broadcast, parameters, the timer).
+        from mapf_gpt_ros.step_wait import StepWaiter
+        waiter = StepWaiter(nodes[0].context, [node.obs_sub for node in nodes], nodes)
         while not stop["flag"]:
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            _, others = waiter.wait(SPIN_TIMEOUT)
+            if others:
+                executor.spin_once(timeout_sec=0)
             if batcher is not None and batcher.pending:
-                batcher.gather(executor)
+                batcher.gather(waiter, executor)
                 batcher.flush()
         return 0
     except ExternalShutdownException:

@@ -109,6 +109,7 @@ def _make_node_class():
             self._OccupancyGrid = OccupancyGrid
             self._conv = conv
             self._EpisodeResult = EpisodeResult
+            self.waiter = None
 
         # ------------------------------------------------------------------ set-up
         def _load_instance(self) -> None:
@@ -255,13 +256,18 @@ def _make_node_class():
         def _collect_actions(self, executor) -> None:
             live = self._live_mask()
             deadline = time.monotonic() + float(self.p["action_timeout"])
+            if self.waiter is None:  # one wait set over the action topics, built once
+                from mapf_gpt_ros.step_wait import StepWaiter
+                self.waiter = StepWaiter(self.context, self.act_subs, [self])
             while not self.stop_requested:
                 if self.received[live].all():
                     return
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return
-                executor.spin_once(timeout_sec=min(remaining, 0.1))
+                _, others = self.waiter.wait(min(remaining, 0.1))
+                if others:  # a parameter request or the like: the executor serves it
+                    executor.spin_once(timeout_sec=0)
 
         def publish_state(self, sim, status: int, executed, latency_ms: float) -> None:
             self.state_pub.publish(self._conv.make_fleet_state(
