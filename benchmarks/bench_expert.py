@@ -36,6 +36,9 @@ ROWS = [
     # much harder than POGEMA's mazes, which have loops; these rows show how much that matters
     ("maze 21x21, 20% walls removed", "braided-maze", 32),
     ("maze 21x21, 20% walls removed", "braided-maze", 64),
+    # maze:21x21 is now the POGEMA-toolbox maze (rows 2, 3); these keep the old perfect maze
+    ("perfect maze 21x21", "perfect-maze:21x21", 32),
+    ("perfect maze 21x21", "perfect-maze:21x21", 64),
 ]
 TARGET_ROWS = 7
 
@@ -107,7 +110,7 @@ def main(argv=None) -> int:
     p.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"])
     p.add_argument("--rows", type=int, nargs="+", default=None,
                    help="indices of the rows to run (default 0-6, the target rows): " +
-                   ", ".join(f"{i}={label} {n}" for i, (label, _, n) in enumerate(ROWS)))
+                   ", ".join(f"{i}={label} {n}" for i, (label, _, n) in enumerate(ROWS)).replace("%", "%%"))
     p.add_argument("--output", default=None, help="also write the table (markdown) to this file")
     args = p.parse_args(argv)
     seeds = list(range(args.seeds if args.seeds else (3 if args.quick else 10)))
