@@ -80,7 +80,9 @@ def real_observations(n_instances: int, steps: int, seed: int = 0):
 def trained_like_model(preset_name: str, steps: int, tokens, labels, log) -> tuple[GPT, str]:
     default = REPO / "weights" / "default.pt"
     if default.exists():
-        return load_checkpoint(default), f"weights/default.pt"
+        model = load_checkpoint(default)
+        c = model.config
+        return model, f"weights/default.pt ({c.n_layer} layers, width {c.n_embd})"
     cache = Path(tempfile.gettempdir()) / "mapf_gpt_bench" / f"bc_{preset_name}_{steps}.pt"
     if cache.exists():
         return load_checkpoint(cache), f"{preset_name} BC-trained {steps} steps (cached)"

@@ -31,9 +31,9 @@ ID_LENGTH = 12  # hex characters of sha256 kept in checkpoint_id
 # "bfloat16": autocast (fp32 weights, LayerNorm and residual stream; bf16 matmuls).
 # "bfloat16-full": weights and activations in bf16 (faster on CPU, measured in the benchmark).
 PRECISIONS = ("auto", "float32", "bfloat16", "bfloat16-full")
-# Per-call batch sizes that measured best (benchmarks/results/policy.md): small batches keep a
-# CPU's activations in cache, a GPU wants as many rows as memory allows.
-DEFAULT_BATCH_SIZE = {"cpu": 64, "cuda": 8192, "mps": 1024}
+# Per-call batch sizes that measured best (benchmarks/results/policy.md): on the 2-core CPU
+# the optimised paths were fastest at 256 rows; a GPU wants as many rows as memory allows.
+DEFAULT_BATCH_SIZE = {"cpu": 256, "cuda": 8192, "mps": 1024}
 
 
 def resolve_device(device: Union[str, torch.device, None] = None) -> torch.device:

@@ -60,7 +60,7 @@ def add_arguments(parser) -> None:
                         "bfloat16-full = bf16 weights and activations (fastest on CPU); auto = "
                         "bf16 autocast where the hardware has native bf16, else float32")
     g.add_argument("--batch-size", type=int, default=None,
-                   help="agents per model call (default: 64 on CPU, 8192 on CUDA)")
+                   help="agents per model call (default: 256 on CPU, 8192 on CUDA)")
     g.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's choice)")
     g.add_argument("--compile", action="store_true",
