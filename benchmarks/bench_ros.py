@@ -24,16 +24,22 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
-# (map, agents per policy process in per-agent mode, shards in shard mode) per fleet size.
-LAYOUT = {8: ("random:32x32:0.2", 1, 1), 32: ("random:32x32:0.2", 4, 1),
-          128: ("random:32x32:0.2", 16, 2), 1024: ("random:64x64:0.1", 64, 4)}
+# (map, shards in shard mode) per fleet size. Per-agent mode hosts as many agents per policy
+# process as `mapf-gpt fleet` does by default (launcher.default_agents_per_process) unless
+# --per-process says otherwise.
+LAYOUT = {8: ("random:32x32:0.2", 1), 32: ("random:32x32:0.2", 1),
+          128: ("random:32x32:0.2", 2), 1024: ("random:64x64:0.1", 4)}
 
 
 def layout(n: int):
+    from mapf_gpt_ros.launcher import default_agents_per_process
+
     if n in LAYOUT:
-        return LAYOUT[n]
-    side = max(32, int(np.ceil(np.sqrt(n * 4))))
-    return f"random:{side}x{side}:0.1", max(1, n // 16), max(1, n // 256)
+        spec, shards = LAYOUT[n]
+    else:
+        side = max(32, int(np.ceil(np.sqrt(n * 4))))
+        spec, shards = f"random:{side}x{side}:0.1", max(1, n // 256)
+    return spec, default_agents_per_process(n), shards
 
 
 def in_process(spec: str, n: int, seed: int, weights: str, steps: int, threads: int) -> dict:
@@ -94,7 +100,7 @@ def main() -> int:
                         help="N:mode pairs not to run (1,024 per-agent nodes do not fit this machine)")
     parser.add_argument("--steps", type=int, default=64)
     parser.add_argument("--per-process", type=int, default=None,
-                        help="per-agent nodes per policy process (default: the LAYOUT table)")
+                        help="per-agent nodes per policy process (default: as `mapf-gpt fleet`)")
     parser.add_argument("--preset", default="tiny", help="model preset of the random-init weights")
     parser.add_argument("--weights", default=None, help="checkpoint (default: random-init --preset)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per process (both paths)")

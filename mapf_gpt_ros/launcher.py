@@ -76,7 +76,7 @@ def add_arguments(parser) -> None:
                    "at most 4)")
     g.add_argument("--agents-per-process", type=int, default=None,
                    help="per-agent mode: how many per-agent policy nodes share one process (default: "
-                   "1 up to 8 agents, else as many as keep it to 8 processes)")
+                   "1 up to 8 agents, else as many as keep it to one policy process per CPU core)")
     g.add_argument("--action-timeout", type=float, default=5.0,
                    help="seconds the simulator waits for a step's actions (a missing one is a wait)")
     g.add_argument("--startup-timeout", type=float, default=180.0,
@@ -174,6 +174,18 @@ def default_shards(num_agents: int) -> int:
     return min(4, math.ceil(num_agents / 256))
 
 
+def default_agents_per_process(num_agents: int, cores: int | None = None) -> int:
+    """Per-agent mode: one process per agent up to 8 agents (the decentralised picture, and
+    cheap), else one policy process per CPU core. Measured at 32 agents on 2 cores
+    (benchmarks/results/ros.md): 2 processes of 16 beat 4 of 8 and 8 of 4, since every extra
+    process pays its own wake-ups and model-call overhead on the same cores."""
+    if num_agents <= 8:
+        return 1
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return math.ceil(num_agents / max(1, cores))
+
+
 # ------------------------------------------------------------------------------ main
 
 def _resolve_weights(args, workdir: Path) -> tuple[str, str]:
@@ -228,7 +240,7 @@ def main(args) -> int:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
         return 2
     n = int(len(instance.starts))
-    per_process = args.agents_per_process or (1 if n <= 8 else math.ceil(n / 8))
+    per_process = args.agents_per_process or default_agents_per_process(n)
     shards = default_shards(n) if args.shards is None else args.shards
     if not 0 <= shards <= n:
         raise SystemExit(f"mapf-gpt fleet: --shards must be in 0..{n} (the number of agents), got {shards}")
