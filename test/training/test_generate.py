@@ -13,7 +13,8 @@ def _settings(**over):
     p = argparse.ArgumentParser()
     gen.add_arguments(p)
     argv = ["--agents", "4,6", "--sizes", "8,9", "--maze-ratio", "0.5", "--instances-per-shard", "2",
-            "--algorithm", "lacam", "--time-limit", "1.0", "--max-steps", "64", "--dedupe", "none"]
+            "--algorithm", "lacam", "--time-limit", "1.0", "--max-steps", "64", "--dedupe", "none",
+            "--max-wait-fraction", "1"]
     for k, v in over.items():
         argv += [f"--{k.replace('_', '-')}", str(v)]
     return gen.settings_from_args(p.parse_args(argv))
@@ -101,6 +102,20 @@ def test_dedupe_removes_repeated_pairs_within_a_shard(tmp_path):
     rows = np.concatenate([tokens, actions[:, None]], 1)
     assert len({r.tobytes() for r in rows}) == len(rows)
     assert e["samples_before_dedupe"] == e["num_samples"] + e["duplicates_removed"]
+
+
+def test_wait_cap_keeps_moves_and_caps_waits(tmp_path):
+    full = gen.generate(tmp_path / "all", _settings(agents=6), shards=1, val_shards=0, workers=1, progress=False)
+    capped = gen.generate(tmp_path / "cap", _settings(agents=6, max_wait_fraction=0.2), shards=1, val_shards=0,
+                          workers=1, progress=False)
+    a_full = ds.load_all(tmp_path / "all")[1]
+    t_cap, a_cap = ds.load_all(tmp_path / "cap")
+    e = capped["splits"]["train"]["shards"][0]
+    assert (a_full == 0).mean() > 0.2                     # plans end with agents parked on goals
+    assert e["parked_waits_dropped"] == len(a_full) - len(a_cap) > 0
+    assert (a_cap != 0).sum() == (a_full != 0).sum()      # every move is kept
+    # capped at 20 %, unless no parked wait was left to drop
+    assert (a_cap == 0).mean() <= 0.2 + 1e-9 or not (ds.on_goal_mask(t_cap) & (a_cap == 0)).any()
 
 
 def test_cli_help_and_bad_options(capsys):
