@@ -25,34 +25,21 @@ import tempfile
 import time
 from pathlib import Path
 
+from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments
+
 DESCRIPTION = __doc__
 
 POLICY_MODULE = "mapf_gpt_ros.policy_node"
 SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
 RECORDER_MODULE = "mapf_gpt_ros.recorder_node"
 MAX_RESTARTS = 3
-DEFAULT_MAP = "random:20x20:0.2"
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_WEIGHTS = REPO / "weights" / "default.pt"
 CONFIG_ERROR = 2  # exit status of a node that refused its parameters or weights
 
 
 def add_arguments(parser) -> None:
     g = parser.add_argument_group("instance (as `mapf-gpt run`)")
-    g.add_argument("--map", default=None,
-                   help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
-                   f"warehouse[:ROWSxCOLS], empty:HxW) or a POGEMA / MovingAI .map file. Unset: the "
-                   f"map file the --scen names, else {DEFAULT_MAP}")
-    g.add_argument("--scen", default=None,
-                   help="MovingAI .scen file: use its first --agents agents (else a seeded generated "
-                   "instance on --map)")
-    g.add_argument("--agents", type=int, default=16, help="number of agents")
-    g.add_argument("--seed", type=int, default=0,
-                   help="seed of the map generator, the instance, the random-init model and the "
-                   "policy nodes' samplers")
-    g.add_argument("--max-steps", type=int, default=256, help="episode time limit (POGEMA's max_episode_steps)")
-    g.add_argument("--max-distance", type=int, default=None,
-                   help="sampled goals lie within this BFS distance of their start")
+    add_instance_arguments(g, seed_help="seed of the map generator, the instance, the random-init "
+                                        "model and the policy nodes' samplers")
     g = parser.add_argument_group("policy (as `mapf-gpt run`)")
     g.add_argument("--weights", default=None,
                    help="checkpoint file in MAPF-GPT's layout (default: weights/default.pt of the "

@@ -10,14 +10,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from mapf_gpt_core import cli
+from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS
 
 DESCRIPTION = __doc__
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_WEIGHTS = REPO / "weights" / "default.pt"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--map", default="random:20x20:0.2", help="map spec or file (see `mapf-gpt run --help`)")
+    parser.add_argument("--map", default=DEFAULT_MAP, help="map spec or file (see `mapf-gpt run --help`)")
     parser.add_argument("--agents", type=int, default=16, help="number of agents")
     parser.add_argument("--seed", type=int, default=0, help="instance and sampling seed")
     parser.add_argument("--out", default="out", help="folder for demo.json and demo.rrd")

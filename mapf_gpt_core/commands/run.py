@@ -17,31 +17,16 @@ import sys
 import time
 from pathlib import Path
 
+from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments
+
 DESCRIPTION = __doc__
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_WEIGHTS = REPO / "weights" / "default.pt"
-DEFAULT_MAP = "random:20x20:0.2"
 GIF_MAX_FRAMES = 200
 
 
 def add_arguments(parser) -> None:
     g = parser.add_argument_group("instance")
-    g.add_argument("--map", default=None,
-                   help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
-                        "warehouse[:ROWSxCOLS], empty:HxW) or a POGEMA / MovingAI .map file. "
-                        f"Unset: the map file the --scen names, else {DEFAULT_MAP}")
-    g.add_argument("--scen", default=None,
-                   help="MovingAI .scen file: use its first --agents agents (else a seeded "
-                        "generated instance on --map)")
-    g.add_argument("--agents", type=int, default=16, help="number of agents")
-    g.add_argument("--seed", type=int, default=0,
-                   help="seed of the map generator, the instance, the random-init model and "
-                        "the policy's sampler")
-    g.add_argument("--max-steps", type=int, default=256,
-                   help="episode time limit (POGEMA's max_episode_steps)")
-    g.add_argument("--max-distance", type=int, default=None,
-                   help="sampled goals lie within this BFS distance of their start "
-                        "(unset: anywhere in the start's component)")
+    add_instance_arguments(g, seed_help="seed of the map generator, the instance, the random-init "
+                                        "model and the policy's sampler")
     g = parser.add_argument_group("policy")
     g.add_argument("--weights", default=None,
                    help="checkpoint file in MAPF-GPT's layout (default: weights/default.pt of "

@@ -12,24 +12,13 @@ import os
 import sys
 import time
 
+from mapf_gpt_core.commands.options import DEFAULT_MAP, add_instance_arguments
+
 DESCRIPTION = __doc__
-DEFAULT_MAP = "random:20x20:0.2"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--map", default=None,
-                        help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall[:loops]]], "
-                             "warehouse[:ROWSxCOLS], empty:HxW) or a POGEMA / MovingAI .map file. "
-                             f"Unset: the map file the --scen names (looked up beside it), else {DEFAULT_MAP}")
-    parser.add_argument("--scen", default=None,
-                        help="MovingAI .scen file: use its first --agents agents instead of sampling")
-    parser.add_argument("--agents", type=int, default=16, help="number of agents")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the map generator and of the instance sampling")
-    parser.add_argument("--max-steps", type=int, default=256,
-                        help="episode time limit (POGEMA's max_episode_steps)")
-    parser.add_argument("--max-distance", type=int, default=None,
-                        help="sampled goals lie within this BFS distance of their start "
-                             "(unset: anywhere in the start's component)")
+    add_instance_arguments(parser, seed_help="seed of the map generator and of the instance sampling")
     parser.add_argument("--output", default=None,
                         help="write metrics, instance and trajectory to this JSON file")
     parser.add_argument("--no-trajectory", action="store_true",

@@ -15,32 +15,23 @@ import json
 import os
 import sys
 
+from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, add_instance_arguments
+
 DESCRIPTION = __doc__
-DEFAULT_MAP = "random:20x20:0.2"
-DEFAULT_AGENTS = 16
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--map", default=None,
-                        help="map: a generator spec (random:HxW[:density], maze:HxW[:corridor[:wall]], "
-                             "warehouse[:ROWSxCOLS], empty:HxW), a POGEMA map file or a MovingAI .map; "
-                             f"default {DEFAULT_MAP}, or with --scen the map file the scen names")
-    parser.add_argument("--scen", default=None,
-                        help="MovingAI .scen file: solve its first --agents agents instead of sampling")
-    parser.add_argument("--agents", type=int, default=None,
-                        help=f"number of agents (default: every scen line, or {DEFAULT_AGENTS} sampled)")
+    add_instance_arguments(parser, seed_help="seed of the map generator, the instance sampling and the solver",
+                           agents_default=None, max_steps=False,
+                           agents_help=f"number of agents (default: every scen line, or {DEFAULT_AGENTS} sampled)")
     parser.add_argument("--time-limit", type=float, default=2.0,
                         help="seconds for the whole solve; LaCAM* returns its best plan at the limit")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the map generator, the instance sampling and the solver")
     parser.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"],
                         help="lacam*: anytime (LaCAM* then LNS refinement until the limit); lacam: first "
                              "solution of LaCAM; pibt: PIBT steps alone (fast, incomplete)")
     parser.add_argument("--max-steps", type=int, default=None,
                         help="longest plan allowed (an episode's max_episode_steps); longer plans are "
                              "cut and reported as status timeout")
-    parser.add_argument("--max-distance", type=int, default=None,
-                        help="sampled goals lie within this BFS distance of their start")
     parser.add_argument("--output", default=None, help="write the result and the paths to this JSON file")
 
 
