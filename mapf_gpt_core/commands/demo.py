@@ -32,4 +32,8 @@ def main(args) -> int:
         common += ["--weights", str(DEFAULT_WEIGHTS)]
     command = "run" if args.in_process else "fleet"
     print(f"[demo] mapf-gpt {command} {' '.join(common)}", flush=True)
-    return cli.main([command, *common])
+    status = cli.main([command, *common])
+    if status == 0:
+        print(f"[demo] wrote {out / 'demo.json'} (metrics, every trajectory) and {out / 'demo.rrd'} "
+              f"(open it with `.venv/bin/rerun {out / 'demo.rrd'}`)")
+    return status
