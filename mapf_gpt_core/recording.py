@@ -164,8 +164,10 @@ class EpisodeRecorder:
         self._positions: list[np.ndarray] = []
         self._closed = False
 
-    def log_step(self, step: int, positions, goals=None) -> None:
-        """Positions (N, 2) at `step` (0 = the starts). New goals are logged when given."""
+    def log_step(self, step: int, positions, goals=None, scalars: dict | None = None) -> None:
+        """Positions (N, 2) at `step` (0 = the starts). New goals are logged when given;
+        `scalars` (name -> number, e.g. the ROS simulator's missed-action counter) are logged
+        as per-step series under stats/."""
         if self._closed:
             raise ValueError("recorder is closed")
         rr, rec = self._rr, self._rec
@@ -187,6 +189,8 @@ class EpisodeRecorder:
             (positions != self._positions[-1]).any(axis=1).sum())
         rec.log("stats/on_goal", rr.Scalars(float(on_goal)))
         rec.log("stats/moved", rr.Scalars(float(moved)))
+        for name, value in (scalars or {}).items():
+            rec.log(f"stats/{name}", rr.Scalars(float(value)))
         self._positions.append(positions.copy())
 
     def close(self, metrics: dict | None = None) -> Path:

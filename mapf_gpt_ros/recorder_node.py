@@ -8,7 +8,6 @@ Steps that arrive before /map are held back until it comes.
 """
 from __future__ import annotations
 
-import inspect
 import signal
 import sys
 import time
@@ -64,11 +63,8 @@ class StreamingRecording:
 
         if self.recorder is None:
             self.recorder = EpisodeRecorder(self.path, self.grid, state["goals"], app_id=self.app_id)
-            self._takes_scalars = "scalars" in inspect.signature(self.recorder.log_step).parameters
-        kwargs = {}
-        if self._takes_scalars:  # the ROS-side counters, where the core recorder takes extras
-            kwargs["scalars"] = {k: float(state[k]) for k in ROS_COUNTERS}
-        self.recorder.log_step(state["step"], state["positions"], state["goals"], **kwargs)
+        self.recorder.log_step(state["step"], state["positions"], state["goals"],
+                               scalars={k: float(state[k]) for k in ROS_COUNTERS})
         self.last_step = state["step"]
         self.steps += 1
         if state["status"] != 0:

@@ -72,6 +72,14 @@ def test_streaming_recorder_writes_the_same_content(tmp_path):
     check_episode(tmp_path / "live.rrd", "mapf_live")
 
 
+def test_streaming_recorder_logs_extra_per_step_counters(tmp_path):
+    with EpisodeRecorder(tmp_path / "live.rrd", GRID, GOALS) as rec:
+        for t, positions in enumerate(TRAJ):
+            rec.log_step(t, positions, scalars={"missed_actions": 2 * t})
+    _, cols = read_back(tmp_path / "live.rrd")
+    assert per_step(cols, "/stats/missed_actions", "Scalars:scalars") == [[0.0], [2.0], [4.0]]
+
+
 def test_bad_inputs_are_refused(tmp_path):
     with pytest.raises(ValueError, match="trajectory must have shape"):
         write_recording(tmp_path / "x.rrd", GRID, TRAJ[:, :2], GOALS)

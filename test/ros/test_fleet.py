@@ -108,6 +108,8 @@ def test_ros_fleet_matches_in_process_rollout(ros, helpers, tmp_path, mode):
         (image,) = rec[("/world/map", "Image:buffer")]
         grid = np.array(image, dtype=np.uint8).reshape(make_instance(spec, n, seed=seed).grid.shape) < 128
         np.testing.assert_array_equal(grid, make_instance(spec, n, seed=seed).grid)
+        # the simulator's ROS counters arrive as per-step series, one value per recorded step
+        assert len(rec[("/stats/missed_actions", "Scalars:scalars")]) == len(reference.trajectory)
 
 
 def test_sampled_decisions_match_with_one_shard(ros, helpers, tmp_path):
