@@ -37,6 +37,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from mapf_gpt_core.maps import connected_components
+
 WINDOW_RADIUS = 5
 WINDOW_SIDE = 2 * WINDOW_RADIUS + 1
 WINDOW_CELLS = WINDOW_SIDE * WINDOW_SIDE
@@ -92,44 +94,6 @@ def greedy_bits(window: np.ndarray) -> int:
 
 
 # --- static map data ---------------------------------------------------------------------
-
-@njit(cache=True)
-def component_labels(free: np.ndarray) -> np.ndarray:
-    """4-connected component label per free cell (0, 1, ...); -1 on obstacles."""
-    h, w = free.shape
-    labels = np.full((h, w), -1, dtype=np.int32)
-    queue = np.empty(h * w, dtype=np.int32)
-    nxt = 0
-    for sr in range(h):
-        for sc in range(w):
-            if not free[sr, sc] or labels[sr, sc] >= 0:
-                continue
-            labels[sr, sc] = nxt
-            queue[0] = sr * w + sc
-            head, tail = 0, 1
-            while head < tail:
-                cell = queue[head]
-                head += 1
-                r, c = cell // w, cell % w
-                if r > 0 and free[r - 1, c] and labels[r - 1, c] < 0:
-                    labels[r - 1, c] = nxt
-                    queue[tail] = cell - w
-                    tail += 1
-                if r + 1 < h and free[r + 1, c] and labels[r + 1, c] < 0:
-                    labels[r + 1, c] = nxt
-                    queue[tail] = cell + w
-                    tail += 1
-                if c > 0 and free[r, c - 1] and labels[r, c - 1] < 0:
-                    labels[r, c - 1] = nxt
-                    queue[tail] = cell - 1
-                    tail += 1
-                if c + 1 < w and free[r, c + 1] and labels[r, c + 1] < 0:
-                    labels[r, c + 1] = nxt
-                    queue[tail] = cell + 1
-                    tail += 1
-            nxt += 1
-    return labels
-
 
 def obstacle_prefix_sum(grid: np.ndarray) -> np.ndarray:
     """(H+1, W+1) int32 S with S[r, c] = number of obstacles in grid[:r, :c]."""
@@ -422,7 +386,7 @@ class CostToGo:
             raise ValueError("patch_slack must be >= 0 and first_margin >= 1")
         self.grid = np.ascontiguousarray(grid, dtype=bool)
         self.free = ~self.grid
-        self.labels = component_labels(self.free)
+        self.labels, _ = connected_components(self.grid)  # -1 on obstacles
         self.prefix = obstacle_prefix_sum(self.grid)
         self.side = WINDOW_SIDE + 2 * int(patch_slack)
         self.first_margin = int(first_margin)
