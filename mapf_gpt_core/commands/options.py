@@ -1,4 +1,4 @@
-"""Command-line options that several `mapf-gpt` subcommands share, defined once.
+"""What several `mapf-gpt` subcommands share, defined once: options and the result table.
 
 `run`, `fleet`, `simulate` and `solve` all build an instance from --map/--scen/--agents/--seed
 (and the episode limit); keeping the flags here keeps their spelling, defaults and help equal.
@@ -33,3 +33,20 @@ def add_instance_arguments(group, seed_help: str, agents_default: int | None = D
     group.add_argument("--max-distance", type=int, default=None,
                        help="sampled goals lie within this BFS distance of their start "
                             "(unset: anywhere in the start's component)")
+
+
+def format_table(rows, key_header: str = "metric") -> str:
+    """A two-column markdown table of (name, value-string) rows, values right-aligned."""
+    width = max(len(key_header), *(len(k) for k, _ in rows))
+    vwidth = max(len("value"), *(len(v) for _, v in rows))
+    lines = [f"| {key_header.ljust(width)} | {'value'.rjust(vwidth)} |",
+             f"| {'-' * width} | {'-' * vwidth} |"]
+    lines += [f"| {k.ljust(width)} | {v.rjust(vwidth)} |" for k, v in rows]
+    return "\n".join(lines)
+
+
+def format_metrics(metrics: dict) -> str:
+    """POGEMA's episode metrics as a table."""
+    return format_table([("ISR", f"{metrics['ISR']:.4f}"), ("CSR", f"{metrics['CSR']:.4f}"),
+                         ("SoC", str(metrics["SoC"])), ("makespan", str(metrics["makespan"])),
+                         ("ep_length", str(metrics["ep_length"]))])

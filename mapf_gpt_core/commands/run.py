@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments
+from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments, format_metrics
 
 DESCRIPTION = __doc__
 GIF_MAX_FRAMES = 200
@@ -168,7 +168,6 @@ def _build_policy(args):
 
 
 def main(args) -> int:
-    from mapf_gpt_core.commands.simulate import format_metrics
     from mapf_gpt_core.instances import make_instance
     from mapf_gpt_core.model import CheckpointError
     from mapf_gpt_core.rollout import rollout

@@ -12,7 +12,7 @@ import os
 import sys
 import time
 
-from mapf_gpt_core.commands.options import DEFAULT_MAP, add_instance_arguments
+from mapf_gpt_core.commands.options import DEFAULT_MAP, add_instance_arguments, format_metrics
 
 DESCRIPTION = __doc__
 
@@ -24,18 +24,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-trajectory", action="store_true",
                         help="leave the (T+1, N, 2) trajectory out of --output (and do not keep it in memory)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def format_metrics(metrics: dict) -> str:
-    rows = [("ISR", f"{metrics['ISR']:.4f}"), ("CSR", f"{metrics['CSR']:.4f}"),
-            ("SoC", str(metrics["SoC"])), ("makespan", str(metrics["makespan"])),
-            ("ep_length", str(metrics["ep_length"]))]
-    width = max(len(k) for k, _ in rows)
-    vwidth = max(len(v) for _, v in rows)
-    lines = [f"| {'metric'.ljust(width)} | {'value'.rjust(vwidth)} |",
-             f"| {'-' * width} | {'-' * vwidth} |"]
-    lines += [f"| {k.ljust(width)} | {v.rjust(vwidth)} |" for k, v in rows]
-    return "\n".join(lines)
 
 
 def main(args) -> int:

@@ -15,7 +15,7 @@ import json
 import os
 import sys
 
-from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, add_instance_arguments
+from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, add_instance_arguments, format_table
 
 DESCRIPTION = __doc__
 
@@ -33,15 +33,6 @@ def add_arguments(parser) -> None:
                         help="longest plan allowed (an episode's max_episode_steps); longer plans are "
                              "cut and reported as status timeout")
     parser.add_argument("--output", default=None, help="write the result and the paths to this JSON file")
-
-
-def format_table(rows) -> str:
-    width = max(len(k) for k, _ in rows)
-    vwidth = max(len(v) for _, v in rows)
-    lines = [f"| {'quantity'.ljust(width)} | {'value'.rjust(vwidth)} |",
-             f"| {'-' * width} | {'-' * vwidth} |"]
-    lines += [f"| {k.ljust(width)} | {v.rjust(vwidth)} |" for k, v in rows]
-    return "\n".join(lines)
 
 
 def _error(message: str) -> int:
@@ -81,7 +72,7 @@ def main(args) -> int:
             ("makespan", str(sol.makespan)), ("lower_bound", str(sol.lower_bound)),
             ("soc / lower_bound", ratio), ("time_to_first_solution (s)", first),
             ("runtime (s)", f"{sol.runtime:.4f}")]
-    print(format_table(rows))
+    print(format_table(rows, key_header="quantity"))
     if "reason" in sol.stats:
         print(f"note: {sol.stats['reason']}", file=sys.stderr if sol.status != "solved" else sys.stdout)
 
