@@ -22,7 +22,6 @@ import io
 import math
 import os
 import pickle
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ import torch.nn as nn
 from torch.nn import functional as F
 
 from mapf_gpt_core import NUM_ACTIONS
+from mapf_gpt_core.fileio import atomic_write
 
 # The tokenizer's fixed shapes (mapf_gpt_core.tokenizer.VOCAB_SIZE / NUM_TOKENS). Repeated here
 # so that importing the model does not import the tokenizer; test_model checks they agree.
@@ -443,25 +443,9 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module, **metadata) -> Pa
     # Keep the tie visible to torch.save (one storage), as nanoGPT files have it.
     state["lm_head.weight"] = state["transformer.wte.weight"]
     checkpoint = {"model": state, "model_args": gpt.config.to_dict(), **metadata}
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     torch.save(checkpoint, buffer)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buffer.getbuffer())
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a weights file is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    return atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
 def random_model(preset_name: str = "2M", seed: int = 0) -> GPT:

@@ -21,11 +21,12 @@ import hashlib
 import json
 import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from mapf_gpt_core.fileio import atomic_write
 
 NUM_TOKENS = 256
 VOCAB_SIZE = 67
@@ -42,25 +43,6 @@ class DatasetError(ValueError):
 
 # ----------------------------------------------------------------------------- atomic writes
 
-def _atomic_write_bytes(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: a reader never sees half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def atomic_save_npy(path: Path, array: np.ndarray) -> str:
     """Save `array` as .npy atomically; return the sha256 of the file bytes."""
     digest = hashlib.sha256()
@@ -73,14 +55,14 @@ def atomic_save_npy(path: Path, array: np.ndarray) -> str:
             digest.update(b)
             return self.f.write(b)
 
-    _atomic_write_bytes(path, lambda f: np.lib.format.write_array(_Hashing(f), np.ascontiguousarray(array),
+    atomic_write(path, lambda f: np.lib.format.write_array(_Hashing(f), np.ascontiguousarray(array),
                                                                   allow_pickle=False))
     return digest.hexdigest()
 
 
 def atomic_write_json(path: Path, obj) -> None:
     data = (json.dumps(obj, indent=1, sort_keys=False) + "\n").encode()
-    _atomic_write_bytes(path, lambda f: f.write(data))
+    atomic_write(path, lambda f: f.write(data))
 
 
 def sha256_file(path: Path) -> str:
@@ -319,7 +301,7 @@ def write_arrow(path: Path, tokens: np.ndarray, actions: np.ndarray, rows_per_ba
                 col = pa.ListArray.from_arrays(offsets, pa.array(t.reshape(-1), type=pa.int8()))
                 writer.write_batch(pa.record_batch([col, pa.array(a, type=pa.int8())], schema=schema))
 
-    _atomic_write_bytes(Path(path), write)
+    atomic_write(Path(path), write)
 
 
 @dataclass
