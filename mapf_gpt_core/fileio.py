@@ -2,6 +2,7 @@
 never sees half a file, and an interrupted write leaves the old file in place."""
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -27,3 +28,9 @@ def atomic_write(path, write, mode: int = 0o644) -> Path:
             pass
         raise
     return path
+
+
+def atomic_write_json(path, obj, indent: int | None = 1) -> Path:
+    """`obj` as JSON (one trailing newline) through `atomic_write`."""
+    data = (json.dumps(obj, indent=indent) + "\n").encode()
+    return atomic_write(path, lambda f: f.write(data))

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.fileio import atomic_write
+from mapf_gpt_core.fileio import atomic_write, atomic_write_json
 
 NUM_TOKENS = 256
 VOCAB_SIZE = 67
@@ -58,11 +58,6 @@ def atomic_save_npy(path: Path, array: np.ndarray) -> str:
     atomic_write(path, lambda f: np.lib.format.write_array(_Hashing(f), np.ascontiguousarray(array),
                                                                   allow_pickle=False))
     return digest.hexdigest()
-
-
-def atomic_write_json(path: Path, obj) -> None:
-    data = (json.dumps(obj, indent=1, sort_keys=False) + "\n").encode()
-    atomic_write(path, lambda f: f.write(data))
 
 
 def sha256_file(path: Path) -> str:

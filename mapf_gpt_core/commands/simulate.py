@@ -7,12 +7,11 @@ the trajectory, to a JSON file.
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 import time
 
 from mapf_gpt_core.commands.options import DEFAULT_MAP, add_instance_arguments, format_metrics
+from mapf_gpt_core.fileio import atomic_write_json
 
 DESCRIPTION = __doc__
 
@@ -75,11 +74,6 @@ def main(args) -> int:
         }
         if keep:
             record["trajectory"] = sim.history.tolist()
-        folder = os.path.dirname(os.path.abspath(args.output))
-        os.makedirs(folder, exist_ok=True)
-        tmp = args.output + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(record, f)
-        os.replace(tmp, args.output)
+        atomic_write_json(args.output, record, indent=None)
         print(f"wrote {args.output}")
     return 0

@@ -11,11 +11,10 @@ Exit status: 0 solved; 1 no full plan within the limits (the partial plan is sti
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 
 from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, add_instance_arguments, format_table
+from mapf_gpt_core.fileio import atomic_write_json
 
 DESCRIPTION = __doc__
 
@@ -82,12 +81,7 @@ def main(args) -> int:
                       time_limit=args.time_limit, num_agents=inst.num_agents, height=h, width=w,
                       starts=inst.starts.tolist(), goals=inst.goals.tolist())
         try:
-            folder = os.path.dirname(os.path.abspath(args.output))
-            os.makedirs(folder, exist_ok=True)
-            tmp = args.output + ".tmp"
-            with open(tmp, "w") as f:
-                json.dump(record, f)
-            os.replace(tmp, args.output)
+            atomic_write_json(args.output, record, indent=None)
         except OSError as e:
             return _error(f"cannot write {args.output}: {e}")
         print(f"wrote {args.output}")
