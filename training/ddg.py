@@ -49,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("loop")
     g.add_argument("--weights", default="weights/default.pt", help="policy to start from (MAPF-GPT checkpoint layout)")
     g.add_argument("--data", default=None, help="the original training data mixed into fine-tuning (dataset folder, .arrow folder or file); required unless --collect-only")
-    g.add_argument("--out", default="runs/ddg", help="run folder: iter_K/{data,run,weights.pt}, state.json, weights.pt (latest), best.pt (best held-out CSR)")
+    g.add_argument("--out", default="runs/ddg", help="run folder: iter_K/{data,run,weights.pt}, state.json, weights.pt (latest), best.pt (best CSR on the selection draw, `evaluate --seed 1`)")
     g.add_argument("--mode", choices=MODES, default="ddg", help="which new data to collect (see the description)")
     g.add_argument("--iterations", type=int, default=2, help="collect + fine-tune rounds (a finished run extends when raised)")
     g.add_argument("--instances", type=int, default=160, help="fresh instances played per iteration")

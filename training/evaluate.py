@@ -135,16 +135,21 @@ def table_header(expert: bool) -> str:
     return head + "\n" + sep
 
 
-def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int = 128) -> dict:
-    """The small held-out check used during training: 21x21 mazes with 32 agents and 20x20
-    random maps with 16 agents (the project's targets), sampled actions with a fixed seed
-    (greedy actions deadlock far more often: CSR 0 vs 0.5 on random 16 agents at 400 steps)."""
+SELECTION_SEED = 1  # the draw that chooses between weights; reports use seed 0, which it never sees
+
+
+def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int = 128,
+                         seed: int = SELECTION_SEED) -> dict:
+    """The small check used during training and to choose between weights: 21x21 mazes with 32
+    agents and 20x20 random maps with 16 agents (the project's targets), sampled actions with a
+    fixed seed (greedy actions deadlock far more often: CSR 0 vs 0.5 on random 16 agents at 400
+    steps). It draws from `--seed 1`, so choosing weights by it never sees the reported set."""
     from mapf_gpt_core.policy import Policy
 
     policy = Policy(model, device=device, greedy=False, seed=0)
     out = {}
     for key, spec, n in (("maze32", "maze:21x21", 32), ("random16", "random:20x20:0.2", 16)):
-        row = evaluate_policy(policy, [spec], [n], instances, max_steps)[0]
+        row = evaluate_policy(policy, [spec], [n], instances, max_steps, seed=seed)[0]
         out[f"CSR_{key}"] = row["model"]["CSR"]
         out[f"ISR_{key}"] = row["model"]["ISR"]
     return out
