@@ -20,6 +20,26 @@ def test_held_out_set_is_fixed_and_separate_from_training_seeds():
     assert min(seeds) >= ev.EVAL_SEED_BASE  # generate.py uses seeds below 2e9
 
 
+def test_weight_selection_never_sees_the_reported_set(monkeypatch):
+    # the in-training / DDG-loop check chooses best.pt: it must draw from --seed 1, not seed 0
+    seen = []
+
+    def fake_evaluate_policy(policy, specs, counts, instances, max_steps=128, seed=0, **kw):
+        seen.append(seed)
+        for spec in specs:
+            for n in counts:
+                reported = {r.name for r in ev.held_out_instances(spec, n, 16, seed=0)}
+                assert not reported & {i.name for i in ev.held_out_instances(spec, n, instances, seed)}
+        return [{"model": {"CSR": 0.0, "ISR": 0.0}}]
+
+    from mapf_gpt_core.model import random_model
+
+    monkeypatch.setattr(ev, "evaluate_policy", fake_evaluate_policy)
+    out = ev.evaluate_model_quick(random_model("tiny", seed=0), "cpu", instances=2)
+    assert seen == [ev.SELECTION_SEED, ev.SELECTION_SEED] and ev.SELECTION_SEED != 0
+    assert set(out) == {"CSR_maze32", "ISR_maze32", "CSR_random16", "ISR_random16"}
+
+
 def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
     from mapf_gpt_core.model import random_model, save_checkpoint
 
