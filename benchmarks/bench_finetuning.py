@@ -38,16 +38,10 @@ def main() -> int:
     p.add_argument("--json", default=None)
     a = p.parse_args()
 
-    from mapf_gpt_core.policy import Policy
-    from training.evaluate import evaluate_policy
+    from training.evaluate import evaluate_model_quick
 
-    def score(weights: str) -> dict:
-        pol = Policy(weights, device="cpu", greedy=False, seed=0)
-        out = {}
-        for key, spec, n in (("maze32", "maze:21x21", 32), ("random16", "random:20x20:0.2", 16)):
-            m = evaluate_policy(pol, [spec], [n], a.eval_instances)[0]["model"]
-            out[f"CSR_{key}"], out[f"ISR_{key}"] = m["CSR"], m["ISR"]
-        return out
+    def score(weights: str) -> dict:  # the two target rows on the reported held-out set (seed 0)
+        return evaluate_model_quick(weights, "cpu", a.eval_instances, seed=0)
 
     rows = [{"mode": "start", "pairs": 0, "seconds": 0.0, **score(a.weights)}]
     for mode in [m.strip() for m in a.modes.split(",") if m.strip()]:

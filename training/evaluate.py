@@ -143,7 +143,8 @@ def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int 
     """The small check used during training and to choose between weights: 21x21 mazes with 32
     agents and 20x20 random maps with 16 agents (the project's targets), sampled actions with a
     fixed seed (greedy actions deadlock far more often: CSR 0 vs 0.5 on random 16 agents at 400
-    steps). It draws from `--seed 1`, so choosing weights by it never sees the reported set."""
+    steps). `model` is a GPT or a checkpoint path. It draws from `--seed 1`, so choosing weights
+    by it never sees the reported set."""
     from mapf_gpt_core.policy import Policy
 
     policy = Policy(model, device=device, greedy=False, seed=0)
