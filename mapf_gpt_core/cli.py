@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("training.train", "train or fine-tune the transformer by behavioural cloning"),
     "dataset": ("training.dataset", "inspect, verify, rebalance and convert datasets (Arrow IPC <-> shards)"),
     "evaluate": ("training.evaluate", "evaluate weights on a seeded held-out instance set"),
+    "grow": ("training.grow", "make trained weights deeper without changing their actions (then fine-tune)"),
     "ddg": ("training.ddg", "fine-tune weights with Delta Data Generation (or the DAgger / plain baselines)"),
     "fleet": ("mapf_gpt_ros.launcher", "launch a ROS 2 fleet: simulator, policy nodes, recorder"),
     "reload": ("mapf_gpt_ros.reload", "hot-reload weights into every policy node of a running fleet"),

@@ -448,6 +448,34 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module, **metadata) -> Pa
     return atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
+def grow_depth(model: GPT, n_layer: int, seed: int = 0) -> GPT:
+    """A deeper copy of `model` that computes exactly the same function: the new blocks go in
+    before the last block (the one read out at the last position) with zero output
+    projections, so each starts as the identity on the residual stream and fine-tuning grows
+    it from there. Lets a small trained policy continue as a larger one without starting over."""
+    old = _unwrap(model)
+    if n_layer <= old.config.n_layer:
+        raise ValueError(f"n_layer must exceed the model's {old.config.n_layer} layers, got {n_layer}")
+    config = dataclasses.replace(old.config, n_layer=n_layer)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        grown = GPT(config)
+    blocks = list(old.transformer.h)
+    new = list(grown.transformer.h)[:n_layer - len(blocks)]
+    for block in new:
+        nn.init.zeros_(block.attn.c_proj.weight)
+        nn.init.zeros_(block.mlp.c_proj.weight)
+        for proj in (block.attn.c_proj, block.mlp.c_proj):
+            if proj.bias is not None:
+                nn.init.zeros_(proj.bias)
+    order = blocks[:-1] + new + blocks[-1:]
+    state = {k: v for k, v in old.state_dict().items() if not k.startswith("transformer.h.")}
+    for i, block in enumerate(order):
+        state.update({f"transformer.h.{i}.{k}": v for k, v in block.state_dict().items()})
+    grown.load_state_dict({k: v.detach().clone() for k, v in state.items()}, strict=True)
+    return grown.train(old.training)
+
+
 def random_model(preset_name: str = "2M", seed: int = 0) -> GPT:
     """A seeded random initialisation of a preset (eval mode); the RNG state is restored."""
     config = preset(preset_name)

@@ -204,3 +204,37 @@ def test_bad_files_raise_checkpoint_error(tmp_path):
             load_checkpoint(path)
         assert isinstance(info.value, ValueError), name
         assert str(path) in str(info.value), name
+
+
+def test_grow_depth_keeps_the_policy_and_then_learns(tmp_path):
+    from training.grow import grow
+
+    small = random_model("tiny", seed=3)
+    save_checkpoint(tmp_path / "small.pt", small)
+    grow(tmp_path / "small.pt", 4, tmp_path / "grown.pt")
+    ckpt = read_checkpoint(tmp_path / "grown.pt")
+    grown = ckpt.model
+    assert grown.config.n_layer == 4 and set(grown.state_dict()) == reference_keys(4)
+    assert ckpt.metadata["grown_from"]["n_layer"] == 2
+    x = tokens(32, seed=5)
+    with torch.no_grad():
+        assert torch.allclose(grown(x), small(x), atol=1e-5)
+        # the last block (the readout) is the small model's last block
+        assert torch.equal(grown.transformer.h[3].mlp.c_fc.weight, small.transformer.h[1].mlp.c_fc.weight)
+    # the inserted blocks start as identities but do train: one step moves their projections
+    grown.train()
+    opt = torch.optim.SGD(grown.parameters(), lr=0.1)
+    torch.nn.functional.cross_entropy(grown(x), torch.randint(0, 5, (32,))).backward()
+    opt.step()
+    assert grown.transformer.h[1].mlp.c_proj.weight.abs().sum() > 0
+    with pytest.raises(ValueError, match="must exceed"):
+        grow(tmp_path / "small.pt", 2, tmp_path / "same.pt")
+
+
+def test_grow_command_names_a_bad_checkpoint(tmp_path, capsys):
+    from mapf_gpt_core import cli
+
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    assert cli.main(["grow", "--weights", str(tmp_path / "junk.pt"), "--n-layer", "4",
+                     "--out", str(tmp_path / "out.pt")]) == 1
+    assert "junk.pt" in capsys.readouterr().err and not (tmp_path / "out.pt").exists()

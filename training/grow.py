@@ -1,0 +1,51 @@
+"""`mapf-gpt grow`: make trained weights deeper without changing what they compute.
+
+The new transformer blocks go in before the last block with zero output projections, so the
+grown policy acts exactly as the original until fine-tuning (`mapf-gpt train --init-from`,
+`mapf-gpt ddg --weights`) puts the extra capacity to use. This is how the shipped weights can
+grow past the size that a 2-core CPU could have trained from scratch.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", required=True, help="the checkpoint to grow (MAPF-GPT layout)")
+    p.add_argument("--n-layer", type=int, required=True, help="transformer layers of the grown model (more than the checkpoint has)")
+    p.add_argument("--out", required=True, help="where to write the grown checkpoint")
+    p.add_argument("--seed", type=int, default=0, help="seed of the new blocks' input projections")
+
+
+def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
+    import torch
+
+    from mapf_gpt_core.model import grow_depth, read_checkpoint, save_checkpoint
+
+    ckpt = read_checkpoint(weights)
+    grown = grow_depth(ckpt.model, n_layer, seed)
+    probe = torch.randint(0, ckpt.config.vocab_size, (64, ckpt.config.block_size),
+                          generator=torch.Generator().manual_seed(seed))
+    with torch.no_grad():
+        gap = (grown.eval()(probe) - ckpt.model(probe)).abs().max().item()
+    if gap > 1e-4:  # the whole point is an unchanged policy: refuse to write one that is not
+        raise ValueError(f"grown model differs from {weights} by {gap:.2e} in its logits")
+    grown_from = {"weights": str(weights), "sha256": ckpt.sha256, "n_layer": ckpt.config.n_layer}
+    keep = {k: ckpt.metadata[k] for k in ("iter_num", "best_val_loss") if k in ckpt.metadata}
+    return save_checkpoint(out, grown, grown_from=grown_from, **keep)
+
+
+def main(args: argparse.Namespace) -> int:
+    from mapf_gpt_core.model import CheckpointError
+
+    try:
+        path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)
+    except (CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {path}: {args.n_layer} layers, same actions as {args.weights}")
+    return 0
