@@ -25,11 +25,18 @@ from mapf_gpt_core.rollout import rollout_many  # noqa: E402
 from training.evaluate import SELECTION_SEED, held_out_instances  # noqa: E402
 
 
-class TemperaturePolicy:
-    """Samples from softmax(logits / T) of a Policy, with its own seeded stream."""
+# The observer's own block comes first: tokens 123 / 124 are its goal offset, 20 meaning 0.
+GOAL_ROW, GOAL_COL, ZERO_OFFSET = 123, 124, 20
 
-    def __init__(self, policy: Policy, temperature: float, seed: int = 0):
+
+class TemperaturePolicy:
+    """Samples from softmax(logits / T) of a Policy, with its own seeded stream. With
+    goal_wait_bias, agents standing on their goal get that much added to the wait logit (the
+    training data drops most of those waits; +log(1 / kept share) would undo that prior)."""
+
+    def __init__(self, policy: Policy, temperature: float, seed: int = 0, goal_wait_bias: float = 0.0):
         self.policy, self.temperature, self.seed = policy, temperature, seed
+        self.goal_wait_bias = goal_wait_bias
         self.reset()
 
     def reset(self) -> None:
@@ -37,6 +44,11 @@ class TemperaturePolicy:
 
     def act(self, tokens) -> np.ndarray:
         z = self.policy.logits(tokens) / self.temperature
+        if self.goal_wait_bias:
+            t = np.asarray(tokens)
+            home = (t[:, GOAL_ROW] == ZERO_OFFSET) & (t[:, GOAL_COL] == ZERO_OFFSET)
+            z = z.copy()
+            z[home, 0] += self.goal_wait_bias
         p = np.exp(z - z.max(axis=1, keepdims=True))
         p /= p.sum(axis=1, keepdims=True)
         u = self.rng.random((len(p), 1))
@@ -62,6 +74,7 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=SELECTION_SEED, help="instance draw (1: the selection draw)")
     p.add_argument("--temperatures", default="1.0,0.8,0.6")
     p.add_argument("--steps", default="128,256", help="step limits read off one episode of the longest")
+    p.add_argument("--goal-wait-biases", default="", help="extra rows at T = 1 with these bonuses on the wait logit of agents on their goal, e.g. 1.2,2.5,-0.7")
     p.add_argument("--no-greedy", action="store_true", help="skip the greedy row")
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args()
@@ -73,6 +86,8 @@ def main() -> int:
     insts = held_out_instances(a.map, a.agents, a.instances, a.seed)
     base = Policy(a.weights, device="cpu")
     rows = [(f"sampled, T = {float(t):g}", TemperaturePolicy(base, float(t))) for t in a.temperatures.split(",")]
+    rows += [(f"T = 1, goal-wait bias {float(b):+g}", TemperaturePolicy(base, 1.0, goal_wait_bias=float(b)))
+             for b in a.goal_wait_biases.split(",") if b]
     if not a.no_greedy:
         rows.append(("greedy", Policy(a.weights, device="cpu", greedy=True)))
 
