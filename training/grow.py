@@ -2,8 +2,8 @@
 
 The new transformer blocks go in before the last block with zero output projections, so the
 grown policy acts exactly as the original until fine-tuning (`mapf-gpt train --init-from`,
-`mapf-gpt ddg --weights`) puts the extra capacity to use. This is how the shipped weights can
-grow past the size that a 2-core CPU could have trained from scratch.
+`mapf-gpt ddg --weights`) puts the extra capacity to use. A policy trained at the size a small
+machine affords thus continues at a larger size without starting over.
 """
 from __future__ import annotations
 
