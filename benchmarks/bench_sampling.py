@@ -5,7 +5,8 @@ Runs on the selection draw (`evaluate --seed 1`) by default, so that what it sho
 choices without touching the reported held-out set. Prints a markdown table.
 
     .venv/bin/python benchmarks/bench_sampling.py --weights weights/default.pt \\
-        [--map maze:21x21] [--agents 32] [--instances 16] [--temperatures 1.0,0.8,0.6] [--steps 128,256]
+        [--map maze:21x21] [--agents 32] [--instances 16] [--temperatures 1.0,0.8,0.6] [--steps 128,256] \\
+        [--goal-wait-biases 1.2,2.5,-0.7] [--no-greedy]
 """
 from __future__ import annotations
 
@@ -20,13 +21,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mapf_gpt_core import tokenizer  # noqa: E402
 from mapf_gpt_core.policy import Policy  # noqa: E402
 from mapf_gpt_core.rollout import rollout_many  # noqa: E402
 from training.evaluate import SELECTION_SEED, held_out_instances  # noqa: E402
 
-
-# The observer's own block comes first: tokens 123 / 124 are its goal offset, 20 meaning 0.
-GOAL_ROW, GOAL_COL, ZERO_OFFSET = 123, 124, 20
+# The observer's own agent block comes first, after the cost-to-go window: [dr, dc, goal_dr,
+# goal_dc, ...], offsets stored as value + GOAL_LIMIT.
+GOAL_ROW, GOAL_COL = tokenizer.WINDOW_CELLS + 2, tokenizer.WINDOW_CELLS + 3
+ZERO_OFFSET = tokenizer.GOAL_LIMIT
 
 
 class TemperaturePolicy:

@@ -472,6 +472,8 @@ def grow_depth(model: GPT, n_layer: int, seed: int = 0) -> GPT:
     state = {k: v for k, v in old.state_dict().items() if not k.startswith("transformer.h.")}
     for i, block in enumerate(order):
         state.update({f"transformer.h.{i}.{k}": v for k, v in block.state_dict().items()})
+    # clone: the new blocks' tensors are `grown`'s own (blocks 0.. of it), which this load
+    # overwrites while it still reads them for the positions they move to
     grown.load_state_dict({k: v.detach().clone() for k, v in state.items()}, strict=True)
     return grown.train(old.training)
 
