@@ -6,8 +6,10 @@ step's actions with a timeout, applies them with the core Simulator and publishe
 /fleet/state. A missing action is a wait and is counted; a late answer (for an older step) is
 dropped and counted; a malformed one (wrong length, unknown agent id, bad action) is rejected
 with a log line and counted. Nothing here waits forever: start-up, every step and the final
-hand-over all have timeouts. The episode loop mirrors mapf_gpt_core.rollout exactly (same
-tokenizer calls, same action history), which is what the parity tests check.
+hand-over all have timeouts. The episode itself is mapf_gpt_core.episode.Episode, the
+object the in-process rollout drives too, so both make the same tokenizer and simulator
+calls; the node adds transport, waiting and timing (the parity tests check that the
+trajectories agree step for step).
 
 At the end it publishes /fleet/result (transient local), writes the `output` JSON (metrics,
 every agent's trajectory and action, the checkpoint that chose each action) and exits 0, or
@@ -133,21 +135,11 @@ def _make_node_class():
                 self.grid, stamp=self.get_clock().now().to_msg()))
 
         def warm_up(self) -> None:
-            """Compile/load the tokenizer and simulator kernels now (throwaway objects), not
-            inside step 0, whose latency would otherwise include seconds of Numba start-up."""
-            from mapf_gpt_core.simulator import Simulator
-            from mapf_gpt_core.tokenizer import Tokenizer
+            """Compile/load the tokenizer and simulator kernels now, not inside step 0, whose
+            latency would otherwise include seconds of Numba start-up."""
+            from mapf_gpt_core.episode import warm_up
 
-            # The same calls, with the same argument kinds (read-only simulator views, fresh
-            # int64 action arrays), as the episode loop: Numba specializes on both.
-            sim = Simulator(self.grid, self.instance.starts, self.instance.goals, max_episode_steps=2,
-                            keep_history=True)
-            tokenizer = Tokenizer(self.grid)
-            tokenizer.reset(sim.positions, sim.goals)
-            tokenizer.update(sim.positions, sim.goals, np.full(self.num_agents, -1, dtype=np.int64))
-            waits = np.zeros(self.num_agents, dtype=np.int64)
-            sim.step(waits.copy())
-            tokenizer.update(sim.positions, sim.goals, waits.copy())
+            warm_up(self.instance)
 
         def missing_peers(self) -> list[str]:
             missing = []
@@ -275,16 +267,11 @@ def _make_node_class():
                 self.missed, self.rejected, self.late, latency_ms))
 
         def run_episode(self, executor) -> dict:
-            from mapf_gpt_core.simulator import Simulator
-            from mapf_gpt_core.tokenizer import Tokenizer
+            from mapf_gpt_core.episode import Episode
 
-            inst, n = self.instance, self.num_agents
-            max_steps = int(self.p["max_steps"])
-            sim = Simulator(self.grid, inst.starts, inst.goals, max_episode_steps=max_steps,
-                            keep_history=True)
-            tokenizer = Tokenizer(self.grid)
-            tokenizer.reset(sim.positions, sim.goals)
-            last_actions = np.full(n, -1, dtype=np.int64)
+            n = self.num_agents
+            episode = Episode(self.instance, int(self.p["max_steps"]), keep_trajectory=True)
+            sim = episode.sim
             actions_log, checkpoint_log, latencies, missed_log = [], [], [], []
             # Per step: tokenize, publish, wait (until every action is in), simulator step, and
             # the slowest policy node's own decision time; wait - decision = transport+scheduling.
@@ -292,17 +279,17 @@ def _make_node_class():
             self.publish_state(sim, 0, None, 0.0)
             period = float(self.p["step_period"])
             status = 0
-            while not sim.done:
+            while not episode.done:
                 if self.stop_requested:
                     status = 3
                     break
                 t0 = time.perf_counter()
-                self.step = int(sim.step_count)
+                self.step = episode.step_count
                 self.received[:] = False
                 self.actions[:] = 0
                 self.step_checkpoint[:] = -1
                 self.decision_ms = 0.0
-                tokens = tokenizer.update(sim.positions, sim.goals, last_actions)
+                tokens = episode.observe()
                 t1 = time.perf_counter()
                 self._publish_observations(tokens)
                 t2 = time.perf_counter()
@@ -318,8 +305,7 @@ def _make_node_class():
                         f"step {self.step}: no action from {missing} agents "
                         f"(e.g. {np.flatnonzero(~self.received)[:8].tolist()}); they wait")
                 step_actions = self.actions.copy()  # missing ones stay 0 = wait
-                sim.step(step_actions)
-                last_actions = step_actions
+                executed = episode.step(step_actions)
                 t4 = time.perf_counter()
                 latency = (t4 - t0) * 1e3
                 for key, value in (("tokenize_ms", t1 - t0), ("publish_ms", t2 - t1),
@@ -330,15 +316,15 @@ def _make_node_class():
                 actions_log.append(step_actions)
                 checkpoint_log.append(self.step_checkpoint.copy())
                 missed_log.append(missing)
-                if sim.done:
-                    status = 1 if bool(np.all(sim.on_goal)) else 2
-                self.publish_state(sim, status if sim.done else 0, sim.executed_actions, latency)
+                if episode.done:
+                    status = 1 if bool(np.all(episode.on_goal)) else 2
+                self.publish_state(sim, status if episode.done else 0, executed, latency)
                 if period > 0:
                     rest = period - (time.perf_counter() - t0)
                     if rest > 0:
                         self._idle(executor, rest)
             if status == 0:
-                status = 1 if bool(np.all(sim.on_goal)) else 2
+                status = 1 if bool(np.all(episode.on_goal)) else 2
             if status == 3:
                 self.publish_state(sim, 3, None, 0.0)
             summary = self._summary(sim, status, actions_log, checkpoint_log, latencies, missed_log)
