@@ -1,0 +1,85 @@
+"""One definition of each option: dataclass fields that make the argparse options (and the ROS
+node parameters, in mapf_gpt_ros), in the spirit of nanoGPT's GPTConfig.
+
+    @dataclass
+    class PolicyOptions:
+        greedy: bool = option(False, "take the most likely action")
+        batch_size: int | None = option(None, "agents per model call")
+
+    add_options(parser, PolicyOptions)      # --greedy, --batch-size
+    opts = from_args(PolicyOptions, args)   # PolicyOptions(greedy=..., batch_size=...)
+
+A field's default, help and choices live in the field; the flag is the field name with dashes.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import types
+import typing
+
+
+def option(default, help: str, *, choices=None, flag: str | None = None,
+           metavar: str | None = None):
+    """A dataclass field with its command-line help. Mutable defaults (lists) are copied."""
+    meta = {"help": help, "choices": choices, "flag": flag, "metavar": metavar}
+    if isinstance(default, (list, dict, set)):
+        return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def field_type(cls, f: dataclasses.Field):
+    """(base type, optional) of a field: `int | None` -> (int, True); `list[int]` -> (list, False)."""
+    hint = typing.get_type_hints(cls)[f.name]
+    args = typing.get_args(hint)
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) != 1:
+            raise TypeError(f"{cls.__name__}.{f.name}: only `T | None` unions are options")
+        return inner[0], True
+    if origin is list:
+        return list, False
+    return hint, False
+
+
+def default_of(f: dataclasses.Field):
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
+def flag_of(f: dataclasses.Field) -> str:
+    return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
+
+
+def add_options(parser, cls, skip: tuple[str, ...] = (), defaults: dict | None = None) -> None:
+    """One argparse option per field of `cls` (except `skip`), into a parser or group.
+    `defaults` overrides a field's default for this command only (shown in --help)."""
+    defaults = defaults or {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip or "help" not in f.metadata:
+            continue
+        base, _ = field_type(cls, f)
+        default = defaults.get(f.name, default_of(f))
+        kwargs = {"dest": f.name, "default": default, "help": f.metadata["help"]}
+        if f.metadata.get("metavar"):
+            kwargs["metavar"] = f.metadata["metavar"]
+        if base is bool:
+            kwargs["action"] = "store_true" if default is False else argparse.BooleanOptionalAction
+        elif base is list:
+            hint = typing.get_type_hints(cls)[f.name]
+            kwargs.update(type=typing.get_args(hint)[0], nargs="*")
+        else:
+            kwargs["type"] = base
+            if f.metadata.get("choices"):
+                kwargs["choices"] = f.metadata["choices"]
+        parser.add_argument(flag_of(f), **kwargs)
+
+
+def from_args(cls, args: argparse.Namespace, **overrides):
+    """Build `cls` from the parsed options that it declares (missing ones keep defaults)."""
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
+              if hasattr(args, f.name)}
+    values.update(overrides)
+    return cls(**values)
