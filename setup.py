@@ -10,13 +10,23 @@ setup(
     version="0.1.0",
     description="MAPF-GPT-DDG as a ROS 2 fleet suite: simulator, policy nodes, training",
     python_requires=">=3.11",
-    packages=find_packages(include=["mapf_gpt_core*", "mapf_gpt_ros*", "training*"]),
-    package_data={"": ["*.xml", "*.json"]},
+    packages=[*find_packages(include=["mapf_gpt_core*", "mapf_gpt_ros*", "training*"]),
+              "mapf_gpt_weights"],
+    # The shipped weights stay in weights/ of the repository and install as a package, so
+    # code finds them with importlib.resources instead of counting parent folders.
+    package_dir={"mapf_gpt_weights": "weights"},
+    package_data={"": ["*.xml", "*.json"], "mapf_gpt_weights": ["*.pt", "*.md"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/mapf_gpt_ros"]),
         ("share/mapf_gpt_ros", ["package.xml"]),
     ],
     entry_points={
+        # Each layer registers its own subcommand table; mapf_gpt_core.cli discovers them.
+        "mapf_gpt.commands": [
+            "core = mapf_gpt_core.commands:COMMANDS",
+            "training = training.commands:COMMANDS",
+            "ros = mapf_gpt_ros.commands:COMMANDS",
+        ],
         "console_scripts": [
             "mapf-gpt = mapf_gpt_core.cli:main",
             "mapf-gpt-simulator-node = mapf_gpt_ros.simulator_node:main",

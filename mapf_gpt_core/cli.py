@@ -1,49 +1,39 @@
 """The `mapf-gpt` command: one entry point, one subcommand per job.
 
-Subcommands live in their own modules and only the chosen one is imported, so that
-`mapf-gpt solve --help` never pays for importing torch or rclpy. Each module exposes
-`add_arguments(parser)` and `main(args) -> int` (and optionally `DESCRIPTION`).
-This table is a plugin registry by module name: the core does not import training or
-ROS code unless the user asks for one of their subcommands.
+Each layer (core, training, ROS) lists its subcommands in a COMMANDS table and registers that
+table in setup.py's `mapf_gpt.commands` entry-point group; this module discovers the group,
+so the core names no upper layer, and a layer that is not installed simply adds no commands.
+A subcommand module exposes `add_arguments(parser)` and `main(args) -> int` (and optionally
+`DESCRIPTION`); only the chosen one is imported, so that `mapf-gpt solve --help` never pays
+for importing torch or rclpy.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
+import importlib.metadata
 import sys
 
-# name -> (module, one-line help)
-SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("mapf_gpt_core.commands.demo", "the main job: a fleet simulation on the default map with the shipped weights"),
-    "simulate": ("mapf_gpt_core.commands.simulate", "one episode with the shortest-path-and-wait baseline (no model)"),
-    "run": ("mapf_gpt_core.commands.run", "one in-process episode driven by the MAPF-GPT policy"),
-    "solve": ("mapf_gpt_core.commands.solve", "solve an instance with the LaCAM* / PIBT expert"),
-    "generate": ("training.generate", "generate expert (tokens, action) datasets"),
-    "train": ("training.train", "train or fine-tune the transformer by behavioural cloning"),
-    "dataset": ("training.dataset", "inspect, verify, rebalance and convert datasets (Arrow IPC <-> shards)"),
-    "evaluate": ("training.evaluate", "evaluate weights on a seeded held-out instance set"),
-    "grow": ("training.grow", "make trained weights deeper without changing their actions (then fine-tune)"),
-    "ddg": ("training.ddg", "fine-tune weights with Delta Data Generation (or the DAgger / plain baselines)"),
-    "fleet": ("mapf_gpt_ros.launcher", "launch a ROS 2 fleet: simulator, policy nodes, recorder"),
-    "reload": ("mapf_gpt_ros.reload", "hot-reload weights into every policy node of a running fleet"),
-}
+ENTRY_POINT_GROUP = "mapf_gpt.commands"
 
 
-def _installed() -> dict[str, tuple[str, str]]:
-    out = {}
-    for name, (module, text) in SUBCOMMANDS.items():
-        try:
-            if importlib.util.find_spec(module) is not None:
-                out[name] = (module, text)
-        except ModuleNotFoundError:
-            pass
-    return out
+def discover() -> dict[str, tuple[str, str]]:
+    """name -> (module, one-line help) over every registered layer, core first."""
+    tables = sorted(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP),
+                    key=lambda ep: (ep.name != "core", ep.name))
+    commands: dict[str, tuple[str, str]] = {}
+    for entry in tables:
+        for name, spec in entry.load().items():
+            if name in commands:
+                raise RuntimeError(f"subcommand {name!r} is registered twice "
+                                   f"({commands[name][0]} and {spec[0]})")
+            commands[name] = spec
+    return commands
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    commands = _installed()
+    commands = discover()
     parser = argparse.ArgumentParser(
         prog="mapf-gpt",
         description="MAPF-GPT-DDG: decentralized multi-agent pathfinding with a transformer "

@@ -5,10 +5,12 @@
 """
 from __future__ import annotations
 
+import importlib.resources
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_WEIGHTS = REPO / "weights" / "default.pt"
+# The shipped weights: weights/default.pt of the repository, installed as package data of
+# `mapf_gpt_weights` (setup.py), so this lookup works for editable and regular installs alike.
+DEFAULT_WEIGHTS = Path(str(importlib.resources.files("mapf_gpt_weights") / "default.pt"))
 DEFAULT_MAP = "random:20x20:0.2"
 DEFAULT_AGENTS = 16
 
