@@ -28,7 +28,6 @@ from .pibt import initial_priorities, make_rng, pibt_rollout
 from .refine import lns_refine
 
 ALGORITHMS = ("lacam*", "lacam", "pibt")
-STATUSES = ("solved", "timeout", "infeasible")
 
 # LaCAM* searches on after its first solution until it goes this share of the time limit
 # without an improvement (it is strong at untangling the long first plans of corridor maps);

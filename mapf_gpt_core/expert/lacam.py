@@ -32,10 +32,9 @@ from .pibt import (apply_constraint, initial_priorities, pibt_config, rand_below
                    update_priorities)
 
 # indices into the stats array returned by lacam_search
-ST_FOUND, ST_EXHAUSTED, ST_ITERS, ST_NODES, ST_LLNODES, ST_T_FIRST, ST_BEST_LOSS, \
-    ST_FIRST_LOSS, ST_OUT_OF_MEMORY, ST_IMPROVEMENTS, ST_FIRST_SOC, ST_BEST_SOC, \
-    ST_TIMED_OUT = range(13)
-NUM_STATS = 13
+ST_FOUND, ST_EXHAUSTED, ST_ITERS, ST_NODES, ST_LLNODES, ST_T_FIRST, ST_OUT_OF_MEMORY, \
+    ST_IMPROVEMENTS, ST_FIRST_SOC = range(9)
+NUM_STATS = 9
 
 
 @njit(cache=True)
@@ -238,7 +237,6 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
             last_gain = stats[ST_T_FIRST]
             best_plan = _backtrack(node, parent, cfg)
             best_soc = path_soc(best_plan, goals)
-            stats[ST_FIRST_LOSS] = g[node]
             stats[ST_FIRST_SOC] = best_soc
             if not anytime:
                 break
@@ -479,8 +477,6 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
 
     if goal_node != -1:
         stats[ST_FOUND] = 1.0
-        stats[ST_BEST_LOSS] = g[goal_node]
-        stats[ST_BEST_SOC] = best_soc
         plan = best_plan
     else:
         plan = _backtrack(best_h_node, parent, cfg)
@@ -489,5 +485,4 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
     stats[ST_NODES] = n_nodes
     stats[ST_LLNODES] = n_ll
     stats[ST_OUT_OF_MEMORY] = 1.0 if out_of_memory else 0.0
-    stats[ST_TIMED_OUT] = 1.0 if timed_out else 0.0
     return plan, stats

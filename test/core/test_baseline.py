@@ -8,6 +8,7 @@ import pytest
 from mapf_gpt_core import ACTION_MOVES
 from mapf_gpt_core.baseline import ShortestPathPolicy
 from mapf_gpt_core.commands import simulate
+from mapf_gpt_core.commands.options import format_metrics
 from mapf_gpt_core.distances import UNREACHABLE, bfs_distance
 from mapf_gpt_core.instances import make_instance
 from mapf_gpt_core.simulator import Simulator
@@ -93,7 +94,7 @@ def test_simulate_command(tmp_path, capsys):
     record = json.loads(out.read_text())
     m = record["metrics"]
     assert set(m) == {"ISR", "CSR", "SoC", "makespan", "ep_length"}
-    assert f"| SoC       | {m['SoC']:>6} |" in text or str(m["SoC"]) in text
+    assert format_metrics(m) in text
     traj = np.array(record["trajectory"])
     assert traj.shape == (m["ep_length"] + 1, 12, 2)
     # Replaying the same instance and policy gives the same numbers.

@@ -13,6 +13,7 @@ from mapf_gpt_core import cli
 from mapf_gpt_core.baseline import ShortestPathPolicy
 from mapf_gpt_core.expert import PlanError, paths_to_actions, solve, validate_plan
 from mapf_gpt_core.instances import generate_instance, make_instance
+from mapf_gpt_core.maps import connected_components
 from mapf_gpt_core.simulator import Simulator
 
 
@@ -53,7 +54,11 @@ def small_instances(draw):
 def test_random_small_instances_give_valid_plans(inst, algorithm):
     grid, starts, goals, seed = inst
     sol = solve(grid, starts, goals, time_limit=0.3, seed=seed, algorithm=algorithm, max_steps=200)
-    assert sol.status in ("solved", "timeout", "infeasible")
+    labels, _ = connected_components(grid)
+    shared_goal = len({tuple(g) for g in goals.tolist()}) < len(goals)
+    cut_off = any(labels[tuple(s)] != labels[tuple(g)] for s, g in zip(starts, goals))
+    if shared_goal or cut_off:  # no plan can exist, whatever the solver
+        assert sol.status == "infeasible"
     if sol.status == "solved":
         validate_plan(grid, starts, goals, sol.paths)
         assert sol.soc >= sol.lower_bound
@@ -257,3 +262,12 @@ def test_cli_scen_and_errors(tmp_path, capsys):
     rc = cli.main(["solve", "--scen", str(tmp_path / "c.scen"), "--algorithm", "lacam"])
     assert rc == 3
     assert "no plan exists" in capsys.readouterr().err
+
+
+def test_numba_cache_key_covers_every_source_compiled_into_the_kernels():
+    # grid.py's cached kernel compiles distances.py's BFS in: an edit there must drop the cache
+    from mapf_gpt_core.expert import _cache
+
+    names = {p.name for p in _cache._KERNELS}
+    assert {"pibt.py", "lacam.py", "refine.py", "grid.py", "distances.py"} <= names
+    assert all(p.is_file() for p in _cache._KERNELS)
