@@ -23,9 +23,10 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mapf_gpt_core import fileio  # noqa: E402
 from mapf_gpt_core.model import GPT, preset  # noqa: E402
 
-from training import dataset as ds  # noqa: E402
+from training import shards  # noqa: E402
 from training import train as tr  # noqa: E402
 
 
@@ -75,13 +76,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "data"
         rng = np.random.default_rng(0)
-        manifest = ds.empty_manifest({"benchmark": True})
+        manifest = shards.empty_manifest({"benchmark": True})
         per = a.rows // 4
         for i in range(4):
             t = rng.integers(0, 67, (per, 256), dtype=np.uint8)
             act = rng.integers(0, 5, per, dtype=np.uint8)
-            manifest["splits"]["train"]["shards"].append(ds.write_shard(root, "train", i, t, act))
-        ds.atomic_write_json(root / ds.MANIFEST, ds.update_counts(manifest))
+            manifest["splits"]["train"]["shards"].append(shards.write_shard(root, "train", i, t, act))
+        fileio.atomic_write_json(root / shards.MANIFEST, shards.update_counts(manifest))
         print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {a.batch_size}, "
               f"{a.rows:,} memory-mapped rows")
         print("| preset | params | bare fwd+bwd+AdamW samples/s | full train loop samples/s | full / bare time |")

@@ -2,6 +2,7 @@
 never sees half a file, and an interrupted write leaves the old file in place."""
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -34,3 +35,12 @@ def atomic_write_json(path, obj, indent: int | None = 1) -> Path:
     """`obj` as JSON (one trailing newline) through `atomic_write`."""
     data = (json.dumps(obj, indent=indent) + "\n").encode()
     return atomic_write(path, lambda f: f.write(data))
+
+
+def file_digest(path) -> str:
+    """sha256 of a file's bytes, read in 1 MiB blocks (checkpoint ids, shard checksums)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -217,7 +217,7 @@ def _policy(settings: dict):
 def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """All pairs of one shard (deterministic for a greedy policy), plus its statistics."""
     from mapf_gpt_core.rollout import rollout_many
-    from training.dataset import NUM_ACTIONS
+    from training.shards import NUM_ACTIONS
     from training.generate import build_shard as expert_shard
     from training.generate import finish_pairs, instance_for_seed
 
@@ -389,7 +389,7 @@ def run(args) -> dict:
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.model import CheckpointError
 
-    from training.dataset import DatasetError
+    from training.shards import DatasetError
 
     try:
         run(args)

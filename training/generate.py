@@ -176,7 +176,7 @@ def replay_tokenizer(instance, prefix=None):
 def finish_pairs(toks: list, acts: list, settings: dict, seed) -> tuple:
     """One shard's pair blocks joined, deduplicated and wait-capped as the settings say:
     (tokens, actions, rows before dedupe, duplicates removed, parked waits dropped)."""
-    from training.dataset import balance_waits, dedupe_pairs
+    from training.pairs import balance_waits, dedupe_pairs
 
     tokens = np.concatenate(toks) if toks else np.empty((0, 256), np.uint8)
     actions = np.concatenate(acts) if acts else np.empty(0, np.uint8)
@@ -191,7 +191,7 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     """All pairs of one shard (deterministic), plus its manifest statistics."""
     from mapf_gpt_core.expert import solve
 
-    from training.dataset import NUM_ACTIONS
+    from training.shards import NUM_ACTIONS
 
     per = settings["seeds"]["instances_per_shard"]
     base = settings["seeds"]["train_base" if split == "train" else "val_base"]
@@ -257,7 +257,7 @@ def warm_up(algorithm: str = "lacam*") -> None:
 def shard_job(job, build=None):
     """Worker entry: build one shard with `build(settings, split, index)` (default: expert
     data from the start), write it, and return (split, its manifest entry)."""
-    from training.dataset import write_shard
+    from training.shards import write_shard
 
     root, settings, split, index = job
     warm_up(settings["solver"]["algorithm"])
@@ -277,8 +277,8 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
     """Create or resume a dataset; return the final manifest. `work(job) -> (split, entry)`
     builds and writes one shard (default: expert data; training.ddg passes its own)."""
     work = work or _work
-    from training.dataset import (MANIFEST, DatasetError, atomic_write_json, empty_manifest,
-                                  read_manifest, update_counts)
+    from mapf_gpt_core.fileio import atomic_write_json
+    from training.shards import MANIFEST, DatasetError, empty_manifest, read_manifest, update_counts
 
     root = Path(root)
     if (root / MANIFEST).exists():
@@ -336,7 +336,7 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
 
 
 def main(args: argparse.Namespace) -> int:
-    from training.dataset import DatasetError
+    from training.shards import DatasetError
 
     try:
         settings = settings_from_args(args)

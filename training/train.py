@@ -160,7 +160,8 @@ def train(args) -> dict:
     import torch.nn.functional as F
     from mapf_gpt_core.model import load_checkpoint, save_checkpoint
 
-    from training.dataset import BatchLoader, DatasetError, open_sources
+    from training.loader import BatchLoader, open_sources
+    from training.shards import DatasetError
 
     # --- distributed setup (torchrun sets RANK / WORLD_SIZE / LOCAL_RANK)
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
@@ -194,12 +195,12 @@ def train(args) -> dict:
         train_sources = open_sources(args.data, "train")
         val_spec = args.val_data
         if val_spec is None and (Path(args.data) / "manifest.json").exists():
-            from training.dataset import read_manifest
+            from training.shards import read_manifest
             if read_manifest(args.data)["splits"].get("val", {}).get("shards"):
                 val_spec = args.data
         val_sources = open_sources(val_spec, "val") if val_spec else None
         if args.mix_data:
-            from training.dataset import mixed_loader, open_many
+            from training.loader import mixed_loader, open_many
             loader = mixed_loader(train_sources, open_many(args.mix_data, "train"), args.batch_size,
                                   args.mix_fraction, seed=args.seed, rank=rank,
                                   world_size=world_size, mix_sources=args.mix_sources)
@@ -409,7 +410,7 @@ class _null:
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.model import CheckpointError
 
-    from training.dataset import DatasetError
+    from training.shards import DatasetError
 
     try:
         if args.export:

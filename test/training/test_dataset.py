@@ -4,24 +4,25 @@ import json
 import numpy as np
 import pytest
 
-from training import dataset as ds
+from mapf_gpt_core import fileio
+from training import arrow_ipc, dataset, loader, pairs, shards
 
 
 def _pairs(n, seed=0):
     rng = np.random.default_rng(seed)
-    tokens = rng.integers(0, ds.VOCAB_SIZE, (n, ds.NUM_TOKENS), dtype=np.uint8)
-    actions = rng.integers(0, ds.NUM_ACTIONS, n, dtype=np.uint8)
+    tokens = rng.integers(0, shards.VOCAB_SIZE, (n, shards.NUM_TOKENS), dtype=np.uint8)
+    actions = rng.integers(0, shards.NUM_ACTIONS, n, dtype=np.uint8)
     return tokens, actions
 
 
 def _dataset(root, sizes=(50, 70, 30), val=20):
-    manifest = ds.empty_manifest({"test": True})
+    manifest = shards.empty_manifest({"test": True})
     for i, n in enumerate(sizes):
         t, a = _pairs(n, seed=i)
-        manifest["splits"]["train"]["shards"].append(ds.write_shard(root, "train", i, t, a))
+        manifest["splits"]["train"]["shards"].append(shards.write_shard(root, "train", i, t, a))
     t, a = _pairs(val, seed=99)
-    manifest["splits"]["val"]["shards"].append(ds.write_shard(root, "val", 0, t, a))
-    ds.atomic_write_json(root / ds.MANIFEST, ds.update_counts(manifest))
+    manifest["splits"]["val"]["shards"].append(shards.write_shard(root, "val", 0, t, a))
+    fileio.atomic_write_json(root / shards.MANIFEST, shards.update_counts(manifest))
     return manifest
 
 
@@ -31,7 +32,7 @@ def test_arrow_round_trip_matches_mapf_gpt_schema(tmp_path):
 
     tokens, actions = _pairs(300)
     path = tmp_path / "part_0.arrow"
-    ds.write_arrow(path, tokens, actions, rows_per_batch=128)
+    arrow_ipc.write_arrow(path, tokens, actions, rows_per_batch=128)
     # read back with plain pyarrow, the way MAPF-GPT's loader does
     with pa.memory_map(str(path)) as src:
         table = ipc.open_file(src).read_all()
@@ -41,7 +42,7 @@ def test_arrow_round_trip_matches_mapf_gpt_schema(tmp_path):
     np.testing.assert_array_equal(rows, tokens)
     np.testing.assert_array_equal(table["gt_actions"].to_numpy().astype(np.uint8), actions)
     # and with our reader (zero copy views, several record batches)
-    back_t, back_a = ds.load_all(path)
+    back_t, back_a = loader.load_all(path)
     np.testing.assert_array_equal(back_t, tokens)
     np.testing.assert_array_equal(back_a, actions)
 
@@ -59,22 +60,22 @@ def test_arrow_written_by_plain_pyarrow_is_read(tmp_path):
     folder.mkdir()
     with open(folder / "chunk_0_part_0.arrow", "wb") as f, ipc.new_file(f, schema) as w:
         w.write(table)
-    back_t, back_a = ds.load_all(folder)
+    back_t, back_a = loader.load_all(folder)
     np.testing.assert_array_equal(back_t, tokens)
     np.testing.assert_array_equal(back_a, actions)
 
 
 def test_converter_both_ways(tmp_path):
     _dataset(tmp_path / "a")
-    assert ds.main(_ns(tool="to-arrow", dataset=str(tmp_path / "a"), out=str(tmp_path / "a.arrow"), split="train")) == 0
-    assert ds.main(_ns(tool="from-arrow", arrow=str(tmp_path / "a.arrow"), out=str(tmp_path / "b"),
+    assert dataset.main(_ns(tool="to-arrow", dataset=str(tmp_path / "a"), out=str(tmp_path / "a.arrow"), split="train")) == 0
+    assert dataset.main(_ns(tool="from-arrow", arrow=str(tmp_path / "a.arrow"), out=str(tmp_path / "b"),
                        val_arrow=None, rows_per_shard=64)) == 0
-    ds.verify_dataset(tmp_path / "b")
-    t1, a1 = ds.load_all(tmp_path / "a")
-    t2, a2 = ds.load_all(tmp_path / "b")
+    shards.verify_dataset(tmp_path / "b")
+    t1, a1 = loader.load_all(tmp_path / "a")
+    t2, a2 = loader.load_all(tmp_path / "b")
     np.testing.assert_array_equal(t1, t2)
     np.testing.assert_array_equal(a1, a2)
-    assert ds.read_manifest(tmp_path / "b")["counts"]["train"]["shards"] == 3  # 150 rows / 64
+    assert shards.read_manifest(tmp_path / "b")["counts"]["train"]["shards"] == 3  # 150 rows / 64
 
 
 def _ns(**kw):
@@ -83,22 +84,22 @@ def _ns(**kw):
 
 
 def test_corrupt_and_missing_data_are_named(tmp_path):
-    with pytest.raises(ds.DatasetError, match="does not exist"):
-        ds.open_sources(tmp_path / "nope")
+    with pytest.raises(shards.DatasetError, match="does not exist"):
+        loader.open_sources(tmp_path / "nope")
     root = tmp_path / "d"
     _dataset(root)
     (root / "train" / "shard_000001.tokens.npy").write_bytes(b"garbage")
-    with pytest.raises(ds.DatasetError, match="corrupt"):
-        ds.verify_dataset(root)
-    with pytest.raises(ds.DatasetError, match="shard_000001"):
-        ds.open_sources(root)
-    (root / ds.MANIFEST).write_text("{not json")
-    with pytest.raises(ds.DatasetError, match="corrupt manifest"):
-        ds.open_sources(root)
+    with pytest.raises(shards.DatasetError, match="corrupt"):
+        shards.verify_dataset(root)
+    with pytest.raises(shards.DatasetError, match="shard_000001"):
+        loader.open_sources(root)
+    (root / shards.MANIFEST).write_text("{not json")
+    with pytest.raises(shards.DatasetError, match="corrupt manifest"):
+        loader.open_sources(root)
     bad = tmp_path / "bad.arrow"
     bad.write_bytes(b"ARROW1 but not really")
-    with pytest.raises(ds.DatasetError, match="not a readable Arrow"):
-        ds.open_sources(bad)
+    with pytest.raises(shards.DatasetError, match="not a readable Arrow"):
+        loader.open_sources(bad)
 
 
 def test_dedupe_keeps_first_occurrences_in_order():
@@ -107,33 +108,33 @@ def test_dedupe_keeps_first_occurrences_in_order():
     actions[3] = actions[1]          # exact duplicate pair -> removed
     tokens[4] = tokens[2]
     actions[4] = (actions[2] + 1) % 5  # same observation, other action -> a different pair
-    t, a, removed = ds.dedupe_pairs(tokens, actions, "pair")
+    t, a, removed = pairs.dedupe_pairs(tokens, actions, "pair")
     assert removed == 1
     np.testing.assert_array_equal(t, tokens[[0, 1, 2, 4, 5]])
-    t, a, removed = ds.dedupe_pairs(tokens, actions, "observation")
+    t, a, removed = pairs.dedupe_pairs(tokens, actions, "observation")
     assert removed == 2
     np.testing.assert_array_equal(a, actions[[0, 1, 2, 5]])
 
 
 def test_loader_covers_every_row_once_per_epoch_and_resumes_exactly(tmp_path):
     _dataset(tmp_path)
-    sources = ds.open_sources(tmp_path)
+    sources = loader.open_sources(tmp_path)
     assert all(isinstance(s.tokens, np.memmap) for s in sources)  # memory-mapped, not loaded
-    loader = ds.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
-    it = iter(loader)
-    epoch = [next(it) for _ in range(loader.batches_per_epoch())]
+    batches = loader.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
+    it = iter(batches)
+    epoch = [next(it) for _ in range(batches.batches_per_epoch())]
     seen = np.concatenate([t for t, _ in epoch])
-    all_t, _ = ds.load_all(tmp_path)
+    all_t, _ = loader.load_all(tmp_path)
     assert len(seen) == 150
     assert len({r.tobytes() for r in seen}) == len({r.tobytes() for r in all_t})
     # resume: a fresh loader given the state after 4 batches yields exactly batch 5, 6, ...
-    ref = ds.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
+    ref = loader.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
     it = iter(ref)
     for _ in range(4):
         next(it)
     state = json.loads(json.dumps(ref.state_dict()))
     expected = [next(it) for _ in range(15)]  # crosses into the next epoch
-    again = ds.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
+    again = loader.BatchLoader(sources, batch_size=10, seed=5, mix_sources=2)
     again.load_state_dict(state)
     it2 = iter(again)
     for (t1, a1), (t2, a2) in zip(expected, (next(it2) for _ in range(15))):
@@ -143,10 +144,10 @@ def test_loader_covers_every_row_once_per_epoch_and_resumes_exactly(tmp_path):
 
 def test_loader_ranks_get_disjoint_batches(tmp_path):
     _dataset(tmp_path)
-    sources = ds.open_sources(tmp_path)
+    sources = loader.open_sources(tmp_path)
     per_rank = []
     for rank in range(2):
-        it = iter(ds.BatchLoader(sources, batch_size=10, seed=1, rank=rank, world_size=2))
+        it = iter(loader.BatchLoader(sources, batch_size=10, seed=1, rank=rank, world_size=2))
         per_rank.append({r.tobytes() for _ in range(7) for r in next(it)[0]})
     assert per_rank[0].isdisjoint(per_rank[1])
     assert len(per_rank[0]) + len(per_rank[1]) == 140
@@ -159,13 +160,13 @@ def test_balance_waits_drops_only_parked_waits_down_to_the_cap():
     tokens[:500, 123] = 20                  # 500 of them parked on their goal (relative goal 0, 0)
     tokens[:500, 124] = 20
     tokens[500:, 123] = 30                  # the rest are not on their goal
-    t, a, dropped = ds.balance_waits(tokens, actions, 0.2, seed=1)
+    t, a, dropped = pairs.balance_waits(tokens, actions, 0.2, seed=1)
     assert (a == 0).mean() <= 0.2 + 1e-9
     assert dropped == 1000 - len(a) and dropped == 500  # capped by the 500 parked rows: (600-k)/(1000-k) <= .2 needs k=500
     assert (a == 0).sum() == 100
     # the waits away from the goal all survive, and so does every move
     assert ((t[:, 123] == 30) & (a == 0)).sum() == 100
     assert (a != 0).sum() == 400
-    t2, a2, _ = ds.balance_waits(tokens, actions, 0.5, seed=1)
+    t2, a2, _ = pairs.balance_waits(tokens, actions, 0.5, seed=1)
     assert abs((a2 == 0).mean() - 0.5) < 0.002
-    np.testing.assert_array_equal(ds.balance_waits(tokens, actions, 0.5, seed=1)[0], t2)  # seeded
+    np.testing.assert_array_equal(pairs.balance_waits(tokens, actions, 0.5, seed=1)[0], t2)  # seeded

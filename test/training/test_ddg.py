@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from mapf_gpt_core.instances import Instance
-from training import dataset as ds
 from training import ddg
 from training import generate as gen
+from training import loader, shards
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL = ["--agents", "4", "--sizes", "8", "--maze-ratio", "0.5", "--time-limit", "0.2",
@@ -127,7 +127,7 @@ def test_dagger_labels_visited_states_with_the_expert_first_action(tmp_path, wei
 
     settings, manifest = _collect(tmp_path, weights, "dagger", algorithm="lacam")
     shard = manifest["splits"]["train"]["shards"][0]
-    tokens, actions = ds.open_npy_pair(tmp_path / shard["tokens"], tmp_path / shard["actions"])
+    tokens, actions = shards.open_npy_pair(tmp_path / shard["tokens"], tmp_path / shard["actions"])
     # rebuild shard 0's episodes (greedy policy: deterministic) and relabel them by hand
     insts = [gen.instance_for_seed(settings, s)[0] for s in range(shard["seed_start"], shard["seed_stop"])]
     pol = ddg._policy(settings)
@@ -149,24 +149,24 @@ def test_plain_mode_is_fresh_expert_data(tmp_path, weights):
     shard = manifest["splits"]["train"]["shards"][0]
     assert shard["seed_start"] >= ddg.DDG_SEED_BASE  # never the BC data's or the held-out set's seeds
     tokens, actions, _ = gen.build_shard(settings, "train", 0)
-    np.testing.assert_array_equal(ds.load_all(tmp_path)[1][:len(actions)], actions)
+    np.testing.assert_array_equal(loader.load_all(tmp_path)[1][:len(actions)], actions)
 
 
 def test_mixed_batches_hold_the_mix_fraction_and_resume():
-    a = ds.Source("a", np.zeros((300, ds.NUM_TOKENS), np.uint8), np.zeros(300, np.uint8))
-    b = ds.Source("b", np.ones((100, ds.NUM_TOKENS), np.uint8), np.ones(100, np.uint8))
-    loader = ds.mixed_loader([a], [b], batch_size=16, fraction=0.25, seed=0)
-    it = iter(loader)
+    a = loader.Source("a", np.zeros((300, shards.NUM_TOKENS), np.uint8), np.zeros(300, np.uint8))
+    b = loader.Source("b", np.ones((100, shards.NUM_TOKENS), np.uint8), np.ones(100, np.uint8))
+    mixed = loader.mixed_loader([a], [b], batch_size=16, fraction=0.25, seed=0)
+    it = iter(mixed)
     for _ in range(30):  # runs past both sources' epochs
         tokens, actions = next(it)
         assert len(actions) == 16 and (actions == 1).sum() == 4
-    state = loader.state_dict()
+    state = mixed.state_dict()
     nxt = next(it)
-    again = ds.mixed_loader([a], [b], batch_size=16, fraction=0.25, seed=0)
+    again = loader.mixed_loader([a], [b], batch_size=16, fraction=0.25, seed=0)
     again.load_state_dict(json.loads(json.dumps(state)))
     np.testing.assert_array_equal(next(iter(again))[0], nxt[0])
     with pytest.raises(ValueError, match="fraction"):
-        ds.mixed_loader([a], [b], batch_size=16, fraction=1.0)
+        loader.mixed_loader([a], [b], batch_size=16, fraction=1.0)
 
 
 def test_loop_fine_tunes_resumes_and_extends(tmp_path, weights):
@@ -191,7 +191,7 @@ def test_loop_fine_tunes_resumes_and_extends(tmp_path, weights):
     assert [r["iteration"] for r in state2["iterations"]] == [0, 1]
     assert state2["iterations"][1]["collected_with"] == first["weights"]
     assert (tmp_path / "run" / "weights.pt").exists()
-    m = ds.read_manifest(tmp_path / "run" / "iter_01" / "data")
+    m = shards.read_manifest(tmp_path / "run" / "iter_01" / "data")
     assert m["settings"]["ddg"]["weights"] == first["weights"]
 
 

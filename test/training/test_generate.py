@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from training import dataset as ds
+from mapf_gpt_core import fileio
 from training import generate as gen
+from training import loader, pairs, shards
 
 
 def _settings(**over):
@@ -26,9 +27,9 @@ def test_shards_hold_the_expert_plan_step_by_step(tmp_path):
 
     settings = _settings()
     manifest = gen.generate(tmp_path, settings, shards=1, val_shards=1, workers=1, progress=False)
-    ds.verify_dataset(tmp_path)
+    shards.verify_dataset(tmp_path)
     entry = manifest["splits"]["train"]["shards"][0]
-    tokens, actions = ds.open_npy_pair(tmp_path / entry["tokens"], tmp_path / entry["actions"])
+    tokens, actions = shards.open_npy_pair(tmp_path / entry["tokens"], tmp_path / entry["actions"])
     assert entry["num_solved"] >= 1 and len(actions) == entry["num_samples"] > 0
     # rebuild the same instances, plan them again (LaCAM with a seed is deterministic) and check
     # the stored rows are each agent's observation and the plan's action, step by step
@@ -58,39 +59,39 @@ def test_shards_hold_the_expert_plan_step_by_step(tmp_path):
         offset += steps * n
     assert offset == len(actions)
     # the manifest records what made the data
-    m = json.loads((tmp_path / ds.MANIFEST).read_text())
+    m = json.loads((tmp_path / shards.MANIFEST).read_text())
     assert m["settings"] == settings
     assert m["counts"]["train"]["samples"] == len(actions)
     assert m["counts"]["val"]["instances"] == 2
     val = m["splits"]["val"]["shards"][0]
     assert val["seed_start"] >= gen.VAL_SEED_BASE  # validation seeds never overlap training seeds
-    assert entry["sha256"]["tokens"] == ds.sha256_file(tmp_path / entry["tokens"])
+    assert entry["sha256"]["tokens"] == fileio.file_digest(tmp_path / entry["tokens"])
 
 
 def test_resume_and_extend_neither_duplicate_nor_lose_shards(tmp_path):
     settings = _settings(agents=4)
     gen.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
-    first = ds.read_manifest(tmp_path)["splits"]["train"]["shards"][0]
+    first = shards.read_manifest(tmp_path)["splits"]["train"]["shards"][0]
     # an interrupted run: shard 1's files exist but the manifest never recorded it
     manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
     shard1 = manifest["splits"]["train"]["shards"][1]
-    m = ds.read_manifest(tmp_path)
+    m = shards.read_manifest(tmp_path)
     m["splits"]["train"]["shards"] = m["splits"]["train"]["shards"][:1]
-    ds.atomic_write_json(tmp_path / ds.MANIFEST, ds.update_counts(m))
+    fileio.atomic_write_json(tmp_path / shards.MANIFEST, shards.update_counts(m))
     manifest = gen.generate(tmp_path, settings, shards=3, val_shards=0, workers=2, progress=False)
-    shards = manifest["splits"]["train"]["shards"]
-    assert [s["index"] for s in shards] == [0, 1, 2]
-    assert shards[0]["sha256"] == first["sha256"]          # untouched
-    assert shards[1]["sha256"] == shard1["sha256"]         # rebuilt identically (deterministic seeds)
-    assert [s["seed_start"] for s in shards] == [0, 2, 4]
-    assert manifest["counts"]["train"]["samples"] == sum(s["num_samples"] for s in shards)
-    ds.verify_dataset(tmp_path)
+    entries = manifest["splits"]["train"]["shards"]
+    assert [s["index"] for s in entries] == [0, 1, 2]
+    assert entries[0]["sha256"] == first["sha256"]          # untouched
+    assert entries[1]["sha256"] == shard1["sha256"]         # rebuilt identically (deterministic seeds)
+    assert [s["seed_start"] for s in entries] == [0, 2, 4]
+    assert manifest["counts"]["train"]["samples"] == sum(s["num_samples"] for s in entries)
+    shards.verify_dataset(tmp_path)
     assert not list(tmp_path.rglob("*.tmp"))
 
 
 def test_other_settings_refuse_to_mix(tmp_path):
     gen.generate(tmp_path, _settings(agents=4), shards=1, val_shards=0, workers=1, progress=False)
-    with pytest.raises(ds.DatasetError, match="other settings"):
+    with pytest.raises(shards.DatasetError, match="other settings"):
         gen.generate(tmp_path, _settings(agents=5), shards=2, val_shards=0, workers=1, progress=False)
 
 
@@ -98,7 +99,7 @@ def test_dedupe_removes_repeated_pairs_within_a_shard(tmp_path):
     settings = _settings(agents=4, dedupe="pair")
     manifest = gen.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
     e = manifest["splits"]["train"]["shards"][0]
-    tokens, actions = ds.load_all(tmp_path)
+    tokens, actions = loader.load_all(tmp_path)
     rows = np.concatenate([tokens, actions[:, None]], 1)
     assert len({r.tobytes() for r in rows}) == len(rows)
     assert e["samples_before_dedupe"] == e["num_samples"] + e["duplicates_removed"]
@@ -108,14 +109,14 @@ def test_wait_cap_keeps_moves_and_caps_waits(tmp_path):
     full = gen.generate(tmp_path / "all", _settings(agents=6), shards=1, val_shards=0, workers=1, progress=False)
     capped = gen.generate(tmp_path / "cap", _settings(agents=6, max_wait_fraction=0.2), shards=1, val_shards=0,
                           workers=1, progress=False)
-    a_full = ds.load_all(tmp_path / "all")[1]
-    t_cap, a_cap = ds.load_all(tmp_path / "cap")
+    a_full = loader.load_all(tmp_path / "all")[1]
+    t_cap, a_cap = loader.load_all(tmp_path / "cap")
     e = capped["splits"]["train"]["shards"][0]
     assert (a_full == 0).mean() > 0.2                     # plans end with agents parked on goals
     assert e["parked_waits_dropped"] == len(a_full) - len(a_cap) > 0
     assert (a_cap != 0).sum() == (a_full != 0).sum()      # every move is kept
     # capped at 20 %, unless no parked wait was left to drop
-    assert (a_cap == 0).mean() <= 0.2 + 1e-9 or not (ds.on_goal_mask(t_cap) & (a_cap == 0)).any()
+    assert (a_cap == 0).mean() <= 0.2 + 1e-9 or not (pairs.on_goal_mask(t_cap) & (a_cap == 0)).any()
 
 
 def test_cli_help_and_bad_options(capsys):

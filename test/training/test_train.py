@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from training import dataset as ds
+from mapf_gpt_core import fileio
+from training import loader, shards
 from training import train as tr
 
 REPO = Path(__file__).resolve().parents[2]
@@ -21,14 +22,14 @@ TINY = ["--preset", "tiny", "--n-layer", "1", "--n-embd", "32", "--n-head", "2"]
 def _learnable_dataset(root: Path, n=256, val=64):
     """The action is written in the last token, so a model can learn it in a few steps."""
     rng = np.random.default_rng(0)
-    manifest = ds.empty_manifest({"test": "learnable"})
-    for split, count, shards in (("train", n, 2), ("val", val, 1)):
-        for i in range(shards):
-            t = rng.integers(0, ds.VOCAB_SIZE, (count // shards, ds.NUM_TOKENS), dtype=np.uint8)
-            a = rng.integers(0, ds.NUM_ACTIONS, count // shards, dtype=np.uint8)
+    manifest = shards.empty_manifest({"test": "learnable"})
+    for split, count, num_shards in (("train", n, 2), ("val", val, 1)):
+        for i in range(num_shards):
+            t = rng.integers(0, shards.VOCAB_SIZE, (count // num_shards, shards.NUM_TOKENS), dtype=np.uint8)
+            a = rng.integers(0, shards.NUM_ACTIONS, count // num_shards, dtype=np.uint8)
             t[:, -1] = a + 45  # the 'w u d l r' history letters
-            manifest["splits"][split]["shards"].append(ds.write_shard(root, split, i, t, a))
-    ds.atomic_write_json(root / ds.MANIFEST, ds.update_counts(manifest))
+            manifest["splits"][split]["shards"].append(shards.write_shard(root, split, i, t, a))
+    fileio.atomic_write_json(root / shards.MANIFEST, shards.update_counts(manifest))
 
 
 def _args(*argv):
@@ -41,7 +42,7 @@ def _loss_of(ckpt: Path, data: Path) -> float:
     from mapf_gpt_core.model import load_checkpoint
 
     model = load_checkpoint(ckpt)
-    tokens, actions = ds.load_all(data, "val")
+    tokens, actions = loader.load_all(data, "val")
     with torch.no_grad():
         logits = model(torch.from_numpy(tokens).long())
     return float(torch.nn.functional.cross_entropy(logits, torch.from_numpy(actions).long()))
