@@ -1,4 +1,4 @@
-"""MAPF-GPT's non-autoregressive transformer and its checkpoint files.
+"""MAPF-GPT's non-autoregressive transformer (checkpoint files: `mapf_gpt_core.checkpoint`).
 
 The network is the one of MAPF-GPT (a nanoGPT derivative): token + position embeddings,
 pre-norm blocks with *non-causal* self-attention and a 4x GELU MLP, a final LayerNorm and an
@@ -9,41 +9,23 @@ The action is read from the logits of the last position restricted to the first 
 entries (token ids 0..4 double as the 5 actions). `GPT.forward` therefore returns only those
 5 logits, and computes them the cheap way: in the final block only the last position's query,
 attention row and MLP row are needed, everything else of that block is dead work.
-
-Checkpoint layout (MAPF-GPT's `train.py`): a torch file holding a dict with
-`model` (state dict; the `_orig_mod.` prefix that torch.compile adds is tolerated) and
-`model_args` (the GPTConfig fields), plus any training metadata beside them.
 """
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import io
 import math
-import os
-import pickle
-import zipfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 import torch.nn as nn
 from torch.nn import functional as F
 
 from mapf_gpt_core import NUM_ACTIONS
-from mapf_gpt_core.fileio import atomic_write
 
 # The tokenizer's fixed shapes (mapf_gpt_core.tokenizer.VOCAB_SIZE / NUM_TOKENS). Repeated here
 # so that importing the model does not import the tokenizer; test_model checks they agree.
 TOKENIZER_VOCAB_SIZE = 67
 TOKENIZER_NUM_TOKENS = 256
-
-# Prefixes that wrappers add to state-dict keys: torch.compile and DistributedDataParallel.
-_WRAPPER_PREFIXES = ("_orig_mod.", "module.")
-
-
-class CheckpointError(ValueError):
-    """A weights file that cannot be used: missing, unreadable, foreign, or mismatched."""
 
 
 @dataclass
@@ -249,7 +231,7 @@ class GPT(nn.Module):
         return self.lm_head(self.transformer.ln_f(x))
 
 
-# --------------------------------------------------------------------------- checkpoints
+# --------------------------------------------------------------------------- wrappers and growth
 
 def _unwrap(model: nn.Module) -> GPT:
     """The GPT inside a torch.compile / DDP wrapper."""
@@ -261,191 +243,6 @@ def _unwrap(model: nn.Module) -> GPT:
     if not isinstance(model, GPT):
         raise TypeError(f"expected a mapf_gpt_core.model.GPT, got {type(model).__name__}")
     return model
-
-
-def strip_wrapper_prefix(state_dict: dict) -> dict:
-    """Remove the `_orig_mod.` (torch.compile) and `module.` (DDP) key prefixes."""
-    out = {}
-    for key, value in state_dict.items():
-        changed = True
-        while changed:
-            changed = False
-            for prefix in _WRAPPER_PREFIXES:
-                if key.startswith(prefix):
-                    key, changed = key[len(prefix):], True
-        out[key] = value
-    return out
-
-
-def state_dict_digest(state_dict: dict) -> str:
-    """sha256 over names, dtypes, shapes and bytes of a state dict, in sorted key order."""
-    h = hashlib.sha256()
-    for key in sorted(state_dict):
-        t = state_dict[key].detach().to("cpu").contiguous()
-        h.update(f"{key}|{t.dtype}|{tuple(t.shape)}|".encode())
-        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
-    return h.hexdigest()
-
-
-def file_digest(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-@dataclass
-class Checkpoint:
-    """A checkpoint file read and checked: the model (eval mode) plus everything beside it."""
-
-    model: GPT
-    config: GPTConfig
-    metadata: dict
-    sha256: str
-
-
-def _torch_load(path: Path, map_location) -> object:
-    try:
-        return torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as exc:
-        # weights_only refuses arbitrary pickled objects: a foreign or unsafe file. Keep the
-        # line that names the offending global, not torch's advice to disable the check.
-        lines = [ln.strip() for ln in str(exc).splitlines() if "global" in ln.lower()]
-        detail = f" ({lines[0]})" if lines else ""
-        raise CheckpointError(f"{path}: not a weights-only torch checkpoint: it holds Python "
-                              f"objects other than tensors and plain data{detail}") from exc
-    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError, KeyError,
-            IndexError, TypeError, AttributeError) as exc:
-        text = str(exc).strip().splitlines()
-        detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-        raise CheckpointError(f"{path}: not a readable torch checkpoint, truncated or "
-                              f"corrupt? ({detail})") from exc
-
-
-def _config_from_args(path: Path, args: object) -> GPTConfig:
-    if not isinstance(args, dict):
-        raise CheckpointError(f"{path}: 'model_args' must be a dict, got {type(args).__name__}")
-    missing = [k for k in ("n_layer", "n_head", "n_embd") if k not in args]
-    if missing:
-        raise CheckpointError(f"{path}: 'model_args' lacks {', '.join(missing)}")
-    try:
-        config = GPTConfig.from_dict(args)
-    except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"{path}: invalid 'model_args': {exc}") from exc
-    if config.vocab_size != TOKENIZER_VOCAB_SIZE or config.block_size != TOKENIZER_NUM_TOKENS:
-        raise CheckpointError(
-            f"{path}: model has vocab_size={config.vocab_size}, block_size={config.block_size}, "
-            f"but the MAPF-GPT tokenizer needs vocab_size={TOKENIZER_VOCAB_SIZE}, "
-            f"block_size={TOKENIZER_NUM_TOKENS}")
-    return config
-
-
-def _check_state_dict(path: Path, model: GPT, state: object) -> dict:
-    if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
-        raise CheckpointError(f"{path}: 'model' is not a state dict")
-    state = strip_wrapper_prefix(state)
-    bad = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
-    if bad:
-        raise CheckpointError(f"{path}: state dict entries are not tensors: {bad[:3]}")
-    # Old nanoGPT runs (no flash attention) saved the causal-mask buffer `attn.bias`; it is
-    # not a parameter of the non-causal model and is ignored when bias=False.
-    if not model.config.bias:
-        state = {k: v for k, v in state.items() if not k.endswith(".attn.bias")}
-    # Tied weights: accept a file that holds only one of the two names.
-    wte, head = "transformer.wte.weight", "lm_head.weight"
-    if wte in state and head not in state:
-        state[head] = state[wte]
-    elif head in state and wte not in state:
-        state[wte] = state[head]
-    elif wte in state and head in state and (
-            state[wte].shape != state[head].shape or not torch.equal(state[wte], state[head])):
-        raise CheckpointError(f"{path}: {wte} and {head} differ, but the model ties them")
-    expected = model.state_dict()
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
-    if missing or unexpected:
-        parts = []
-        if missing:
-            parts.append(f"missing {len(missing)} keys (e.g. {missing[:3]})")
-        if unexpected:
-            parts.append(f"unexpected {len(unexpected)} keys (e.g. {unexpected[:3]})")
-        raise CheckpointError(f"{path}: state dict does not match a MAPF-GPT model with "
-                              f"{model.config}: " + "; ".join(parts))
-    shapes = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(v.shape)}"
-              for k, v in expected.items() if state[k].shape != v.shape]
-    if shapes:
-        raise CheckpointError(f"{path}: tensor shapes do not match model_args: {shapes[:3]}")
-    nonfinite = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
-    if nonfinite:
-        raise CheckpointError(f"{path}: non-finite values (NaN/inf) in {nonfinite[:3]}")
-    return state
-
-
-def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> Checkpoint:
-    """Read, check and build a checkpoint. Raises CheckpointError with the reason."""
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"{path}: no such weights file")
-    if not path.is_file():
-        raise CheckpointError(f"{path}: not a regular file")
-    sha = file_digest(path)
-    data = _torch_load(path, map_location)
-    if not isinstance(data, dict) or "model" not in data or "model_args" not in data:
-        keys = sorted(map(str, data)) if isinstance(data, dict) else type(data).__name__
-        raise CheckpointError(f"{path}: not a MAPF-GPT checkpoint (expected a dict with "
-                              f"'model' and 'model_args', found {keys})")
-    config = _config_from_args(path, data["model_args"])
-    model = GPT(config)
-    state = _check_state_dict(path, model, data["model"])
-    model.load_state_dict(state, strict=True)
-    model.to(map_location if map_location is not None else "cpu")
-    model.eval()
-    metadata = {k: v for k, v in data.items() if k not in ("model", "model_args")}
-    return Checkpoint(model=model, config=config, metadata=metadata, sha256=sha)
-
-
-def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> GPT:
-    """The model of a MAPF-GPT checkpoint file, in eval mode, on `map_location`."""
-    return read_checkpoint(path, map_location).model
-
-
-_PLAIN = (type(None), bool, int, float, str, torch.Tensor, torch.dtype, torch.device, torch.Size)
-
-
-def _check_loadable(value, where: str) -> None:
-    """Refuse metadata that torch.load(weights_only=True) could not read back."""
-    if isinstance(value, _PLAIN):
-        return
-    if isinstance(value, (list, tuple, set)):
-        for i, v in enumerate(value):
-            _check_loadable(v, f"{where}[{i}]")
-        return
-    if isinstance(value, dict):
-        for k, v in value.items():
-            _check_loadable(k, f"{where} key")
-            _check_loadable(v, f"{where}[{k!r}]")
-        return
-    raise ValueError(f"checkpoint metadata {where} is a {type(value).__name__}, which "
-                     f"weights-only loading cannot read; convert it to plain Python/tensors")
-
-
-def save_checkpoint(path: str | os.PathLike, model: nn.Module, **metadata) -> Path:
-    """Write `model` in MAPF-GPT's layout ({'model', 'model_args', **metadata}), atomically:
-    the file appears complete or not at all, so a policy hot-reloading it never sees half."""
-    gpt = _unwrap(model)
-    reserved = {"model", "model_args"} & set(metadata)
-    if reserved:
-        raise ValueError(f"metadata may not use the reserved keys {sorted(reserved)}")
-    for key, value in metadata.items():
-        _check_loadable(value, repr(key))
-    state = {k: v.detach().to("cpu").clone() for k, v in gpt.state_dict().items()}
-    # Keep the tie visible to torch.save (one storage), as nanoGPT files have it.
-    state["lm_head.weight"] = state["transformer.wte.weight"]
-    checkpoint = {"model": state, "model_args": gpt.config.to_dict(), **metadata}
-    buffer = io.BytesIO()
-    torch.save(checkpoint, buffer)
-    return atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
 def grow_depth(model: GPT, n_layer: int, seed: int = 0) -> GPT:
@@ -485,3 +282,17 @@ def random_model(preset_name: str = "2M", seed: int = 0) -> GPT:
         torch.manual_seed(seed)
         model = GPT(config)
     return model.eval()
+
+
+# Checkpoint I/O moved to mapf_gpt_core.checkpoint; these names stay importable from here
+# (imported on first use: checkpoint imports this module).
+_CHECKPOINT_NAMES = frozenset({
+    "Checkpoint", "CheckpointError", "file_digest", "load_checkpoint", "read_checkpoint",
+    "save_checkpoint", "state_dict_digest", "strip_wrapper_prefix"})
+
+
+def __getattr__(name: str):
+    if name in _CHECKPOINT_NAMES:
+        from mapf_gpt_core import checkpoint
+        return getattr(checkpoint, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

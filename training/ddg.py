@@ -314,7 +314,7 @@ def run(args) -> dict:
     import torch
 
     from mapf_gpt_core.fileio import atomic_write_json
-    from mapf_gpt_core.model import load_checkpoint
+    from mapf_gpt_core.checkpoint import load_checkpoint
     from training.evaluate import evaluate_model_quick
     from training.train import export_weights
 
@@ -387,7 +387,7 @@ def run(args) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.checkpoint import CheckpointError
 
     from training.shards import DatasetError
 

@@ -167,7 +167,7 @@ def _int_list(text: str, what: str) -> list[int]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.checkpoint import CheckpointError
 
     try:
         agents = _int_list(args.agents, "--agents")

@@ -24,7 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
     import torch
 
-    from mapf_gpt_core.model import grow_depth, read_checkpoint, save_checkpoint
+    from mapf_gpt_core.checkpoint import read_checkpoint, save_checkpoint
+    from mapf_gpt_core.model import grow_depth
 
     ckpt = read_checkpoint(weights)
     grown = grow_depth(ckpt.model, n_layer, seed)
@@ -40,7 +41,7 @@ def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.checkpoint import CheckpointError
 
     try:
         path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)

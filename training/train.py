@@ -89,30 +89,14 @@ def lr_at(step: int, args) -> float:
     return args.min_lr + 0.5 * (1.0 + math.cos(math.pi * ratio)) * (args.lr - args.min_lr)
 
 
-def read_raw_checkpoint(path: Path) -> dict:
-    import torch
-    from mapf_gpt_core.model import CheckpointError
-
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"checkpoint {path} does not exist")
-    try:
-        raw = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for truncated / foreign files
-        raise CheckpointError(f"checkpoint {path} is unreadable or corrupt: {e}") from e
-    if not isinstance(raw, dict) or "model" not in raw or "model_args" not in raw:
-        raise CheckpointError(f"{path} is not a MAPF-GPT checkpoint (needs 'model' and 'model_args')")
-    return raw
-
-
 def export_weights(src: Path, dst: Path) -> None:
     """Keep only the model (and descriptive metadata) of a training checkpoint."""
-    from mapf_gpt_core.model import load_checkpoint, save_checkpoint
+    from mapf_gpt_core.checkpoint import read_checkpoint, save_checkpoint
 
-    raw = read_raw_checkpoint(src)
-    model = load_checkpoint(src)
-    keep = {k: raw[k] for k in ("iter_num", "best_val_loss", "config", "train_stats") if k in raw}
-    save_checkpoint(dst, model, **keep)
+    ckpt = read_checkpoint(src)
+    keep = {k: ckpt.metadata[k] for k in ("iter_num", "best_val_loss", "config", "train_stats")
+            if k in ckpt.metadata}
+    save_checkpoint(dst, ckpt.model, **keep)
 
 
 def build_model(args):
@@ -158,7 +142,7 @@ def train(args) -> dict:
     import torch
     import torch.distributed as dist
     import torch.nn.functional as F
-    from mapf_gpt_core.model import load_checkpoint, save_checkpoint
+    from mapf_gpt_core.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 
     from training.loader import BatchLoader, open_sources
     from training.shards import DatasetError
@@ -215,8 +199,8 @@ def train(args) -> dict:
         torch.manual_seed(args.seed)
         raw = None
         if resume:
-            raw = read_raw_checkpoint(Path(resume))
-            model = load_checkpoint(resume)
+            ckpt = read_checkpoint(resume)
+            model, raw = ckpt.model, ckpt.metadata
         elif args.init_from:
             model = load_checkpoint(args.init_from)
         else:
@@ -229,7 +213,7 @@ def train(args) -> dict:
         elapsed_before = 0.0
         if raw is not None:
             if "optimizer" not in raw:
-                raise ValueError(f"{resume} holds weights only (no optimizer state): use --init-from to fine-tune from it")
+                raise CheckpointError(f"{resume} holds weights only (no optimizer state): use --init-from to fine-tune from it")
             optimizer.load_state_dict(raw["optimizer"])
             step = int(raw.get("iter_num", 0))
             best_val = float(raw.get("best_val_loss", float("inf")))
@@ -408,7 +392,7 @@ class _null:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.checkpoint import CheckpointError
 
     from training.shards import DatasetError
 

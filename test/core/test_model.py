@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from mapf_gpt_core import tokenizer
-from mapf_gpt_core.model import (GPT, PRESETS, CheckpointError, GPTConfig, load_checkpoint,
-                                 random_model, read_checkpoint, save_checkpoint)
+from mapf_gpt_core.checkpoint import (CheckpointError, load_checkpoint, read_checkpoint,
+                                      save_checkpoint)
+from mapf_gpt_core.model import GPT, PRESETS, GPTConfig, random_model
 
 # Parameter names of MAPF-GPT's GPT (bias=False), per block N.
 REFERENCE_BLOCK_KEYS = ["ln_1.weight", "attn.c_attn.weight", "attn.c_proj.weight",
@@ -238,3 +239,13 @@ def test_grow_command_names_a_bad_checkpoint(tmp_path, capsys):
     assert cli.main(["grow", "--weights", str(tmp_path / "junk.pt"), "--n-layer", "4",
                      "--out", str(tmp_path / "out.pt")]) == 1
     assert "junk.pt" in capsys.readouterr().err and not (tmp_path / "out.pt").exists()
+
+
+def test_checkpoint_names_stay_importable_from_model():
+    # callers written before the split import the checkpoint I/O from mapf_gpt_core.model
+    from mapf_gpt_core import checkpoint, model
+
+    for name in model._CHECKPOINT_NAMES:
+        assert getattr(model, name) is getattr(checkpoint, name), name
+    with pytest.raises(AttributeError):
+        model.no_such_name  # noqa: B018

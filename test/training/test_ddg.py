@@ -26,7 +26,8 @@ def _args(*argv):
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
     """A small untrained policy (collection only needs some policy; the shipped one works too)."""
-    from mapf_gpt_core.model import GPT, PRESETS, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import GPT, PRESETS
 
     torch.manual_seed(0)
     cfg = PRESETS["tiny"]
@@ -170,7 +171,7 @@ def test_mixed_batches_hold_the_mix_fraction_and_resume():
 
 
 def test_loop_fine_tunes_resumes_and_extends(tmp_path, weights):
-    from mapf_gpt_core.model import load_checkpoint
+    from mapf_gpt_core.checkpoint import load_checkpoint
 
     bc = tmp_path / "bc"
     gen.generate(bc, gen.settings_from_args(_args(*SMALL, "--instances-per-shard", "2", "--algorithm", "lacam")),

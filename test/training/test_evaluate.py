@@ -41,7 +41,8 @@ def test_weight_selection_never_sees_the_reported_set(monkeypatch):
 
 
 def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     weights = tmp_path / "w.pt"
     save_checkpoint(weights, random_model("tiny", seed=0))

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from mapf_gpt_core import fileio
+from mapf_gpt_core.checkpoint import read_raw_checkpoint
 from training import loader, shards
 from training import train as tr
 
@@ -39,7 +40,7 @@ def _args(*argv):
 
 
 def _loss_of(ckpt: Path, data: Path) -> float:
-    from mapf_gpt_core.model import load_checkpoint
+    from mapf_gpt_core.checkpoint import load_checkpoint
 
     model = load_checkpoint(ckpt)
     tokens, actions = loader.load_all(data, "val")
@@ -76,12 +77,12 @@ def test_resume_continues_from_the_same_step_exactly(data, tmp_path):
     tr.train(_args(*common, "--out", str(tmp_path / "straight")))
     first = tr.train(_args(*common, "--out", str(tmp_path / "split"), "--steps-this-run", "5"))
     assert first["step"] == 5
-    raw = tr.read_raw_checkpoint(tmp_path / "split" / tr.CHECKPOINT_NAME)
+    raw = read_raw_checkpoint(tmp_path / "split" / tr.CHECKPOINT_NAME)
     assert raw["iter_num"] == 5 and "optimizer" in raw and raw["loader_state"]["position"] > 0
     second = tr.train(_args(*common, "--out", str(tmp_path / "split"), "--resume", "auto"))
     assert second["step"] == 12
-    a = tr.read_raw_checkpoint(tmp_path / "straight" / tr.CHECKPOINT_NAME)["model"]
-    b = tr.read_raw_checkpoint(tmp_path / "split" / tr.CHECKPOINT_NAME)["model"]
+    a = read_raw_checkpoint(tmp_path / "straight" / tr.CHECKPOINT_NAME)["model"]
+    b = read_raw_checkpoint(tmp_path / "split" / tr.CHECKPOINT_NAME)["model"]
     for k in a:
         assert torch.equal(a[k], b[k]), k
 
@@ -124,5 +125,5 @@ def test_ddp_with_two_cpu_processes(data, tmp_path):
     end = next(r for r in log if r["event"] == "end")
     assert start["world_size"] == 2
     assert end["step"] == 4 and end["samples_seen"] == 4 * 16 * 2 * 2
-    raw = tr.read_raw_checkpoint(out / tr.CHECKPOINT_NAME)
+    raw = read_raw_checkpoint(out / tr.CHECKPOINT_NAME)
     assert raw["iter_num"] == 4
