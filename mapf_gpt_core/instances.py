@@ -13,6 +13,7 @@ x is the column and y the row.
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -22,6 +23,9 @@ from numba import njit
 from .maps import MapData, connected_components, load_map
 
 _MAX_ROUNDS = 64
+# .scen columns after the map name, and the bound on the integer ones (cells are int32 elsewhere)
+_SCEN_COLUMNS = ("bucket", "map width", "map height", "start_x", "start_y", "goal_x", "goal_y", "optimal")
+_SCEN_INT_LIMIT = 2 ** 31
 
 
 @dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
@@ -448,10 +452,17 @@ def read_scen(path, num_agents: int | None = None) -> ScenData:
         if len(parts) != 9:
             raise ValueError(f"{path}:{lineno}: expected 9 columns (bucket, map, width, height, "
                              f"start_x, start_y, goal_x, goal_y, optimal), got {len(parts)}")
+        texts = [parts[0]] + parts[2:]
         try:
-            vals = [float(parts[0])] + [float(p) for p in parts[2:]]
+            vals = [float(p) for p in texts]
         except ValueError:
             raise ValueError(f"{path}:{lineno}: non-numeric column in {line!r}") from None
+        for name, text, v in zip(_SCEN_COLUMNS, texts, vals):
+            if not math.isfinite(v):
+                raise ValueError(f"{path}:{lineno}: {name} {text!r} is not a finite number")
+            if name != "optimal" and abs(v) >= _SCEN_INT_LIMIT:
+                raise ValueError(f"{path}:{lineno}: {name} {text!r} is out of range "
+                                 f"(at most {_SCEN_INT_LIMIT - 1:,})")
         if any(v != int(v) for v in vals[1:7]):
             raise ValueError(f"{path}:{lineno}: size and coordinates must be integers")
         if map_file is None:

@@ -22,6 +22,9 @@ Files: a file whose first non-blank line starts with `type` (the MovingAI `type/
 header) is read as MovingAI; every other file as a POGEMA map string. The two formats disagree
 about '@' (POGEMA: a free start-only cell, MovingAI: an obstacle), so the format is never guessed
 from the map characters; a `.map` file without the MovingAI header is an error.
+
+Sizes are checked before anything of that size is allocated (`check_map_size`): at most
+`MAX_CELLS` cells, and never more than the free memory holds at `BYTES_PER_CELL`.
 """
 from __future__ import annotations
 
@@ -37,6 +40,70 @@ GENERATORS = ("random", "maze", "perfect-maze", "warehouse", "empty")
 _POGEMA_FREE = {".": (True, True), "@": (True, False), "$": (False, True), "!": (False, False)}
 _MOVINGAI_FREE = set(".GS")
 _MOVINGAI_BLOCKED = set("@OTW")
+
+# What a run allocates per map cell, besides its per-agent arrays: the grid and its start / goal
+# masks, component labels and the BFS queue, the simulator's cell table, the tokenizer's
+# occupancy and bitmap. Measured as peak RSS over a 16 x 16 map, 16 agents, on 2048 x 2048
+# maps: `simulate` 37 bytes, `run` 30 bytes (the expert adds its own 4 bytes per cell per agent).
+BYTES_PER_CELL = 40
+# A fixed ceiling whatever the machine (16384 x 16384, about 10.7 GB at BYTES_PER_CELL), so that
+# a spec is refused the same way everywhere; below it, the free memory decides.
+MAX_CELLS = 1 << 28
+_MEMORY_CHECK_BYTES = 1 << 30   # smaller estimates never read the free memory
+_MAX_FILE_BYTES = 2 * MAX_CELLS  # a map file of MAX_CELLS cells, with generous whitespace
+
+
+class MapSizeError(ValueError):
+    """A map too large for the limits: raised before anything of its size is allocated."""
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux MemAvailable), None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _gigabytes(n: int) -> str:
+    return f"{n / 1e9:.1f} GB"
+
+
+def check_map_size(height: int, width: int, source: str = "") -> None:
+    """MapSizeError unless a `height` x `width` map fits: at most MAX_CELLS cells, and its
+    estimated footprint (BYTES_PER_CELL per cell) within the available memory. `source`
+    (a spec, a file) starts the message."""
+    cells = int(height) * int(width)
+    need = cells * BYTES_PER_CELL
+    prefix = f"{source}: " if source else ""
+    if cells > MAX_CELLS:
+        raise MapSizeError(f"{prefix}{height}x{width} is {cells:,} cells, over the limit of "
+                           f"{MAX_CELLS:,} cells (a run needs about {_gigabytes(need)} at "
+                           f"{BYTES_PER_CELL} bytes per cell)")
+    if need > _MEMORY_CHECK_BYTES:
+        free = available_memory()
+        if free is not None and need > free:
+            raise MapSizeError(f"{prefix}{height}x{width} is {cells:,} cells and needs about "
+                               f"{_gigabytes(need)} ({BYTES_PER_CELL} bytes per cell), but only "
+                               f"{_gigabytes(free)} of memory is available")
+
+
+def _check_file_size(path: str) -> None:
+    """MapSizeError for a file too large to hold a map of MAX_CELLS cells, before reading it."""
+    try:
+        size = os.path.getsize(path)
+    except OSError:
+        return   # the read that follows reports it
+    if size > _MAX_FILE_BYTES:
+        raise MapSizeError(f"map file {path!r} is {size:,} bytes, more than a map of at most "
+                           f"{MAX_CELLS:,} cells takes")
 
 
 @dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
@@ -105,6 +172,7 @@ def parse_pogema_map(text: str, name: str = "") -> MapData:
     source = name or "POGEMA map"
     rows = _split_rows(text, source)
     h, w = len(rows), len(rows[0])
+    check_map_size(h, w, source)
     chars = _char_codes(rows)
     grid = chars == ord("#")
     start_mask = np.zeros((h, w), bool)
@@ -171,6 +239,7 @@ def read_movingai_map(path) -> MapData:
     """Read a MovingAI `.map` file (header `type`, `height H`, `width W`, `map`, then H rows).
     '@', 'O', 'T', 'W' are blocked; '.', 'G', 'S' free."""
     path = os.fspath(path)
+    _check_file_size(path)
     try:
         with open(path) as f:
             lines = f.read().splitlines()
@@ -198,6 +267,7 @@ def read_movingai_map(path) -> MapData:
         raise ValueError(f"{path}: bad height/width in header: {header['height']!r} x {header['width']!r}") from None
     if h <= 0 or w <= 0:
         raise ValueError(f"{path}: height and width must be positive, got {h} x {w}")
+    check_map_size(h, w, path)
     rows = [line.rstrip("\r\n") for line in lines[i:]]
     while rows and not rows[-1].strip():
         rows.pop()
@@ -228,7 +298,9 @@ def write_movingai_map(path, grid) -> None:
 # Generators (seeded, deterministic)
 
 def empty_grid(height: int, width: int) -> np.ndarray:
-    return np.zeros((_positive(height, "height"), _positive(width, "width")), bool)
+    h, w = _positive(height, "height"), _positive(width, "width")
+    check_map_size(h, w)
+    return np.zeros((h, w), bool)
 
 
 def random_grid(height: int, width: int, density: float = 0.2, seed: int = 0) -> np.ndarray:
@@ -238,6 +310,7 @@ def random_grid(height: int, width: int, density: float = 0.2, seed: int = 0) ->
     if not 0.0 <= density <= 1.0:
         raise ValueError(f"density must be in [0, 1], got {density}")
     h, w = _positive(height, "height"), _positive(width, "width")
+    check_map_size(h, w)
     return np.random.default_rng(seed).binomial(1, density, (h, w)).astype(bool)
 
 
@@ -251,6 +324,7 @@ def maze_grid(height: int = 21, width: int = 21, corridor_width: int = 1, wall_w
     With `loops` = 0 the maze is perfect (one path between any two cells); otherwise that
     fraction of the remaining walls between neighbouring rooms is opened as well."""
     h, w = _positive(height, "height"), _positive(width, "width")
+    check_map_size(h, w)
     cw, ww = _positive(corridor_width, "corridor width"), _positive(wall_width, "wall width")
     step = cw + ww
     nr, nc = (h + ww) // step, (w + ww) // step
@@ -316,6 +390,7 @@ def pogema_maze_grid(height: int = 21, width: int = 21, obstacle_density: float 
     instead would turn walls that ended next to the cut into full separators.
     """
     h, w = _positive(height, "height"), _positive(width, "width")
+    check_map_size(h, w)
     if not 0.0 <= obstacle_density <= 1.0:
         raise ValueError(f"obstacle density must be in [0, 1], got {obstacle_density}")
     comps = _positive(wall_components, "wall components")
@@ -409,6 +484,7 @@ def warehouse_map(shelf_rows: int = 6, shelves_per_row: int = 5, shelf_width: in
         _positive(value, what)
     h = vertical_gap * (shelf_rows + 1) + shelf_height * shelf_rows
     w = 2 * side_gap + shelf_width * shelves_per_row + horizontal_gap * (shelves_per_row - 1)
+    check_map_size(h, w, f"warehouse of {shelf_rows}x{shelves_per_row} shelves")
     grid = np.zeros((h, w), bool)
     for i in range(shelf_rows):
         r0 = vertical_gap * (i + 1) + shelf_height * i
@@ -516,6 +592,13 @@ def _is_legacy_corridor(text: str) -> bool:
 
 
 def _from_spec(spec: str, seed: int) -> MapData:
+    try:
+        return _generate(spec, seed)
+    except MapSizeError as e:
+        raise MapSizeError(f"map spec {spec!r}: {e}") from None
+
+
+def _generate(spec: str, seed: int) -> MapData:
     parts = spec.split(":")
     kind, args = parts[0].lower(), parts[1:]
     if kind == "maze" and len(args) > 1 and _is_legacy_corridor(args[1]):
@@ -532,6 +615,7 @@ def _from_spec(spec: str, seed: int) -> MapData:
         return MapData(random_grid(h, w, density, seed), name=spec)
     if kind == "maze":
         h, w = _parse_size(args[0], spec) if args else (21, 21)
+        check_map_size(h, w)   # before the try below turns it into a plain ValueError
         params = sample_pogema_maze_params(seed)
         for i, (key, what, cast) in enumerate((("obstacle_density", "density", float),
                                                ("wall_components", "wall components", int),
@@ -544,6 +628,7 @@ def _from_spec(spec: str, seed: int) -> MapData:
             raise ValueError(f"map spec {spec!r}: {e}") from None
     if kind == "perfect-maze":
         h, w = _parse_size(args[0], spec) if args else (21, 21)
+        check_map_size(h, w)
         cw = _parse_number(args[1], spec, "corridor width", int) if len(args) > 1 else 1
         ww = _parse_number(args[2], spec, "wall width", int) if len(args) > 2 else 1
         loops = _parse_number(args[3], spec, "loop fraction") if len(args) > 3 else 0.0
@@ -581,6 +666,7 @@ def _load_file(path: str) -> MapData:
     if not os.path.isfile(path):
         raise ValueError(f"map spec {path!r} is neither a generator ({', '.join(GENERATORS)}) "
                          f"nor an existing file")
+    _check_file_size(path)
     try:
         with open(path) as f:
             text = f.read()
