@@ -118,3 +118,141 @@ def test_good_scen_still_reads(tmp_path):
     assert data.starts.tolist() == [[0, 1]] and data.goals.tolist() == [[2, 2]]
     inst = make_instance("empty:8x8", 1, scen=_scen(tmp_path, "1"))
     assert inst.num_agents == 1
+
+
+# ------------------------------------------------------------------------------ outputs: helpers
+
+@lru_cache(maxsize=None)
+def _unshare_prefix() -> tuple | None:
+    """An unshare command giving a private mount namespace that may mount tmpfs, else None."""
+    probe = "d=$(mktemp -d) && mount -t tmpfs -o size=64k tmpfs $d && umount $d && rmdir $d"
+    for prefix in (("unshare", "--mount", "--propagation", "private"),
+                   ("unshare", "--user", "--map-root-user", "--mount", "--propagation", "private")):
+        try:
+            if subprocess.run([*prefix, "sh", "-c", probe], capture_output=True, timeout=30).returncode == 0:
+                return prefix
+        except (OSError, subprocess.TimeoutExpired):
+            continue
+    return None
+
+
+def in_private_mounts(tmp_path: Path, setup: str, command: str) -> dict:
+    """Runs sh `setup`, then `command`, in a private mount namespace with the cwd `tmp_path` (so
+    tmpfs mounts under it vanish with the namespace). The command's rc, out and err come back,
+    and `disk` (a folder the setup may mount): its listing and the text of disk/out.json."""
+    prefix = _unshare_prefix()
+    if prefix is None:
+        pytest.skip("needs a mount namespace (root or unprivileged user namespaces)")
+    (tmp_path / "disk").mkdir(exist_ok=True)
+    script = (f"set -e\n{setup}\nset +e\n{command} >cmd.out 2>cmd.err; echo $? >cmd.rc\n"
+              "rm -f disk/filler; ls -A disk >listing; cat disk/out.json >old 2>/dev/null; true\n")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.run([*prefix, "sh", "-c", script], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return {"rc": int((tmp_path / "cmd.rc").read_text()), "out": (tmp_path / "cmd.out").read_text(),
+            "err": (tmp_path / "cmd.err").read_text(),
+            "listing": (tmp_path / "listing").read_text().split(),
+            "old": (tmp_path / "old").read_text() if (tmp_path / "old").exists() else None}
+
+
+# A full disk holding an old result: 256 KiB of tmpfs, disk/out.json, the rest filled.
+FULL_DISK = ("mount -t tmpfs -o size=256k tmpfs disk\nprintf 'old result' >disk/out.json\n"
+             "dd if=/dev/zero of=disk/filler bs=4k 2>/dev/null || true")
+READ_ONLY_DISK = "mount -t tmpfs -o ro,size=64k tmpfs disk"
+
+
+# ------------------------------------------------------------------------------ fileio
+
+def test_atomic_write_onto_a_directory_names_it_and_leaves_nothing(tmp_path):
+    (tmp_path / "out").mkdir()
+    with pytest.raises(fileio.OutputError, match="is a directory"):
+        fileio.atomic_write_json(tmp_path / "out", {"a": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert list((tmp_path / "out").iterdir()) == []
+
+
+def test_a_failed_write_keeps_the_old_file_and_removes_its_temporary(tmp_path):
+    target = tmp_path / "result.json"
+    target.write_text("old result")
+
+    def full_disk(f):
+        f.write(b"half a res")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    with pytest.raises(fileio.OutputError) as info:
+        fileio.atomic_write(target, full_disk)
+    assert str(target) in str(info.value) and "No space left on device" in str(info.value)
+    assert isinstance(info.value, OSError) and info.value.errno == errno.ENOSPC
+    assert target.read_text() == "old result"
+    assert [p.name for p in tmp_path.iterdir()] == ["result.json"]
+
+
+def test_a_failed_write_by_path_removes_its_temporary(tmp_path):
+    target = tmp_path / "anim.gif"
+    with pytest.raises(fileio.OutputError, match="No space left"):
+        with fileio.atomic_path(target) as tmp:
+            assert tmp.parent == tmp_path and tmp.suffix == ".gif"  # writers that read the suffix
+            tmp.write_bytes(b"GIF8")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    assert list(tmp_path.iterdir()) == []
+    with fileio.atomic_path(target) as tmp:
+        tmp.write_bytes(b"GIF89a")
+    assert target.read_bytes() == b"GIF89a" and [p.name for p in tmp_path.iterdir()] == ["anim.gif"]
+
+
+def test_check_writable_names_the_path_and_the_reason(tmp_path):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("x")
+    cases = {tmp_path / "folder": "is a directory, not a file",
+             tmp_path / "file" / "r.json": f"{tmp_path / 'file'} is a file, not a folder",
+             tmp_path / "file" / "deeper" / "r.json": f"{tmp_path / 'file'} is a file, not a folder"}
+    for path, reason in cases.items():
+        with pytest.raises(fileio.OutputError) as info:
+            fileio.check_writable(path, "--output")
+        assert str(info.value) == f"cannot write --output {path}: {reason}"
+    fileio.check_writable(tmp_path / "new" / "sub" / "r.json", "--output")   # creatable: fine
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "folder"]  # and nothing made
+
+
+def test_check_writable_folder(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(fileio.OutputError, match="is a file, not a folder"):
+        fileio.check_writable_folder(tmp_path / "file", "--out")
+    with pytest.raises(fileio.OutputError, match="is a file, not a folder"):
+        fileio.check_writable_folder(tmp_path / "file" / "run", "--out")
+    fileio.check_writable_folder(tmp_path / "runs" / "a", "--out")
+    fileio.check_writable_folder(tmp_path, "--out")
+    assert [p.name for p in tmp_path.iterdir()] == ["file"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores permission bits (the read-only mount "
+                                              "test below covers it)")
+def test_check_writable_without_permission(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        with pytest.raises(fileio.OutputError, match="no permission to write in"):
+            fileio.check_writable(locked / "r.json", "--output")
+        with pytest.raises(fileio.OutputError, match="no permission to write in"):
+            fileio.check_writable_folder(locked / "run", "--out")
+    finally:
+        locked.chmod(0o700)
+
+
+def test_check_writable_on_a_read_only_file_system(tmp_path):
+    code = ("from mapf_gpt_core import fileio\n"
+            "for check, path in ((fileio.check_writable, 'disk/r.json'), (fileio.check_writable_folder, 'disk/run')):\n"
+            "    try:\n        check(path, '--out')\n    except fileio.OutputError as e:\n        print(e)\n")
+    got = in_private_mounts(tmp_path, READ_ONLY_DISK, f"{shlex.quote(sys.executable)} -c {shlex.quote(code)}")
+    assert got["out"].splitlines() == ["cannot write --out disk/r.json: disk is on a read-only file system",
+                                       "cannot write --out disk/run: disk is on a read-only file system"]
+
+
+def test_atomic_write_on_a_full_disk(tmp_path):
+    code = ("from mapf_gpt_core import fileio\ntry:\n"
+            "    fileio.atomic_write_json('disk/out.json', {'rows': list(range(100000))})\n"
+            "except fileio.OutputError as e:\n    print(e)\n")
+    got = in_private_mounts(tmp_path, FULL_DISK, f"{shlex.quote(sys.executable)} -c {shlex.quote(code)}")
+    assert got["out"].strip() == "cannot write disk/out.json: No space left on device"
+    assert got["old"] == "old result" and got["listing"] == ["out.json"]
