@@ -12,10 +12,7 @@ import array
 
 import numpy as np
 
-from mapf_gpt_core import NUM_ACTIONS
-
-NUM_TOKENS = 256  # mapf_gpt_core.tokenizer.NUM_TOKENS; repeated to keep this import light
-VOCAB_SIZE = 67
+from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE  # imports nothing heavy
 OCCUPIED, FREE = 100, 0
 
 
@@ -220,4 +217,36 @@ def read_fleet_state(msg) -> dict:
         "on_goal": on_goal, "executed_actions": executed,
         "missed_actions": int(msg.missed_actions), "rejected_messages": int(msg.rejected_messages),
         "late_messages": int(msg.late_messages), "step_latency_ms": float(msg.step_latency_ms),
+    }
+
+
+# ------------------------------------------------------------------------------ episode result
+
+def make_episode_result(status: int, metrics: dict):
+    """EpisodeResult of a FleetState STATUS_* code and the simulator's metrics (POGEMA's
+    ISR, CSR, SoC, makespan, ep_length plus the ROS counters and step latencies)."""
+    from mapf_gpt_msgs.msg import EpisodeResult
+
+    msg = EpisodeResult()
+    msg.status = int(status)
+    msg.isr, msg.csr = float(metrics.get("ISR", 0.0)), float(metrics.get("CSR", 0.0))
+    msg.soc, msg.makespan = int(metrics.get("SoC", 0)), int(metrics.get("makespan", 0))
+    msg.episode_length = int(metrics.get("ep_length", 0))
+    msg.missed_actions = int(metrics["missed_actions"])
+    msg.rejected_messages = int(metrics["rejected_messages"])
+    msg.late_messages = int(metrics["late_messages"])
+    msg.mean_step_latency_ms = float(metrics["mean_step_latency_ms"])
+    msg.max_step_latency_ms = float(metrics["max_step_latency_ms"])
+    return msg
+
+
+def read_episode_result(msg) -> dict:
+    """status and the metrics of an EpisodeResult, under the names the simulator's JSON uses."""
+    return {
+        "status": int(msg.status), "ISR": float(msg.isr), "CSR": float(msg.csr),
+        "SoC": int(msg.soc), "makespan": int(msg.makespan), "ep_length": int(msg.episode_length),
+        "missed_actions": int(msg.missed_actions), "rejected_messages": int(msg.rejected_messages),
+        "late_messages": int(msg.late_messages),
+        "mean_step_latency_ms": float(msg.mean_step_latency_ms),
+        "max_step_latency_ms": float(msg.max_step_latency_ms),
     }

@@ -14,6 +14,7 @@ a Fast DDS profile whitelisting 127.0.0.1 (--allow-network turns that off).
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import json
 import math
 import os
@@ -25,14 +26,17 @@ import tempfile
 import time
 from pathlib import Path
 
-from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments
+from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions, add_instance_arguments
+from mapf_gpt_core.config import add_options, from_args
+from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_ros.fleet_options import (MAX_RESTARTS, FleetOptionError, FleetOptions, ReloadOptions,
+                                        SimulatorOptions, default_shards)
 
 DESCRIPTION = __doc__
 
 POLICY_MODULE = "mapf_gpt_ros.policy_node"
 SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
 RECORDER_MODULE = "mapf_gpt_ros.recorder_node"
-MAX_RESTARTS = 3
 CONFIG_ERROR = 2  # exit status of a node that refused its parameters or weights
 
 
@@ -40,51 +44,13 @@ def add_arguments(parser) -> None:
     g = parser.add_argument_group("instance (as `mapf-gpt run`)")
     add_instance_arguments(g, seed_help="seed of the map generator, the instance, the random-init "
                                         "model and the policy nodes' samplers")
-    g = parser.add_argument_group("policy (as `mapf-gpt run`)")
-    g.add_argument("--weights", default=None,
-                   help="checkpoint file in MAPF-GPT's layout (default: weights/default.pt of the "
-                   "repository if present, else a seeded random init of --preset, with a warning)")
-    g.add_argument("--preset", default="2M", help="model size of the random init used without weights: "
-                   "tiny, small, 2M, 6M or 85M")
-    g.add_argument("--device", default=None,
-                   help="torch device of the policy nodes: cpu, cuda, cuda:N or mps (default: CUDA, "
-                   "then MPS, then CPU)")
-    g.add_argument("--greedy", action="store_true",
-                   help="take the most likely action (default: sample, seeded by --seed; only one "
-                   "shard reproduces the in-process sampler's stream exactly)")
-    g.add_argument("--precision", default="auto", choices=["auto", "float32", "bfloat16"],
-                   help="inference precision; auto = bf16 autocast where the hardware has native bf16")
-    g.add_argument("--batch-size", type=int, default=None, help="agents per model call in a shard node")
-    g.add_argument("--threads", type=int, default=1, help="torch CPU threads per policy process")
+    g = parser.add_argument_group("policy (as `mapf-gpt run`; every policy node gets these)")
+    add_options(g, PolicyOptions, skip=("seed",))  # the samplers use the instance --seed
+    add_options(g, ReloadOptions)
+    g = parser.add_argument_group("simulator")
+    add_options(g, SimulatorOptions)
     g = parser.add_argument_group("fleet")
-    g.add_argument("--shards", type=int, default=None,
-                   help="0: one policy node per agent (per-agent topics); K>0: K shard nodes with "
-                   "batched inference (default: 0 up to 16 agents, else one shard per 256 agents, "
-                   "at most 4)")
-    g.add_argument("--agents-per-process", type=int, default=None,
-                   help="per-agent mode: how many per-agent policy nodes share one process (default: "
-                   "1 up to 8 agents, else as many as keep it to one policy process per CPU core)")
-    g.add_argument("--action-timeout", type=float, default=5.0,
-                   help="seconds the simulator waits for a step's actions (a missing one is a wait)")
-    g.add_argument("--startup-timeout", type=float, default=180.0,
-                   help="seconds to wait for every node to connect before step 0")
-    g.add_argument("--step-period", type=float, default=0.0, help="minimum seconds per step (0: free-running)")
-    g.add_argument("--restart-policy-nodes", action="store_true",
-                   help=f"restart a policy node process that dies (at most {MAX_RESTARTS} times each)")
-    g.add_argument("--watch-weights", action="store_true",
-                   help="policy nodes reload when the --weights file is replaced on disk")
-    g = parser.add_argument_group("output and ROS")
-    g.add_argument("--output", default=None,
-                   help="write FILE.json: metrics, instance, the trajectory (trajectory[step][agent] = "
-                   "[row, col]), actions[step][agent], the checkpoint behind each action, step latencies")
-    g.add_argument("--record", default=None, help="write a headless Rerun recording FILE.rrd (recorder node)")
-    g.add_argument("--domain-id", type=int, default=None,
-                   help="ROS_DOMAIN_ID of the fleet (default: $ROS_DOMAIN_ID or 0)")
-    g.add_argument("--allow-network", action="store_true",
-                   help="let DDS discovery use real network interfaces (default: loopback only)")
-    g.add_argument("--log-dir", default=None, help="folder for the nodes' logs (default: a temp folder)")
-    g.add_argument("--timeout", type=float, default=0.0,
-                   help="abort the whole fleet after this many seconds (0: no limit)")
+    add_options(g, FleetOptions)
 
 
 # ------------------------------------------------------------------------------ processes
@@ -155,12 +121,6 @@ def _stop_all(children: list[Child], grace: float = 5.0) -> None:
                 pass
 
 
-def default_shards(num_agents: int) -> int:
-    if num_agents <= 16:
-        return 0
-    return min(4, math.ceil(num_agents / 256))
-
-
 def default_agents_per_process(num_agents: int, cores: int | None = None) -> int:
     """Per-agent mode: one process per agent up to 8 agents (the decentralised picture, and
     cheap), else one policy process per CPU core. Measured at 32 agents on 2 cores
@@ -175,8 +135,9 @@ def default_agents_per_process(num_agents: int, cores: int | None = None) -> int
 
 # ------------------------------------------------------------------------------ main
 
-def _resolve_weights(args, workdir: Path) -> tuple[str, str]:
-    weights = args.weights
+def _resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
+    """(checkpoint path every policy node loads, how to describe it); CheckpointError."""
+    weights = policy.weights
     if weights is None and DEFAULT_WEIGHTS.exists():
         weights = str(DEFAULT_WEIGHTS)
     if weights:
@@ -186,11 +147,11 @@ def _resolve_weights(args, workdir: Path) -> tuple[str, str]:
         return str(path), f"{path}"
     from mapf_gpt_core.model import random_model, save_checkpoint
     print(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a RANDOM "
-          f"initialisation of preset {args.preset} (seed {args.seed}). Its actions are "
+          f"initialisation of preset {policy.preset} (seed {policy.seed}). Its actions are "
           f"meaningless; pass --weights FILE for a trained model.", file=sys.stderr, flush=True)
-    path = workdir / f"random_{args.preset}_seed{args.seed}.pt"
-    save_checkpoint(path, random_model(args.preset, seed=args.seed), note="random init (mapf-gpt fleet)")
-    return str(path), f"random-init {args.preset} (seed {args.seed})"
+    path = workdir / f"random_{policy.preset}_seed{policy.seed}.pt"
+    save_checkpoint(path, random_model(policy.preset, seed=policy.seed), note="random init (mapf-gpt fleet)")
+    return str(path), f"random-init {policy.preset} (seed {policy.seed})"
 
 
 def metrics_table(summary: dict) -> str:
@@ -206,54 +167,59 @@ def metrics_table(summary: dict) -> str:
 
 
 def main(args) -> int:
+    from mapf_gpt_core.model import CheckpointError
     from mapf_gpt_ros.environment import fleet_environment
+    from mapf_gpt_ros.nodecli import argv_of
 
-    for name in ("agents", "max_steps", "agents_per_process", "batch_size"):
-        if getattr(args, name) is not None and getattr(args, name) < 1:
-            raise SystemExit(f"mapf-gpt fleet: --{name.replace('_', '-')} must be >= 1")
-    if args.action_timeout <= 0:
-        raise SystemExit("mapf-gpt fleet: --action-timeout must be > 0")
+    try:
+        instance_options = from_args(InstanceOptions, args)
+        policy_options = from_args(PolicyOptions, args)
+        reload_options = from_args(ReloadOptions, args)
+        sim_options = from_args(SimulatorOptions, args)
+        fleet = from_args(FleetOptions, args)
+    except (OptionError, FleetOptionError) as exc:
+        print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
+        return 2
+    for name in ("agents", "max_steps"):
+        if getattr(instance_options, name) < 1:
+            print(f"mapf-gpt fleet: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
+            return 2
+    try:
+        instance = instance_options.make()
+    except (ValueError, OSError) as exc:  # make_instance's user errors: bad map, scen, agents
+        print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
+        return 2
+    n = int(instance.num_agents)
+    try:
+        shards = sim_options.shards_for(n)
+    except FleetOptionError as exc:
+        print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
+        return 2
+    per_process = fleet.agents_per_process or default_agents_per_process(n)
     workdir = Path(tempfile.mkdtemp(prefix="mapf_gpt_fleet_"))
-    log_dir = Path(args.log_dir) if args.log_dir else workdir
+    log_dir = Path(fleet.log_dir) if fleet.log_dir else workdir
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = fleet_environment(args.domain_id, args.allow_network)
-
-    from mapf_gpt_core.instances import make_instance
-    map_spec = args.map if args.map is not None or args.scen is not None else DEFAULT_MAP
+    env = fleet_environment(fleet.domain_id, fleet.allow_network)
     try:
-        instance = make_instance(map_spec, args.agents, seed=args.seed, scen=args.scen,
-                                 max_distance=args.max_distance)
-    except (ValueError, OSError) as exc:
+        weights, weights_text = _resolve_weights(policy_options, workdir)
+    except (CheckpointError, OSError) as exc:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
         return 2
-    n = int(len(instance.starts))
-    per_process = args.agents_per_process or default_agents_per_process(n)
-    shards = default_shards(n) if args.shards is None else args.shards
-    if not 0 <= shards <= n:
-        raise SystemExit(f"mapf-gpt fleet: --shards must be in 0..{n} (the number of agents), got {shards}")
-    try:
-        weights, weights_text = _resolve_weights(args, workdir)
-    except Exception as exc:
-        print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
-        return 2
-    result_json = Path(args.output).resolve() if args.output else workdir / "result.json"
+    result_json = Path(fleet.output).resolve() if fleet.output else workdir / "result.json"
     if result_json.exists():
         result_json.unlink()
 
     py = sys.executable
-    sim_argv = [py, "-m", SIMULATOR_MODULE, "--map", map_spec or "", "--agents", str(n), "--seed", str(args.seed),
-                "--max-steps", str(args.max_steps), "--shards", str(shards),
-                "--action-timeout", str(args.action_timeout), "--startup-timeout", str(args.startup_timeout),
-                "--step-period", str(args.step_period), "--output", str(result_json),
-                "--expect-recorder", "true" if args.record else "false"]
-    if args.scen:
-        sim_argv += ["--scen", str(Path(args.scen).resolve())]
-    if args.max_distance is not None:
-        sim_argv += ["--max-distance", str(args.max_distance)]
-    policy_common = ["--weights", weights, "--num-agents", str(n), "--device", args.device or "",
-                     "--precision", args.precision, "--batch-size", str(args.batch_size or 0),
-                     "--greedy", "true" if args.greedy else "false", "--seed", str(args.seed),
-                     "--threads", str(args.threads), "--watch-weights", "true" if args.watch_weights else "false"]
+    # The simulator gets the resolved instance and layout, so it builds exactly this one.
+    node_instance = dataclasses.replace(
+        instance_options, map=instance_options.map_spec, agents=n,
+        scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
+    sim_argv = [py, "-m", SIMULATOR_MODULE,
+                *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards)),
+                "--output", str(result_json), "--expect-recorder", "true" if fleet.record else "false"]
+    policy_common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
+    policy_common += ["--num-agents", str(n)]
+    args_map = instance_options.map_spec or instance_options.scen
 
     children: list[Child] = []
     interrupted = {"sig": None}
@@ -263,9 +229,9 @@ def main(args) -> int:
     old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
     mode = "per-agent" if shards == 0 else f"{shards} shards"
-    print(f"[fleet] {n} agents on {args.map} ({mode}), weights: {weights_text}, "
-          f"domain {env.get('ROS_DOMAIN_ID', '0')}, {'network allowed' if args.allow_network else 'loopback only'}, "
-          f"logs in {log_dir}" + ("" if args.log_dir else " (removed after a clean run)"), flush=True)
+    print(f"[fleet] {n} agents on {args_map} ({mode}), weights: {weights_text}, "
+          f"domain {env.get('ROS_DOMAIN_ID', '0')}, {'network allowed' if fleet.allow_network else 'loopback only'}, "
+          f"logs in {log_dir}" + ("" if fleet.log_dir else " (removed after a clean run)"), flush=True)
     failures: list[str] = []
     try:
         simulator = Child("simulator", sim_argv, env, log_dir, "simulator")
@@ -284,8 +250,8 @@ def main(args) -> int:
                                       "--num-shards", str(shards), *policy_common], env, log_dir, "policy"))
         children += policies
         recorder = None
-        if args.record:
-            recorder = Child("recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(args.record).resolve())],
+        if fleet.record:
+            recorder = Child("recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(fleet.record).resolve())],
                              env, log_dir, "recorder")
             children.append(recorder)
         print(f"[fleet] started {len(children)} processes (1 simulator, {len(policies)} policy"
@@ -295,14 +261,14 @@ def main(args) -> int:
         while simulator.poll() is None:
             if interrupted["sig"] is not None:
                 break
-            if args.timeout and time.monotonic() - started > args.timeout:
-                failures.append(f"fleet timeout after {args.timeout:.0f} s")
+            if fleet.timeout and time.monotonic() - started > fleet.timeout:
+                failures.append(f"fleet timeout after {fleet.timeout:.0f} s")
                 break
             for c in policies:
                 rc = c.poll()
                 if rc is None:
                     continue
-                if args.restart_policy_nodes and c.restarts < MAX_RESTARTS:
+                if fleet.restart_policy_nodes and c.restarts < MAX_RESTARTS:
                     c.restarts += 1
                     print(f"[fleet] {c.name} exited with {rc}; restarting ({c.restarts}/{MAX_RESTARTS})", flush=True)
                     c.start()
@@ -368,7 +334,7 @@ def main(args) -> int:
         rc = c.poll()
         if c.role != "policy" and rc not in (0, None) or any(c.name in f for f in failures):
             print(f"[fleet] --- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr, flush=True)
-    if not failures and interrupted["sig"] is None and args.log_dir is None:
+    if not failures and interrupted["sig"] is None and fleet.log_dir is None:
         shutil.rmtree(workdir, ignore_errors=True)  # kept (logs, weights) when something failed
     if interrupted["sig"] is not None:
         return 130

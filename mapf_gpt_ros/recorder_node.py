@@ -11,21 +11,30 @@ from __future__ import annotations
 import signal
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
+from rclpy.node import Node
 
-from mapf_gpt_ros.nodecli import NodeCommand, Param
+from mapf_gpt_core.config import option
+from mapf_gpt_msgs.msg import EpisodeResult, FleetState
+from mapf_gpt_ros import conversions as conv
+from mapf_gpt_ros import qos
+from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from nav_msgs.msg import OccupancyGrid
 
-COMMAND = NodeCommand(
-    prog="mapf-gpt-recorder-node",
-    description=__doc__.split("\n\n")[0],
-    params=[
-        Param("output", "fleet.rrd", "the Rerun recording to write"),
-        Param("app_id", "mapf_gpt_fleet", "Rerun application id of the recording"),
-        Param("exit_on_episode_end", True, "close the file and exit once the final /fleet/state arrives"),
-        Param("result_timeout", 3.0, "seconds to wait for /fleet/result after the final state"),
-    ],
-)
+
+@dataclass
+class RecorderOptions:
+    output: str = option("fleet.rrd", "the Rerun recording to write")
+    app_id: str = option("mapf_gpt_fleet", "Rerun application id of the recording")
+    exit_on_episode_end: bool = option(True, "close the file and exit once the final "
+                                             "/fleet/state arrives")
+    result_timeout: float = option(3.0, "seconds to wait for /fleet/result after the final state")
+
+
+COMMAND = NodeCommand(prog="mapf-gpt-recorder-node", description=__doc__.split("\n\n")[0],
+                      params=params_of(RecorderOptions))
 
 ROS_COUNTERS = ("missed_actions", "rejected_messages", "late_messages", "step_latency_ms")
 
@@ -56,7 +65,7 @@ class StreamingRecording:
             return
         if state["step"] <= self.last_step:
             self.duplicates += 1  # the final state repeats the last step
-            if state["status"] != 0:
+            if state["status"] != FleetState.STATUS_RUNNING:
                 self.final_status = state["status"]
             return
         from mapf_gpt_core.recording import EpisodeRecorder
@@ -67,7 +76,7 @@ class StreamingRecording:
                                scalars={k: float(state[k]) for k in ROS_COUNTERS})
         self.last_step = state["step"]
         self.steps += 1
-        if state["status"] != 0:
+        if state["status"] != FleetState.STATUS_RUNNING:
             self.final_status = state["status"]
 
     def close(self, metrics: dict | None = None) -> bool:
@@ -77,18 +86,59 @@ class StreamingRecording:
         return True
 
 
+class RecorderNode(Node):
+    """`RecorderNode(flags)`: follows /map, /fleet/state and /fleet/result into
+    `self.recording` (a StreamingRecording) and `self.result` (the episode's metrics)."""
+
+    def __init__(self, flags: dict, **node_kwargs):
+        super().__init__("mapf_gpt_recorder", parameter_overrides=COMMAND.overrides_for(flags),
+                         **node_kwargs)
+        self.options = to_options(RecorderOptions, COMMAND.declare(self))
+        self.recording = StreamingRecording(self.options.output, self.options.app_id)
+        self.result: dict = {}
+        self.create_subscription(OccupancyGrid, qos.MAP_TOPIC, self._on_map, qos.MAP_QOS)
+        self.create_subscription(FleetState, qos.FLEET_STATE_TOPIC, self._on_state, qos.STATE_QOS)
+        self.create_subscription(EpisodeResult, qos.RESULT_TOPIC, self._on_result, qos.RESULT_QOS)
+
+    def _on_map(self, msg) -> None:
+        try:
+            self.recording.set_map(conv.occupancy_to_grid(msg))
+        except conv.MessageError as exc:
+            self.get_logger().warning(f"ignored map: {exc}")
+
+    def _on_state(self, msg) -> None:
+        try:
+            self.recording.add(conv.read_fleet_state(msg))
+        except conv.MessageError as exc:
+            self.get_logger().warning(f"ignored fleet state: {exc}")
+
+    def _on_result(self, msg) -> None:
+        self.result = conv.read_episode_result(msg)
+
+    def run(self, executor, stop: dict) -> int:
+        recording, options = self.recording, self.options
+        while not stop["flag"]:
+            executor.spin_once(timeout_sec=0.1)
+            if options.exit_on_episode_end and recording.final_status is not None:
+                break
+        deadline = time.monotonic() + float(options.result_timeout)
+        while not stop["flag"] and not self.result and recording.final_status is not None \
+                and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if recording.recorder is None:
+            why = "no /map received" if recording.pending else "no /fleet/state received"
+            self.get_logger().error(f"{why}: nothing recorded")
+            return 1
+        recording.close(self.result or None)
+        self.get_logger().info(f"wrote {options.output} ({recording.steps} steps)")
+        return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    overrides, ros_args = COMMAND.parse(argv)
+    flags, ros_args = COMMAND.parse(argv)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
-
-    from mapf_gpt_msgs.msg import FleetState
-    from nav_msgs.msg import OccupancyGrid
-
-    from mapf_gpt_ros import conversions as conv
-    from mapf_gpt_ros import qos
 
     rclpy.init(args=["mapf-gpt-recorder-node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     stop = {"flag": False}
@@ -97,61 +147,23 @@ def main(argv: list[str] | None = None) -> int:
         stop["flag"] = True
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    node = Node("mapf_gpt_recorder")
-    recording = None
+    node = None
     try:
-        from mapf_gpt_msgs.msg import EpisodeResult
-
-        p = COMMAND.declare(node, overrides)
-        recording = StreamingRecording(p["output"], p["app_id"])
-        result = {}
-
-        def on_map(msg):
-            recording.set_map(conv.occupancy_to_grid(msg))
-
-        def on_state(msg):
-            try:
-                recording.add(conv.read_fleet_state(msg))
-            except conv.MessageError as exc:
-                node.get_logger().warning(f"ignored fleet state: {exc}")
-
-        def on_result(msg):
-            result.update(status=int(msg.status), ISR=msg.isr, CSR=msg.csr, SoC=msg.soc,
-                          makespan=msg.makespan, ep_length=msg.episode_length,
-                          missed_actions=msg.missed_actions, rejected_messages=msg.rejected_messages,
-                          late_messages=msg.late_messages,
-                          mean_step_latency_ms=msg.mean_step_latency_ms)
-
-        node.create_subscription(OccupancyGrid, qos.MAP_TOPIC, on_map, qos.MAP_QOS)
-        node.create_subscription(FleetState, qos.FLEET_STATE_TOPIC, on_state, qos.STATE_QOS)
-        node.create_subscription(EpisodeResult, qos.RESULT_TOPIC, on_result, qos.RESULT_QOS)
+        try:
+            node = RecorderNode(flags)
+        except ParameterError as exc:
+            print(f"mapf-gpt-recorder-node: {exc}", file=sys.stderr)
+            return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop["flag"]:
-            executor.spin_once(timeout_sec=0.1)
-            if p["exit_on_episode_end"] and recording.final_status is not None:
-                break
-        deadline = time.monotonic() + float(p["result_timeout"])
-        while not stop["flag"] and not result and recording.final_status is not None \
-                and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        if recording.recorder is None:
-            why = "no /map received" if recording.pending else "no /fleet/state received"
-            node.get_logger().error(f"{why}: nothing recorded")
-            return 1
-        recording.close(result or None)
-        node.get_logger().info(f"wrote {p['output']} ({recording.steps} steps)")
-        return 0
-    except Exception as exc:
-        print(f"mapf-gpt-recorder-node: {type(exc).__name__}: {exc}", file=sys.stderr)
-        if recording is not None:
-            try:
-                recording.close()
-            except Exception:
-                pass
-        return 2
+        try:
+            return node.run(executor, stop)
+        except OSError as exc:  # the recording cannot be written (folder, disk, permissions)
+            print(f"mapf-gpt-recorder-node: cannot write {node.options.output}: {exc}", file=sys.stderr)
+            return 2
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
 

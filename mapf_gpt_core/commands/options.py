@@ -6,7 +6,10 @@
 from __future__ import annotations
 
 import importlib.resources
+from dataclasses import dataclass
 from pathlib import Path
+
+from mapf_gpt_core.config import add_options, option
 
 # The shipped weights: weights/default.pt of the repository, installed as package data of
 # `mapf_gpt_weights` (setup.py), so this lookup works for editable and regular installs alike.
@@ -20,21 +23,42 @@ MAP_HELP = ("map: a generator spec (random:HxW[:density], maze:HxW[:density[:com
             f"else {DEFAULT_MAP}")
 
 
+@dataclass
+class InstanceOptions:
+    """The instance of an episode: `mapf-gpt run`, `fleet`, `simulate`, `solve` and the
+    simulator node's parameters all take these fields."""
+
+    map: str | None = option(None, MAP_HELP)
+    scen: str | None = option(None, "MovingAI .scen file: use its first --agents agents (else "
+                                    "a seeded generated instance on --map)")
+    agents: int = option(DEFAULT_AGENTS, "number of agents")
+    seed: int = option(0, "seed of the map generator and of the instance sampling")
+    max_steps: int = option(256, "episode time limit (POGEMA's max_episode_steps)")
+    max_distance: int | None = option(None, "sampled goals lie within this BFS distance of "
+                                            "their start (unset: anywhere in the start's component)")
+
+    @property
+    def map_spec(self) -> str | None:
+        """--map, else None when a scen names its map, else DEFAULT_MAP."""
+        if self.map:
+            return self.map
+        return None if self.scen else DEFAULT_MAP
+
+    def make(self):
+        """The Instance (ValueError / OSError for a bad map, scen or agent count)."""
+        from mapf_gpt_core.instances import make_instance
+
+        return make_instance(self.map_spec, self.agents, self.seed, scen=self.scen or None,
+                             max_distance=self.max_distance)
+
+
 def add_instance_arguments(group, seed_help: str, agents_default: int | None = DEFAULT_AGENTS,
                            agents_help: str = "number of agents", max_steps: bool = True) -> None:
-    """--map, --scen, --agents, --seed, --max-distance and (optionally) --max-steps."""
-    group.add_argument("--map", default=None, help=MAP_HELP)
-    group.add_argument("--scen", default=None,
-                       help="MovingAI .scen file: use its first --agents agents (else a seeded "
-                            "generated instance on --map)")
+    """--map, --scen, --agents, --seed, --max-distance and (optionally) --max-steps, from
+    InstanceOptions; `seed_help` and `agents_help` say what they mean for this command."""
+    add_options(group, InstanceOptions, skip=("agents", "seed") + (() if max_steps else ("max_steps",)))
     group.add_argument("--agents", type=int, default=agents_default, help=agents_help)
-    group.add_argument("--seed", type=int, default=0, help=seed_help)
-    if max_steps:
-        group.add_argument("--max-steps", type=int, default=256,
-                           help="episode time limit (POGEMA's max_episode_steps)")
-    group.add_argument("--max-distance", type=int, default=None,
-                       help="sampled goals lie within this BFS distance of their start "
-                            "(unset: anywhere in the start's component)")
+    group.add_argument("--seed", type=int, default=InstanceOptions.seed, help=seed_help)
 
 
 def format_table(rows, key_header: str = "metric") -> str:

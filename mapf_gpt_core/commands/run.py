@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments, format_metrics
+from mapf_gpt_core.config import add_options, from_args
+from mapf_gpt_core.policy_options import OptionError, PolicyOptions
 
 DESCRIPTION = __doc__
 GIF_MAX_FRAMES = 200
@@ -28,28 +30,7 @@ def add_arguments(parser) -> None:
     add_instance_arguments(g, seed_help="seed of the map generator, the instance, the random-init "
                                         "model and the policy's sampler")
     g = parser.add_argument_group("policy")
-    g.add_argument("--weights", default=None,
-                   help="checkpoint file in MAPF-GPT's layout (default: weights/default.pt of "
-                        "the repository if present, else a random init of --preset)")
-    g.add_argument("--preset", default="2M",
-                   help="model size of the random init used without weights: tiny, small, 2M, "
-                        "6M or 85M")
-    g.add_argument("--device", default=None,
-                   help="torch device: cpu, cuda, cuda:N or mps (default: CUDA, then MPS, then CPU)")
-    g.add_argument("--greedy", action="store_true",
-                   help="take the most likely action (default: sample from the policy, "
-                        "seeded by --seed, as MAPF-GPT does)")
-    g.add_argument("--precision", default="auto",
-                   choices=["auto", "float32", "bfloat16", "bfloat16-full"],
-                   help="inference precision; bfloat16 = autocast (fp32 weights, bf16 matmuls), "
-                        "bfloat16-full = bf16 weights and activations (fastest on CPU); auto = "
-                        "bf16 autocast where the hardware has native bf16, else float32")
-    g.add_argument("--batch-size", type=int, default=None,
-                   help="agents per model call (default: 256 on CPU, 8192 on CUDA)")
-    g.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (default: torch's choice)")
-    g.add_argument("--compile", action="store_true",
-                   help="torch.compile the model (slow start, faster long runs)")
+    add_options(g, PolicyOptions, skip=("seed",))  # the sampler uses the instance --seed
     g = parser.add_argument_group("output")
     g.add_argument("--output", default=None,
                    help="write FILE.json: metrics, instance, policy and the trajectory "
@@ -157,23 +138,19 @@ def _write_json(path: str, record: dict) -> None:
 
 
 def _build_policy(args):
-    """(Policy, description of the weights) or raises ValueError/CheckpointError."""
+    """(Policy, description of the weights) or raises OptionError/CheckpointError."""
     from mapf_gpt_core.model import random_model
-    from mapf_gpt_core.policy import Policy
 
-    weights = args.weights
-    if weights is None and DEFAULT_WEIGHTS.exists():
-        weights = str(DEFAULT_WEIGHTS)
-    options = dict(device=args.device, greedy=args.greedy, seed=args.seed,
-                   batch_size=args.batch_size, precision=args.precision,
-                   compile=args.compile, num_threads=args.threads)
-    if weights is not None:
-        return Policy(weights, **options), weights
-    model = random_model(args.preset, seed=args.seed)
+    options = from_args(PolicyOptions, args)
+    if options.weights is None and DEFAULT_WEIGHTS.exists():
+        options = options.replace(weights=str(DEFAULT_WEIGHTS))
+    if options.weights is not None:
+        return options.build(), options.weights
+    model = random_model(options.preset, seed=options.seed)
     print(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a RANDOM "
-          f"initialisation of preset {args.preset} (seed {args.seed}). Its actions are "
+          f"initialisation of preset {options.preset} (seed {options.seed}). Its actions are "
           f"meaningless; pass --weights FILE for a trained model.", file=sys.stderr, flush=True)
-    return Policy(model, **options), f"random:{args.preset}:seed{args.seed}"
+    return options.build(model), f"random:{options.preset}:seed{options.seed}"
 
 
 def main(args) -> int:
@@ -202,7 +179,7 @@ def main(args) -> int:
         return 2
     try:
         policy, weights = _build_policy(args)
-    except (CheckpointError, ValueError) as e:
+    except (CheckpointError, OptionError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
 

@@ -1,10 +1,9 @@
 """Rerun recordings, read back with Rerun's own reader (rerun.chunk.RrdReader)."""
 import numpy as np
 import pytest
+import rerun.chunk as rr_chunk  # rerun-sdk is a hard requirement: a missing one must fail
 
 from mapf_gpt_core.recording import EpisodeRecorder, agent_colors, write_recording
-
-rr_chunk = pytest.importorskip("rerun.chunk")  # rerun-sdk is a hard requirement of the project
 
 GRID = np.zeros((5, 6), dtype=bool)
 GRID[1, 1] = GRID[3, 2] = True

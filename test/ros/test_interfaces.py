@@ -73,6 +73,11 @@ def test_fleet_state_and_other_messages_roundtrip():
     np.testing.assert_array_equal(state["goals"], goals)
     np.testing.assert_array_equal(state["on_goal"], on_goal)
     assert (state["step"], state["status"], state["missed_actions"], state["late_messages"]) == (5, 1, 3, 2)
+    metrics = {"ISR": 0.5, "CSR": 0.0, "SoC": 12, "makespan": 9, "ep_length": 10,
+               "missed_actions": 1, "rejected_messages": 2, "late_messages": 3,
+               "mean_step_latency_ms": 1.25, "max_step_latency_ms": 4.5}
+    result = roundtrip(conv.make_episode_result(FleetState.STATUS_TRUNCATED, metrics))
+    assert conv.read_episode_result(result) == {"status": FleetState.STATUS_TRUNCATED, **metrics}
     for m in (EpisodeResult(isr=0.5, soc=12), WeightsUpdate(path="/x.pt", from_step=4, request_id="r"),
               WeightsStatus(node_name="/n", success=True, effective_step=3),
               ReloadWeights.Request(path="/w.pt", from_step=7),

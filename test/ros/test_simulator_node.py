@@ -16,8 +16,8 @@ pytestmark = pytest.mark.ros
 
 def start_simulator(env, tmp_path, *args):
     out = tmp_path / "sim.json"
-    proc = subprocess.Popen([sys.executable, "-m", "mapf_gpt_ros.simulator_node", *args,
-                             "--output", str(out)], env=env, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "mapf_gpt_ros.simulator_node",
+                             "--output", str(out), *args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     return proc, out
 
@@ -78,18 +78,27 @@ def test_bad_actions_are_counted_and_dropped(ros, tmp_path):
 
 
 def test_no_policy_nodes_never_blocks(ros, tmp_path):
-    proc, out = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--agents", "3",
-                                "--max-steps", "3", "--action-timeout", "0.2", "--startup-timeout", "1",
-                                "--shards", "1")
+    # Parameters three ways: flags, a node-scoped --params-file and --ros-args -p (flags win).
+    params = tmp_path / "sim.yaml"
+    params.write_text("mapf_gpt_simulator:\n  ros__parameters:\n    agents: 3\n"
+                      "    max_steps: 3\n    action_timeout: 0.2\n"
+                      "other_node:\n  ros__parameters:\n    agents: 7\n")
+    proc, out = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--shards", "1",
+                                "--startup-timeout", "1", "--ros-args", "--params-file", str(params),
+                                "-p", "startup_timeout:=60.0", "-p", "shards:=0")
+    started = time.monotonic()
     stdout = proc.communicate(timeout=90)[0]
     assert proc.returncode == 0, stdout
     assert "start-up timeout" in stdout
-    m = json.loads(out.read_text())["metrics"]
+    assert time.monotonic() - started < 50  # the flag's 1 s, not the -p 60 s
+    result = json.loads(out.read_text())
+    assert (result["mode"], result["num_agents"]) == ("1 shards", 3)
+    m = result["metrics"]
     assert (m["ep_length"], m["missed_actions"]) == (3, 9)
 
 
 def test_bad_parameters_are_refused(ros, tmp_path):
-    proc, _ = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--agents", "3", "--shards", "-1")
+    proc, _ = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--agents", "3", "--shards", "-3")
     stdout = proc.communicate(timeout=60)[0]
     assert proc.returncode == 2 and "shards must be >= 0" in stdout
     help_text = subprocess.run([sys.executable, "-m", "mapf_gpt_ros.simulator_node", "--help"],

@@ -1,0 +1,101 @@
+"""The simulator's inbox for one step's actions: which answers count, which are rejected.
+
+The rules (docs/ROS.md, "Step protocol"): an answer for an older step is late (dropped,
+counted); an answer with the wrong agent or shard id on a topic, for a future step, with an
+action outside 0..4, agent ids outside the shard, or a second answer for an agent is rejected
+(counted, with the reason); the first valid answer of each agent is kept with the checkpoint
+that chose it. Pure Python over the message fields (no ROS calls), so the rules are tested
+in-process; the simulator node moves the messages and logs the reasons.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mapf_gpt_core import NUM_ACTIONS
+from mapf_gpt_ros import conversions as conv
+
+
+class ActionInbox:
+    """`ActionInbox(num_agents, shard_bounds=None)`; `open(step)`, then `offer_agent(agent,
+    msg)` / `offer_shard(shard, msg)` per message (-> None, or the reason it was rejected),
+    then `close()` -> the number of agents without an action (they wait)."""
+
+    def __init__(self, num_agents: int, shard_bounds: np.ndarray | None = None):
+        n = int(num_agents)
+        self.num_agents = n
+        self.bounds = shard_bounds
+        self.actions = np.zeros(n, dtype=np.int64)
+        self.received = np.zeros(n, dtype=bool)
+        self.checkpoint = np.full(n, -1, dtype=np.int64)  # index into checkpoint_ids
+        self.checkpoint_ids: list[str] = []
+        self._checkpoint_index: dict[str, int] = {}
+        self.step = 0
+        self.missed = self.rejected = self.late = 0
+        self.decision_ms = 0.0  # slowest policy answer of the current step
+
+    def open(self, step: int) -> None:
+        self.step = int(step)
+        self.actions[:] = 0
+        self.received[:] = False
+        self.checkpoint[:] = -1
+        self.decision_ms = 0.0
+
+    def close(self) -> int:
+        missing = int(self.num_agents - self.received.sum())
+        self.missed += missing
+        return missing
+
+    # ------------------------------------------------------------------ offers
+    def offer_agent(self, agent: int, msg) -> str | None:
+        if msg.agent_id != agent:
+            return self._reject(f"agent id {msg.agent_id} on the topic of agent {agent}")
+        if msg.step < self.step:
+            self.late += 1
+            return None
+        if msg.step > self.step:
+            return self._reject(f"agent {agent} answered step {msg.step} during step {self.step}")
+        if not 0 <= msg.action < NUM_ACTIONS:
+            return self._reject(f"agent {agent} step {msg.step}: action {msg.action} is not in "
+                                f"0..{NUM_ACTIONS - 1}")
+        if self.received[agent]:
+            return self._reject(f"agent {agent} answered step {msg.step} twice")
+        self._accept(np.array([agent]), np.array([msg.action]), msg)
+        return None
+
+    def offer_shard(self, shard: int, msg) -> str | None:
+        if msg.shard_id != shard:
+            return self._reject(f"shard id {msg.shard_id} on the topic of shard {shard}")
+        if msg.step < self.step:
+            self.late += 1
+            return None
+        if msg.step > self.step:
+            return self._reject(f"shard {shard} answered step {msg.step} during step {self.step}")
+        try:
+            ids, actions = conv.read_action_array(msg)
+        except conv.MessageError as exc:
+            return self._reject(str(exc))
+        lo, hi = int(self.bounds[shard]), int(self.bounds[shard + 1])
+        if ids.size and (ids.min() < lo or ids.max() >= hi):
+            return self._reject(f"shard {shard} step {msg.step}: agent ids outside {lo}..{hi - 1}")
+        if np.unique(ids).size != ids.size or self.received[ids].any():
+            return self._reject(f"shard {shard} step {msg.step}: duplicate agent ids")
+        self._accept(ids, actions, msg)
+        return None
+
+    # ------------------------------------------------------------------ internals
+    def _reject(self, why: str) -> str:
+        self.rejected += 1
+        return why
+
+    def _accept(self, ids: np.ndarray, actions: np.ndarray, msg) -> None:
+        self.actions[ids] = actions
+        self.received[ids] = True
+        self.checkpoint[ids] = self._checkpoint_of(msg.checkpoint_id)
+        self.decision_ms = max(self.decision_ms, float(msg.decision_ms))
+
+    def _checkpoint_of(self, checkpoint_id: str) -> int:
+        index = self._checkpoint_index.get(checkpoint_id)
+        if index is None:
+            index = self._checkpoint_index[checkpoint_id] = len(self.checkpoint_ids)
+            self.checkpoint_ids.append(checkpoint_id)
+        return index

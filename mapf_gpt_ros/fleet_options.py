@@ -1,0 +1,94 @@
+"""The fleet's option dataclasses, defined once for `mapf-gpt fleet` and the nodes' parameters.
+
+SimulatorOptions: how the simulator serves the policies (topic layout, waits, pace), flags of
+`mapf-gpt fleet` and parameters of the simulator node. ReloadOptions: how a policy node picks
+up new weights, flags of the fleet and parameters of every policy node. FleetOptions: what
+only the launcher does (processes, output, DDS environment). The instance comes from
+mapf_gpt_core.commands.options.InstanceOptions, the policy from
+mapf_gpt_core.policy_options.PolicyOptions. No ROS imports.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mapf_gpt_core.config import option
+
+
+class FleetOptionError(ValueError):
+    """A fleet or simulator option out of range."""
+
+
+def default_shards(num_agents: int) -> int:
+    """0 (one policy node per agent) up to 16 agents, else one shard per 256 agents, at most 4."""
+    if num_agents <= 16:
+        return 0
+    return min(4, math.ceil(num_agents / 256))
+
+
+@dataclass
+class SimulatorOptions:
+    shards: int | None = option(
+        None, "0: one policy node per agent (per-agent topics); K>0: K shard nodes with batched "
+        "inference (default: 0 up to 16 agents, else one shard per 256 agents, at most 4)")
+    action_timeout: float = option(
+        5.0, "seconds the simulator waits for a step's actions (a missing one is a wait)")
+    startup_timeout: float = option(
+        180.0, "seconds the simulator waits for every policy node (and the recorder) to connect "
+        "before step 0; the episode then starts anyway and missing agents wait")
+    step_period: float = option(0.0, "minimum seconds per step (0: as fast as the policies answer)")
+
+    def __post_init__(self):
+        if self.shards is not None and self.shards < 0:
+            raise FleetOptionError(f"shards must be >= 0 (unset: automatic), got {self.shards}")
+        if not self.action_timeout > 0:
+            raise FleetOptionError(f"action_timeout must be > 0, got {self.action_timeout}")
+        if not self.startup_timeout >= 0:
+            raise FleetOptionError(f"startup_timeout must be >= 0, got {self.startup_timeout}")
+        if not self.step_period >= 0:
+            raise FleetOptionError(f"step_period must be >= 0, got {self.step_period}")
+
+    def shards_for(self, num_agents: int) -> int:
+        shards = default_shards(num_agents) if self.shards is None else int(self.shards)
+        if not 0 <= shards <= num_agents:
+            raise FleetOptionError(f"shards must be in 0..{num_agents} (the number of agents), "
+                                   f"got {shards}")
+        return shards
+
+
+@dataclass
+class ReloadOptions:
+    watch_weights: bool = option(False, "policy nodes reload when their weights file is "
+                                        "replaced on disk")
+    watch_period: float = option(0.5, "seconds between checks of the weights file (watch_weights)")
+
+    def __post_init__(self):
+        if not self.watch_period > 0:
+            raise FleetOptionError(f"watch_period must be > 0, got {self.watch_period}")
+
+
+MAX_RESTARTS = 3
+
+
+@dataclass
+class FleetOptions:
+    agents_per_process: int | None = option(
+        None, "per-agent mode: how many per-agent policy nodes share one process (default: 1 up "
+        "to 8 agents, else as many as keep it to one policy process per CPU core)")
+    restart_policy_nodes: bool = option(
+        False, f"restart a policy node process that dies (at most {MAX_RESTARTS} times each)")
+    output: str | None = option(
+        None, "write FILE.json: metrics, instance, the trajectory (trajectory[step][agent] = "
+        "[row, col]), actions[step][agent], the checkpoint behind each action, step latencies")
+    record: str | None = option(None, "write a headless Rerun recording FILE.rrd (recorder node)")
+    domain_id: int | None = option(None, "ROS_DOMAIN_ID of the fleet (default: $ROS_DOMAIN_ID or 0)")
+    allow_network: bool = option(False, "let DDS discovery use real network interfaces "
+                                        "(default: loopback only)")
+    log_dir: str | None = option(None, "folder for the nodes' logs (default: a temp folder)")
+    timeout: float = option(0.0, "abort the whole fleet after this many seconds (0: no limit)")
+
+    def __post_init__(self):
+        if self.agents_per_process is not None and self.agents_per_process < 1:
+            raise FleetOptionError(f"agents_per_process must be >= 1, got {self.agents_per_process}")
+        if not self.timeout >= 0:
+            raise FleetOptionError(f"timeout must be >= 0, got {self.timeout}")

@@ -1,0 +1,70 @@
+"""The shard policy node: one ObservationArray of a contiguous shard of agents in, one
+ActionArray out, decided in one batched model call per step.
+
+Topics /shard_<k>/observation -> /shard_<k>/action, the reload entry points of
+weights_reloader.py, and every parameter of policy_params.py declared on the node itself.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+
+from mapf_gpt_msgs.msg import ActionArray, ObservationArray
+
+from mapf_gpt_ros import conversions as conv
+from mapf_gpt_ros import qos
+from mapf_gpt_ros.naming import shard_bounds, shard_topic
+from mapf_gpt_ros.policy_params import COMMAND, read_config
+from mapf_gpt_ros.weights_reloader import WeightsReloader
+
+
+def node_name(shard: int) -> str:
+    return f"mapf_gpt_policy_shard_{shard}"
+
+
+class ShardPolicyNode(Node):
+    """`ShardPolicyNode(shard, flags)`: as AgentPolicyNode, for shard `shard`."""
+
+    def __init__(self, shard: int, flags: dict, **node_kwargs):
+        own = {**flags, "shard_id": int(shard)}
+        super().__init__(node_name(shard), parameter_overrides=COMMAND.overrides_for(own),
+                         **node_kwargs)
+        self.config = read_config(COMMAND.declare(self))
+        self.config.serving.check()
+        self.shard = int(shard)
+        serving = self.config.serving
+        self.expected_ids = None  # checked only when the node knows the fleet size
+        if serving.num_agents > 0:
+            bounds = shard_bounds(serving.num_agents, serving.num_shards)
+            self.expected_ids = np.arange(bounds[shard], bounds[shard + 1])
+        self.reloader = WeightsReloader(self, self.config.policy, self.shard, self.config.reload)
+        k = serving.num_shards
+        self.act_pub = self.create_publisher(ActionArray, shard_topic(shard, k, "action"), qos.ACTION_QOS)
+        self.obs_sub = self.create_subscription(ObservationArray, shard_topic(shard, k, "observation"),
+                                                self._on_observation, qos.STEP_QOS)
+        self.reloader.attach()
+        self.get_logger().info(f"serving shard {shard} with {self.reloader.weights_path} "
+                               f"(checkpoint {self.policy.checkpoint_id})")
+
+    @property
+    def policy(self):
+        return self.reloader.policy
+
+    def _on_observation(self, msg) -> None:
+        try:
+            ids, tokens = conv.read_observation_array(msg)
+        except conv.MessageError as exc:
+            self.get_logger().warning(f"ignored observation: {exc}")
+            return
+        if self.expected_ids is not None and not np.array_equal(ids, self.expected_ids):
+            self.get_logger().warning(f"step {msg.step}: shard {self.shard} got agent ids "
+                                      f"{ids[:4].tolist()}..., not its own; answering them anyway")
+        self.reloader.apply(msg.step)
+        t0 = time.perf_counter()
+        actions = self.policy.act(tokens) if ids.size else np.zeros(0, np.int64)
+        decision_ms = (time.perf_counter() - t0) * 1e3
+        self.reloader.served(msg.step)
+        self.act_pub.publish(conv.make_action_array(
+            self.shard, msg.step, ids, np.asarray(actions), self.policy.checkpoint_id, decision_ms))
