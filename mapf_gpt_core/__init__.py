@@ -12,4 +12,4 @@ import numpy as np  # noqa: E402
 # POGEMA's GridConfig.MOVES order: wait, up (row-1), down (row+1), left (col-1), right (col+1).
 ACTION_MOVES = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
 ACTION_MOVES.setflags(write=False)
-NUM_ACTIONS = 5
+from mapf_gpt_core.constants import NUM_ACTIONS  # noqa: E402,F401

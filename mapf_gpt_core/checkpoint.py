@@ -20,8 +20,8 @@ import torch
 import torch.nn as nn
 
 from mapf_gpt_core.fileio import atomic_write, file_digest
-from mapf_gpt_core.model import (GPT, TOKENIZER_NUM_TOKENS, TOKENIZER_VOCAB_SIZE, GPTConfig,
-                                 _unwrap)
+from mapf_gpt_core.constants import NUM_TOKENS, VOCAB_SIZE
+from mapf_gpt_core.model import GPT, GPTConfig, _unwrap
 
 # Prefixes that wrappers add to state-dict keys: torch.compile and DistributedDataParallel.
 _WRAPPER_PREFIXES = ("_orig_mod.", "module.")
@@ -93,11 +93,11 @@ def _config_from_args(path: Path, args: object) -> GPTConfig:
         config = GPTConfig.from_dict(args)
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: invalid 'model_args': {exc}") from exc
-    if config.vocab_size != TOKENIZER_VOCAB_SIZE or config.block_size != TOKENIZER_NUM_TOKENS:
+    if config.vocab_size != VOCAB_SIZE or config.block_size != NUM_TOKENS:
         raise CheckpointError(
             f"{path}: model has vocab_size={config.vocab_size}, block_size={config.block_size}, "
-            f"but the MAPF-GPT tokenizer needs vocab_size={TOKENIZER_VOCAB_SIZE}, "
-            f"block_size={TOKENIZER_NUM_TOKENS}")
+            f"but the MAPF-GPT tokenizer needs vocab_size={VOCAB_SIZE}, "
+            f"block_size={NUM_TOKENS}")
     return config
 
 

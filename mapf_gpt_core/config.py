@@ -19,6 +19,10 @@ import types
 import typing
 
 
+class ConfigError(ValueError):
+    """An option value that cannot be used (out of range, inconsistent with another option)."""
+
+
 def option(default, help: str, *, choices=None, flag: str | None = None,
            metavar: str | None = None):
     """A dataclass field with its command-line help. Mutable defaults (lists) are copied."""

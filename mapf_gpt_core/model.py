@@ -20,20 +20,15 @@ import torch
 import torch.nn as nn
 from torch.nn import functional as F
 
-from mapf_gpt_core import NUM_ACTIONS
-
-# The tokenizer's fixed shapes (mapf_gpt_core.tokenizer.VOCAB_SIZE / NUM_TOKENS). Repeated here
-# so that importing the model does not import the tokenizer; test_model checks they agree.
-TOKENIZER_VOCAB_SIZE = 67
-TOKENIZER_NUM_TOKENS = 256
+from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
 
 
 @dataclass
 class GPTConfig:
     """Field names and meaning as in nanoGPT / MAPF-GPT (`model_args` in their checkpoints)."""
 
-    block_size: int = TOKENIZER_NUM_TOKENS
-    vocab_size: int = TOKENIZER_VOCAB_SIZE
+    block_size: int = NUM_TOKENS
+    vocab_size: int = VOCAB_SIZE
     n_layer: int = 5
     n_head: int = 5
     n_embd: int = 160

@@ -18,10 +18,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .constants import NUM_TOKENS, VOCAB_SIZE  # noqa: F401  (re-exported: tokenizer.NUM_TOKENS)
 from .costtogo import PARALLEL_MIN_AGENTS, WINDOW_CELLS, WINDOW_RADIUS, CostToGo
 
-VOCAB_SIZE = 67
-NUM_TOKENS = 256
 NUM_NEIGHBOURS = 13
 BLOCK = 10
 HISTORY = 5

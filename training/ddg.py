@@ -33,12 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.constants import (DDG_ITERATION_SEEDS, DDG_MAX_INSTANCES, DDG_MAX_RUN_SEED, DDG_RUN_SEED_STRIDE,
+                                     DDG_SEEDS)
+
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
 # instance seeds of iteration k start at DDG_SEED_BASE + k * ITERATION_SEEDS: disjoint from the
-# BC data (generate.py: from 0 and 1e9) and the held-out evaluation set (evaluate.py: 2e9..4e9)
-DDG_SEED_BASE = 10_000_000_000
-ITERATION_SEEDS = 100_000_000
+# BC data and the held-out evaluation set (mapf_gpt_core.constants)
+DDG_SEED_BASE = DDG_SEEDS.start
+ITERATION_SEEDS = DDG_ITERATION_SEEDS
 MODES = ("ddg", "dagger", "plain")
 STATE = "state.json"
 
@@ -94,7 +98,8 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
     if not args.fast_time_limit > 0:
         raise ValueError(f"--fast-time-limit must be positive, got {args.fast_time_limit}")
     settings = settings_from_args(args)
-    base = DDG_SEED_BASE + iteration * ITERATION_SEEDS + args.seed * 1_000_000
+    seeds = iteration_seeds(iteration, args.seed, args.instances, args.instances_per_shard)
+    base = seeds.start
     settings["seeds"] = {"dataset_seed": args.seed, "iteration": iteration, "train_base": base,
                          "val_base": base + ITERATION_SEEDS // 2, "instances_per_shard": args.instances_per_shard}
     settings["ddg"] = {"mode": args.mode, "weights": str(weights),
@@ -103,6 +108,21 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
                        "min_delta": args.min_delta, "fast": {"algorithm": args.fast_algorithm,
                                                              "time_limit": args.fast_time_limit}}
     return settings
+
+
+def iteration_seeds(iteration: int, run_seed: int, instances: int, per_shard: int) -> range:
+    """The instance seeds of one iteration's train shards. ConfigError where a run seed or the
+    instance count would reach another run's or iteration's seeds."""
+    if not 0 <= run_seed <= DDG_MAX_RUN_SEED:
+        raise ConfigError(f"--seed must be in 0..{DDG_MAX_RUN_SEED}, got {run_seed}")
+    if iteration < 0:
+        raise ConfigError(f"iteration must be >= 0, got {iteration}")
+    base = DDG_SEED_BASE + iteration * ITERATION_SEEDS + run_seed * DDG_RUN_SEED_STRIDE
+    size = -(-instances // per_shard) * per_shard
+    if size > DDG_MAX_INSTANCES:
+        raise ConfigError(f"--instances {instances} (in shards of {per_shard}) needs {size} seeds, "
+                          f"more than the {DDG_MAX_INSTANCES} of one run's iteration")
+    return range(base, base + size)
 
 
 # ----------------------------------------------------------------------------- one episode

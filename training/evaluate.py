@@ -15,9 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.constants import (EVALUATE_MAX_DRAW, EVALUATE_MAX_INSTANCES, EVALUATE_SEED_STRIDE,
+                                     EVALUATE_SEEDS, SELECTION_SEED)
+
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
-EVAL_SEED_BASE = 2_000_000_000  # disjoint from generate.py's train (0..) and val (1e9..) seeds
+EVAL_SEED_BASE = EVALUATE_SEEDS.start  # disjoint from generate's and ddg's seeds (mapf_gpt_core.constants)
 DEFAULT_MAPS = "maze:21x21,random:20x20:0.2"  # POGEMA-toolbox mazes, as in MAPF-GPT's test set and our data
 
 
@@ -38,20 +42,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", default=None, help="also write the results as JSON to this file")
 
 
+def held_out_seeds(map_spec: str, num_agents: int, count: int, seed: int = 0) -> range:
+    """Every instance seed that the draw `seed` may try for `count` instances of one (map spec,
+    agent count); the seed depends only on (map spec, agents, index), never on other groups.
+    ConfigError where the draw would leave the held-out range (see mapf_gpt_core.constants)."""
+    if not 0 <= seed <= EVALUATE_MAX_DRAW:
+        raise ConfigError(f"--seed must be in 0..{EVALUATE_MAX_DRAW} (the held-out draws), got {seed}")
+    if not 1 <= count <= EVALUATE_MAX_INSTANCES:
+        raise ConfigError(f"--instances must be in 1..{EVALUATE_MAX_INSTANCES}, got {count}")
+    tag = sum(map(ord, map_spec)) * 1000 + num_agents
+    start = EVAL_SEED_BASE + seed * EVALUATE_SEED_STRIDE + tag * 1000
+    seeds = range(start, start + 20 * count + 101)  # tries: count, plus room for unplaceable draws
+    if seeds.stop > EVALUATE_SEEDS.stop:
+        raise ConfigError(f"map spec {map_spec!r} with {num_agents} agents is too long for the held-out "
+                          f"seed layout (its seeds would pass {EVALUATE_SEEDS.stop})")
+    return seeds
+
+
 def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0) -> list:
     """The fixed held-out instances of one (map spec, agent count): seeded maps and agents."""
     from mapf_gpt_core.instances import generate_instance
     from mapf_gpt_core.maps import load_map
 
     out = []
-    k = 0
-    # the instance seed depends only on (map spec, agents, index), never on the other groups
-    tag = sum(map(ord, map_spec)) * 1000 + num_agents
+    seeds = iter(held_out_seeds(map_spec, num_agents, count, seed))
     while len(out) < count:
-        if k > 20 * count + 100:
+        s = next(seeds, None)
+        if s is None:
             raise ValueError(f"cannot place {num_agents} agents on {map_spec}: too few free cells")
-        s = EVAL_SEED_BASE + seed * 10_000_000 + tag * 1000 + k
-        k += 1
         try:
             md = load_map(map_spec, seed=s)
             out.append(generate_instance(md, num_agents, seed=s, name=f"{map_spec}#{s}"))
@@ -135,7 +153,6 @@ def table_header(expert: bool) -> str:
     return head + "\n" + sep
 
 
-SELECTION_SEED = 1  # the draw that chooses between weights; reports use seed 0, which it never sees
 
 
 def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int = 128,

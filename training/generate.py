@@ -21,11 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.constants import GENERATE_TRAIN_SEEDS, GENERATE_VAL_SEEDS
+
 DESCRIPTION = __doc__.split("\n\n")[0] + " " + " ".join(__doc__.split("\n\n")[2].split())
 
-# Instance seeds of the splits are disjoint ranges (and distinct from evaluate.py's held-out set).
-TRAIN_SEED_BASE = 0
-VAL_SEED_BASE = 1_000_000_000
+# Instance seeds of the splits are disjoint ranges, distinct from evaluate's and ddg's
+# (mapf_gpt_core.constants).
+TRAIN_SEED_BASE = GENERATE_TRAIN_SEEDS.start
+VAL_SEED_BASE = GENERATE_VAL_SEEDS.start
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -87,6 +91,25 @@ def settings_from_args(args) -> dict:
         "dedupe": args.dedupe,
         "max_wait_fraction": args.max_wait_fraction,
     }
+
+
+def split_seeds(settings: dict, split: str, shards: int) -> range:
+    """The instance seeds of a split's first `shards` shards."""
+    per = settings["seeds"]["instances_per_shard"]
+    base = settings["seeds"]["train_base" if split == "train" else "val_base"]
+    return range(base, base + shards * per)
+
+
+def check_seed_ranges(settings: dict, shards: int, val_shards: int) -> None:
+    """Refuse a dataset whose instance seeds would leave its split's range (and so could meet
+    the other split's, or the held-out set's)."""
+    for split, count, allowed in (("train", shards, GENERATE_TRAIN_SEEDS), ("val", val_shards, GENERATE_VAL_SEEDS)):
+        seeds = split_seeds(settings, split, count)
+        if len(seeds) and not (allowed.start <= seeds.start and seeds.stop <= allowed.stop):
+            raise ConfigError(f"--seed {settings['seeds']['dataset_seed']} with {count} {split} shards of "
+                              f"{settings['seeds']['instances_per_shard']} instances needs instance seeds "
+                              f"{seeds.start}..{seeds.stop - 1}, outside the {split} range "
+                              f"{allowed.start}..{allowed.stop - 1}")
 
 
 def _int_list(text: str, what: str) -> list[int]:
@@ -342,6 +365,7 @@ def main(args: argparse.Namespace) -> int:
         settings = settings_from_args(args)
         if args.shards < 0 or args.val_shards < 0 or args.workers < 1:
             raise ValueError("--shards/--val-shards must be >= 0 and --workers >= 1")
+        check_seed_ranges(settings, args.shards, args.val_shards)
         t0 = time.time()
         manifest = generate(Path(args.out), settings, args.shards, args.val_shards, args.workers,
                             progress=not args.no_progress)

@@ -18,11 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
 from mapf_gpt_core.fileio import atomic_write, file_digest
-
-NUM_TOKENS = 256
-VOCAB_SIZE = 67
-NUM_ACTIONS = 5
 MANIFEST = "manifest.json"
 FORMAT_NAME = "mapf-gpt-shards"
 FORMAT_VERSION = 1
