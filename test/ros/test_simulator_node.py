@@ -101,6 +101,9 @@ def test_bad_parameters_are_refused(ros, tmp_path):
     proc, _ = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--agents", "3", "--shards", "-3")
     stdout = proc.communicate(timeout=60)[0]
     assert proc.returncode == 2 and "shards must be >= 0" in stdout
+    proc, _ = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--ros-args", "-p", "agents:=many")
+    stdout = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 2 and "parameter agents" in stdout, stdout
     help_text = subprocess.run([sys.executable, "-m", "mapf_gpt_ros.simulator_node", "--help"],
                                capture_output=True, text=True, timeout=30).stdout
     for option in ("--map", "--scen", "--agents", "--shards", "--action-timeout", "--output"):
