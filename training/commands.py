@@ -7,4 +7,5 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("training.evaluate", "evaluate weights on a seeded held-out instance set"),
     "grow": ("training.grow", "make trained weights deeper without changing their actions (then fine-tune)"),
     "ddg": ("training.ddg", "fine-tune weights with Delta Data Generation (or the DAgger / plain baselines)"),
+    "benchmark": ("training.benchmark", "the POGEMA benchmark protocol: CSV per episode, CSR / SoC plots, summary"),
 }
