@@ -14,15 +14,19 @@ _KERNELS = tuple(_HERE / f for f in ("pibt.py", "lacam.py", "refine.py", "grid.p
     _HERE.parent / "distances.py",)
 
 
-def drop_stale_numba_cache() -> None:
+def drop_stale_numba_cache(directory: Path = _HERE, sources: tuple = _KERNELS,
+                           module: str | None = None) -> None:
+    """Drop the Numba cache of `directory` when `sources` changed; with `module`, only that
+    module's cache files (mapf_gpt_core/shield.py compiles pibt.py's kernels into its own)."""
     try:
-        digest = hashlib.sha256(b"".join(f.read_bytes() for f in _KERNELS)).hexdigest()
-        cache = _HERE / "__pycache__"
-        stamp = cache / "kernels.sha256"
+        digest = hashlib.sha256(b"".join(f.read_bytes() for f in sources)).hexdigest()
+        cache = directory / "__pycache__"
+        stamp = cache / f"{module or 'kernels'}.sha256"
         if stamp.exists() and stamp.read_text().strip() == digest:
             return
         cache.mkdir(exist_ok=True)
-        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+        prefix = f"{module}." if module else ""
+        for f in list(cache.glob(prefix + "*.nbi")) + list(cache.glob(prefix + "*.nbc")):
             f.unlink(missing_ok=True)
         stamp.write_text(digest)
     except OSError:

@@ -11,7 +11,17 @@ through, so a PIBT/LaCAM plan executes unchanged in the simulator.
 The recursion of the published algorithm is written with an explicit stack (each agent is on
 it at most once), so Numba compiles it without recursive typing. Cells are flat indices
 `row * W + col` of the full grid; `nbr[cell]` lists up to 4 free neighbours (-1 = none).
-The same kernel is the configuration generator of LaCAM (it honours pre-set constraints).
+The same kernel is the configuration generator of LaCAM (it honours pre-set constraints) and
+of the collision shield (mapf_gpt_core.shield), which adds two things, both inert for the
+expert (empty arrays):
+
+- a ranking bias: candidate keys become `dist_weight * (PIBT's key) + bias[i, action]`, so
+  a policy's probabilities can reorder the candidates (the expert passes no bias: its keys
+  are exactly PIBT's);
+- a distance view: `dist` is either the full (N, H*W) table (`view` of shape (0, 2)), or
+  each agent's (side x side) window of distances relative to its own (`view[i]` = the
+  window's top-left (row, col), `view[N]` = (W, side)). Cells outside a window read as
+  UNREACHABLE, and the swap checks then assume no swap is needed.
 """
 from __future__ import annotations
 
@@ -20,6 +30,10 @@ import time
 import numpy as np
 from numba import njit, objmode
 
+UNREACHABLE = np.int32(np.iinfo(np.int32).max)  # as mapf_gpt_core.distances
+# what the expert passes for "no distance window" and "no ranking bias"
+_NO_VIEW = np.zeros((0, 2), dtype=np.int64)
+_NO_BIAS = np.zeros((0, 5), dtype=np.float64)
 _MULT = np.uint64(2685821657736338717)
 _INV53 = 1.0 / 9007199254740992.0
 
@@ -52,20 +66,40 @@ def make_rng(seed: int) -> np.ndarray:
     return np.array([x or 1], dtype=np.uint64)
 
 
+@njit(cache=True, inline="always")
+def dist_at(dist, view, i, u):
+    """Agent i's distance to its goal from cell u: a table entry, or a window entry."""
+    if view.shape[0] == 0:
+        return dist[i, u]
+    width = view[view.shape[0] - 1, 0]
+    side = view[view.shape[0] - 1, 1]
+    r = u // width - view[i, 0]
+    c = u % width - view[i, 1]
+    if r < 0 or r >= side or c < 0 or c >= side:
+        return UNREACHABLE
+    return dist[i, r * side + c]
+
+
 @njit(cache=True)
-def _fill_candidates(i, q_from, nbr, dist, occ_now, cand, ncand, rng):
+def _fill_candidates(i, q_from, nbr, dist, view, bias, dist_weight, occ_now, cand, ncand, rng):
     """Own cell plus free neighbours, sorted by distance to goal; among equals a cell nobody
-    occupies now comes first, then a random tie-break."""
+    occupies now comes first, then a random tie-break. With a bias (N, 5) (the shield), each
+    key is dist_weight * that key + bias[i, action]."""
     keys = np.empty(5, dtype=np.float64)
     v = q_from[i]
     cand[i, 0] = v
-    keys[0] = dist[i, v] + 0.5 + 0.49 * rand_float(rng)  # own cell is occupied (by i)
+    keys[0] = dist_at(dist, view, i, v) + 0.5 + 0.49 * rand_float(rng)  # own cell: occupied by i
+    if bias.shape[0] != 0:
+        keys[0] = dist_weight * keys[0] + bias[i, 0]
     k = 1
     for d in range(4):
         u = nbr[v, d]
         if u >= 0:
             cand[i, k] = u
-            keys[k] = dist[i, u] + (0.5 if occ_now[u] != -1 else 0.0) + 0.49 * rand_float(rng)
+            keys[k] = (dist_at(dist, view, i, u) + (0.5 if occ_now[u] != -1 else 0.0)
+                       + 0.49 * rand_float(rng))
+            if bias.shape[0] != 0:
+                keys[k] = dist_weight * keys[k] + bias[i, d + 1]
             k += 1
     # insertion sort, at most 5 entries
     for a in range(1, k):
@@ -105,11 +139,18 @@ def _degree_ignoring(v, exclude, nbr, occ_now, goals):
 
 
 @njit(cache=True)
-def _swap_required(pusher, puller, v_pusher, v_puller, nbr, dist, occ_now, goals):
+def _swap_required(pusher, puller, v_pusher, v_puller, nbr, dist, view, occ_now, goals):
     """Pusher and puller face each other in a corridor with no branch where one could step
-    aside before the pusher gets past: then PIBT alone deadlocks and a swap is needed."""
+    aside before the pusher gets past: then PIBT alone deadlocks and a swap is needed.
+    A distance the view does not hold (outside a window) answers no."""
     steps = 0
-    while dist[pusher, v_puller] < dist[pusher, v_pusher] and steps < nbr.shape[0]:
+    while steps < nbr.shape[0]:
+        d_ahead = dist_at(dist, view, pusher, v_puller)
+        d_here = dist_at(dist, view, pusher, v_pusher)
+        if d_ahead == UNREACHABLE or d_here == UNREACHABLE:
+            return False
+        if not d_ahead < d_here:
+            break
         steps += 1
         cnt, other = _degree_ignoring(v_puller, v_pusher, nbr, occ_now, goals)
         if cnt >= 2:
@@ -118,8 +159,14 @@ def _swap_required(pusher, puller, v_pusher, v_puller, nbr, dist, occ_now, goals
             break
         v_pusher = v_puller
         v_puller = other
-    return (dist[puller, v_pusher] < dist[puller, v_puller]) and (
-        dist[pusher, v_pusher] == 0 or dist[pusher, v_puller] < dist[pusher, v_pusher])
+    back = dist_at(dist, view, puller, v_pusher)
+    stay = dist_at(dist, view, puller, v_puller)
+    d_pusher_ahead = dist_at(dist, view, pusher, v_puller)
+    d_pusher_here = dist_at(dist, view, pusher, v_pusher)
+    if (back == UNREACHABLE or stay == UNREACHABLE or d_pusher_ahead == UNREACHABLE
+            or d_pusher_here == UNREACHABLE):
+        return False
+    return (back < stay) and (v_pusher == goals[pusher] or d_pusher_ahead < d_pusher_here)
 
 
 @njit(cache=True)
@@ -141,12 +188,12 @@ def _swap_possible(v_pusher_origin, v_puller_origin, nbr, occ_now, goals):
 
 
 @njit(cache=True)
-def _swap_partner(i, q_from, q_to, nbr, dist, occ_now, goals, cand):
+def _swap_partner(i, q_from, q_to, nbr, dist, view, occ_now, goals, cand):
     """The 'swap' of LaCAM3's PIBT: the agent that i should pull behind it (or -1)."""
     best = cand[i, 0]
     j = occ_now[best]
     if (j != -1 and j != i and q_to[j] == -1
-            and _swap_required(i, j, q_from[i], q_from[j], nbr, dist, occ_now, goals)
+            and _swap_required(i, j, q_from[i], q_from[j], nbr, dist, view, occ_now, goals)
             and _swap_possible(q_from[j], q_from[i], nbr, occ_now, goals)):
         return j
     # clearing: a neighbour k behind i that i should make way for, seen one step ahead
@@ -158,20 +205,20 @@ def _swap_partner(i, q_from, q_to, nbr, dist, occ_now, goals, cand):
                 continue
             k = occ_now[u]
             if (k != -1 and best != q_from[k]
-                    and _swap_required(k, i, v, best, nbr, dist, occ_now, goals)
+                    and _swap_required(k, i, v, best, nbr, dist, view, occ_now, goals)
                     and _swap_possible(best, v, nbr, occ_now, goals)):
                 return k
     return -1
 
 
 @njit(cache=True)
-def _prepare(i, q_from, q_to, nbr, dist, goals, occ_now, cand, ncand, ci, swap_with, use_swap,
-             rng):
-    _fill_candidates(i, q_from, nbr, dist, occ_now, cand, ncand, rng)
+def _prepare(i, q_from, q_to, nbr, dist, view, bias, dist_weight, goals, occ_now, cand, ncand,
+             ci, swap_with, use_swap, rng):
+    _fill_candidates(i, q_from, nbr, dist, view, bias, dist_weight, occ_now, cand, ncand, rng)
     ci[i] = 0
     swap_with[i] = -1
     if use_swap:
-        j = _swap_partner(i, q_from, q_to, nbr, dist, occ_now, goals, cand)
+        j = _swap_partner(i, q_from, q_to, nbr, dist, view, occ_now, goals, cand)
         if j != -1:
             swap_with[i] = j
             k = ncand[i]
@@ -191,11 +238,11 @@ def _pull(i, q_from, q_to, occ_next, ci, swap_with):
 
 
 @njit(cache=True)
-def _pibt_agent(root, q_from, q_to, nbr, dist, goals, occ_now, occ_next, cand, ncand, ci, stack,
-                swap_with, use_swap, rng):
+def _pibt_agent(root, q_from, q_to, nbr, dist, view, bias, dist_weight, goals, occ_now, occ_next,
+                cand, ncand, ci, stack, swap_with, use_swap, rng):
     """PIBT for agent `root` (which has no next cell yet). True when it secured a cell."""
-    _prepare(root, q_from, q_to, nbr, dist, goals, occ_now, cand, ncand, ci, swap_with, use_swap,
-             rng)
+    _prepare(root, q_from, q_to, nbr, dist, view, bias, dist_weight, goals, occ_now, cand, ncand,
+             ci, swap_with, use_swap, rng)
     stack[0] = root
     sp = 1
     returning = False
@@ -225,8 +272,8 @@ def _pibt_agent(root, q_from, q_to, nbr, dist, goals, occ_now, occ_next, cand, n
                 outcome = 1
                 break
             # priority inheritance: k must leave u first
-            _prepare(k, q_from, q_to, nbr, dist, goals, occ_now, cand, ncand, ci, swap_with,
-                     use_swap, rng)
+            _prepare(k, q_from, q_to, nbr, dist, view, bias, dist_weight, goals, occ_now, cand,
+                     ncand, ci, swap_with, use_swap, rng)
             stack[sp] = k
             sp += 1
             outcome = 2
@@ -266,13 +313,22 @@ def pibt_config(q_from, q_to, order, nbr, dist, goals, occ_now, occ_next, cand, 
     `apply_constraint`) in priority `order`. Expects occ_now filled for q_from and occ_next
     for the constrained agents; both are cleared again before returning. False when some
     agent cannot get a cell (only possible with constraints)."""
+    return ranked_config(q_from, q_to, order, nbr, dist, _NO_VIEW, _NO_BIAS, 1.0, goals, occ_now,
+                         occ_next, cand, ncand, ci, stack, swap_with, use_swap, rng)
+
+
+@njit(cache=True)
+def ranked_config(q_from, q_to, order, nbr, dist, view, bias, dist_weight, goals, occ_now,
+                  occ_next, cand, ncand, ci, stack, swap_with, use_swap, rng):
+    """pibt_config with a ranking bias and a distance view (module docstring)."""
     n = q_from.shape[0]
     ok = True
     for idx in range(n):
         i = order[idx]
         if q_to[i] == -1:
-            if not _pibt_agent(i, q_from, q_to, nbr, dist, goals, occ_now, occ_next, cand, ncand,
-                               ci, stack, swap_with, use_swap, rng):
+            if not _pibt_agent(i, q_from, q_to, nbr, dist, view, bias, dist_weight, goals,
+                               occ_now, occ_next, cand, ncand, ci, stack, swap_with, use_swap,
+                               rng):
                 ok = False
                 break
     for i in range(n):
