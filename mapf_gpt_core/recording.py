@@ -13,13 +13,22 @@ image's pixel centres):
 
 `write_recording` writes a finished episode in a few columnar calls; `EpisodeRecorder`
 streams one step at a time for a live fleet. `rerun` is imported only when used.
+
+Both write atomically: the old file stays whole until the new one is complete, and a write
+that fails (a full or read-only disk) raises `fileio.OutputError` and leaves no temporary
+file. A finished episode is encoded in memory and written through `fileio.atomic_write`; a
+streamed one goes to a temporary file beside the target (readable with `rerun` while the
+episode runs), renamed into place by `close`.
 """
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+
+from mapf_gpt_core.fileio import OutputError, atomic_write, check_writable, commit, discard, temp_for
 
 TIMELINE = "step"
 
@@ -81,10 +90,18 @@ def _text_summary(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def _open(rr, path: Path, app_id: str, recording_id: str | None):
-    rec = rr.RecordingStream(app_id, recording_id=recording_id)
-    rec.save(path)
-    return rec
+def _write_failed(path: Path, exc: RuntimeError) -> OutputError:
+    """Rerun reports a failed file sink as a RuntimeError, whose text does not always carry
+    the OS reason (a failed flush says only that the writer thread stopped): name the target,
+    and a full disk when the folder's file system has no block left."""
+    text = str(exc)
+    try:
+        full = os.statvfs(path.parent).f_bavail == 0
+    except OSError:
+        full = False
+    if full and "No space left" not in text:
+        text = f"No space left on device ({text})"
+    return OutputError(f"cannot write {path}: {text}")
 
 
 def _log_static_world(rr, rec, grid: np.ndarray, goals: np.ndarray, colors: np.ndarray,
@@ -104,17 +121,16 @@ def write_recording(path: str | os.PathLike, grid, trajectory, goals, app_id: st
     """Write a finished episode as a headless .rrd file; returns the path.
 
     grid (H, W) bool (True = obstacle), trajectory (T+1, N, 2) positions per step, goals
-    (N, 2). Agents get labels (their index) up to `max_labels` agents. The file is written
-    beside its destination and renamed into place when complete."""
+    (N, 2). Agents get labels (their index) up to `max_labels` agents. The recording is encoded
+    in memory and written atomically (OutputError when it cannot be written)."""
     rr = _rerun()
     grid, trajectory, goals = _check(grid, trajectory, goals)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    path = check_writable(path)
     steps, n = trajectory.shape[0], trajectory.shape[1]
     colors = agent_colors(n)
     labels = _labels(n, max_labels)
-    rec = _open(rr, tmp, app_id, recording_id)
+    rec = rr.RecordingStream(app_id, recording_id=recording_id)
+    memory = rec.memory_recording()
     try:
         _log_static_world(rr, rec, grid, goals, colors, labels)
         xy = _xy(trajectory)                                    # (T+1, N, 2)
@@ -138,31 +154,53 @@ def write_recording(path: str | os.PathLike, grid, trajectory, goals, app_id: st
             rec.log("summary", rr.TextDocument(_text_summary(metrics), media_type="text/markdown"),
                     static=True)
         rec.flush()
+        data = memory.drain_as_bytes()
     finally:
         rec.disconnect()
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, lambda f: f.write(data))
 
 
 class EpisodeRecorder:
     """Streams a live episode to an .rrd file, one `log_step` per simulator step (the ROS
     recorder node uses this). Call `close(metrics)` at the end to add the agents' line
-    strips and the summary; the file is readable while it is being written."""
+    strips and the summary and rename the file into place; until then the old file at `path`
+    is untouched and the episode streams into the temporary `self.partial` beside it. A failed
+    write raises OutputError from `log_step` or `close` and removes the temporary."""
 
     def __init__(self, path: str | os.PathLike, grid, goals, app_id: str = "mapf_gpt",
                  recording_id: str | None = None, max_labels: int = 64):
         self._rr = rr = _rerun()
         grid, _, goals = _check(grid, None, goals)
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path, self.partial = temp_for(check_writable(path))
         self.grid = grid
         self.goals = np.array(goals)
         self.colors = agent_colors(len(goals))
         self._labels = _labels(len(goals), max_labels)
-        self._rec = _open(rr, self.path, app_id, recording_id)
-        _log_static_world(rr, self._rec, grid, self.goals, self.colors, self._labels)
         self._positions: list[np.ndarray] = []
         self._closed = False
+        self._rec = rr.RecordingStream(app_id, recording_id=recording_id)
+        with self._writing():
+            self._rec.save(self.partial)
+            _log_static_world(rr, self._rec, grid, self.goals, self.colors, self._labels)
+
+    @contextmanager
+    def _writing(self):
+        """Rerun's RuntimeError of a failed file sink -> OutputError; the temporary goes."""
+        try:
+            yield
+        except RuntimeError as e:
+            self.abort()
+            raise _write_failed(self.path, e) from e
+
+    def abort(self) -> None:
+        """Stop without replacing `path`: the temporary file is removed."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self._rec.disconnect()
+            except RuntimeError:
+                pass   # the sink failed already; nothing of it is kept
+            discard(self.partial)
 
     def log_step(self, step: int, positions, goals=None, scalars: dict | None = None) -> None:
         """Positions (N, 2) at `step` (0 = the starts). New goals are logged when given;
@@ -170,15 +208,19 @@ class EpisodeRecorder:
         as per-step series under stats/."""
         if self._closed:
             raise ValueError("recorder is closed")
-        rr, rec = self._rr, self._rec
         positions = np.asarray(positions)
         if positions.shape != self.goals.shape:
             raise ValueError(f"positions must have shape {self.goals.shape}, got {positions.shape}")
+        if goals is not None and np.shape(goals) != self.goals.shape:
+            raise ValueError(f"goals must have shape {self.goals.shape}, got {np.shape(goals)}")
+        with self._writing():
+            self._log_step(step, positions, goals, scalars)
+
+    def _log_step(self, step, positions, goals, scalars) -> None:
+        rr, rec = self._rr, self._rec
         rec.set_time(TIMELINE, sequence=int(step))
         if goals is not None:
             goals = np.asarray(goals)
-            if goals.shape != self.goals.shape:
-                raise ValueError(f"goals must have shape {self.goals.shape}, got {goals.shape}")
             if not np.array_equal(goals, self.goals):
                 self.goals = goals.copy()
                 rec.log("world/goals", rr.Points2D(_xy(goals), colors=self.colors, radii=0.2,
@@ -194,10 +236,11 @@ class EpisodeRecorder:
         self._positions.append(positions.copy())
 
     def close(self, metrics: dict | None = None) -> Path:
+        """Finish the file and rename it over `path` (OutputError if it cannot be written)."""
         if self._closed:
             return self.path
         rr, rec = self._rr, self._rec
-        try:
+        with self._writing():
             if self._positions:
                 xy = _xy(np.stack(self._positions))
                 rec.log("world/trajectories",
@@ -207,10 +250,9 @@ class EpisodeRecorder:
                 rec.log("summary", rr.TextDocument(_text_summary(metrics),
                                                    media_type="text/markdown"), static=True)
             rec.flush()
-        finally:
             rec.disconnect()
-            self._closed = True
-        return self.path
+        self._closed = True
+        return commit(self.partial, self.path)
 
     def __enter__(self):
         return self
