@@ -11,13 +11,13 @@ seeded RANDOM initialisation of --preset, announced on stderr (its moves are mea
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 import time
 from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments, format_metrics
+from mapf_gpt_core.commands.outputs import check_outputs, report
+from mapf_gpt_core.fileio import OutputError, atomic_path, atomic_write_json
 from mapf_gpt_core.config import add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
 
@@ -121,20 +121,17 @@ PICTURE_SUFFIXES = (".png", ".gif")
 
 
 def save_picture(path, grid, trajectory, goals, title=""):
-    """save_gif for a .gif path, else save_png."""
+    """save_gif for a .gif path, else save_png, through a temporary file renamed into place
+    (a failed write, OutputError, leaves the old picture)."""
     save = save_gif if str(path).lower().endswith(".gif") else save_png
-    save(path, grid, trajectory, goals, title)
+    with atomic_path(path) as tmp:
+        save(tmp, grid, trajectory, goals, title)
 
 
 # ------------------------------------------------------------------------------ main
 
 def _write_json(path: str, record: dict) -> None:
-    path = os.path.abspath(path)
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(record, f)
-    os.replace(tmp, path)
+    atomic_write_json(path, record, indent=None)
 
 
 def _build_policy(args):
@@ -168,6 +165,9 @@ def main(args) -> int:
         print(f"error: --animation must end in .png or .gif, got {args.animation!r}",
               file=sys.stderr)
         return 2
+    if status := check_outputs(files={"--output": args.output, "--record": args.record,
+                                      "--animation": args.animation}):
+        return status
     map_spec = args.map
     if map_spec is None and args.scen is None:
         map_spec = DEFAULT_MAP
@@ -197,7 +197,17 @@ def main(args) -> int:
     print(f"policy {policy!r} weights {weights}; "
           f"{result.timings['policy_s'] / decisions * 1e3:.3f} ms per agent decision")
     print(format_metrics(metrics))
+    try:
+        _write_outputs(args, inst, policy, weights, result, wall, map_spec)
+    except OutputError as e:
+        return report(e)
+    return 0
 
+
+def _write_outputs(args, inst, policy, weights, result, wall, map_spec) -> None:
+    metrics = result.metrics
+    terminated = metrics["CSR"] == 1.0
+    h, w = inst.grid.shape
     if args.output is not None:
         record = {
             "map": map_spec, "scen": args.scen, "seed": args.seed,
@@ -220,7 +230,5 @@ def main(args) -> int:
         print(f"wrote {args.record}")
     if args.animation is not None:
         title = f"{inst.num_agents} agents, ISR {metrics['ISR']:.2f}, SoC {metrics['SoC']}"
-        os.makedirs(os.path.dirname(os.path.abspath(args.animation)), exist_ok=True)
         save_picture(args.animation, inst.grid, result.trajectory, inst.goals, title)
         print(f"wrote {args.animation}")
-    return 0

@@ -11,7 +11,8 @@ import sys
 import time
 
 from mapf_gpt_core.commands.options import DEFAULT_MAP, add_instance_arguments, format_metrics
-from mapf_gpt_core.fileio import atomic_write_json
+from mapf_gpt_core.commands.outputs import check_outputs, report
+from mapf_gpt_core.fileio import OutputError, atomic_write_json
 
 DESCRIPTION = __doc__
 
@@ -35,6 +36,8 @@ def main(args) -> int:
     if args.max_steps < 1:
         print("error: --max-steps must be at least 1", file=sys.stderr)
         return 2
+    if status := check_outputs(files={"--output": args.output}):
+        return status
     map_spec = args.map
     if map_spec is None and args.scen is None:
         map_spec = DEFAULT_MAP
@@ -74,6 +77,9 @@ def main(args) -> int:
         }
         if keep:
             record["trajectory"] = sim.history.tolist()
-        atomic_write_json(args.output, record, indent=None)
+        try:
+            atomic_write_json(args.output, record, indent=None)
+        except OutputError as e:
+            return report(e)
         print(f"wrote {args.output}")
     return 0

@@ -7,14 +7,16 @@ plan), makespan, lower_bound (sum of shortest distances), time_to_first_solution
 (seconds) and paths (per agent, one [row, col] per step).
 
 Exit status: 0 solved; 1 no full plan within the limits (the partial plan is still written);
-2 bad input (unreadable file, bad options); 3 the instance has no solution.
+2 bad input (unreadable file, bad options) or an output that cannot be written (checked before
+the solve, and the write itself); 3 the instance has no solution.
 """
 from __future__ import annotations
 
 import sys
 
 from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, add_instance_arguments, format_table
-from mapf_gpt_core.fileio import atomic_write_json
+from mapf_gpt_core.commands.outputs import check_outputs, report
+from mapf_gpt_core.fileio import OutputError, atomic_write_json
 
 DESCRIPTION = __doc__
 
@@ -49,6 +51,8 @@ def main(args) -> int:
         return _error("--time-limit must be positive")
     if args.max_steps is not None and args.max_steps < 1:
         return _error("--max-steps must be at least 1")
+    if status := check_outputs(files={"--output": args.output}):
+        return status
     map_spec = args.map if (args.map is not None or args.scen is not None) else DEFAULT_MAP
     agents = args.agents if (args.agents is not None or args.scen is not None) else DEFAULT_AGENTS
     try:
@@ -82,7 +86,7 @@ def main(args) -> int:
                       starts=inst.starts.tolist(), goals=inst.goals.tolist())
         try:
             atomic_write_json(args.output, record, indent=None)
-        except OSError as e:
-            return _error(f"cannot write {args.output}: {e}")
+        except OutputError as e:
+            return report(e)
         print(f"wrote {args.output}")
     return {"solved": 0, "timeout": 1, "infeasible": 3}[sol.status]

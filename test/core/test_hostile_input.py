@@ -136,16 +136,16 @@ def _unshare_prefix() -> tuple | None:
     return None
 
 
-def in_private_mounts(tmp_path: Path, setup: str, command: str) -> dict:
+def in_private_mounts(tmp_path: Path, setup: str, command: str, keep: str = "out.json") -> dict:
     """Runs sh `setup`, then `command`, in a private mount namespace with the cwd `tmp_path` (so
     tmpfs mounts under it vanish with the namespace). The command's rc, out and err come back,
-    and `disk` (a folder the setup may mount): its listing and the text of disk/out.json."""
+    and `disk` (a folder the setup may mount): its listing and the text of disk/`keep`."""
     prefix = _unshare_prefix()
     if prefix is None:
         pytest.skip("needs a mount namespace (root or unprivileged user namespaces)")
     (tmp_path / "disk").mkdir(exist_ok=True)
     script = (f"set -e\n{setup}\nset +e\n{command} >cmd.out 2>cmd.err; echo $? >cmd.rc\n"
-              "rm -f disk/filler; ls -A disk >listing; cat disk/out.json >old 2>/dev/null; true\n")
+              f"rm -f disk/filler; ls -A disk >listing; cat disk/{keep} >old 2>/dev/null; true\n")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.run([*prefix, "sh", "-c", script], cwd=tmp_path, env=env, capture_output=True,
                           text=True, timeout=600)
@@ -153,12 +153,16 @@ def in_private_mounts(tmp_path: Path, setup: str, command: str) -> dict:
     return {"rc": int((tmp_path / "cmd.rc").read_text()), "out": (tmp_path / "cmd.out").read_text(),
             "err": (tmp_path / "cmd.err").read_text(),
             "listing": (tmp_path / "listing").read_text().split(),
-            "old": (tmp_path / "old").read_text() if (tmp_path / "old").exists() else None}
+            "old": (tmp_path / "old").read_text(errors="replace") if (tmp_path / "old").exists() else None}
 
 
-# A full disk holding an old result: 256 KiB of tmpfs, disk/out.json, the rest filled.
-FULL_DISK = ("mount -t tmpfs -o size=256k tmpfs disk\nprintf 'old result' >disk/out.json\n"
-             "dd if=/dev/zero of=disk/filler bs=4k 2>/dev/null || true")
+def full_disk(keep: str = "out.json") -> str:
+    """A full disk holding an old result: 256 KiB of tmpfs, disk/`keep`, the rest filled."""
+    return (f"mount -t tmpfs -o size=256k tmpfs disk\nprintf 'old result' >disk/{keep}\n"
+            "dd if=/dev/zero of=disk/filler bs=4k 2>/dev/null || true")
+
+
+FULL_DISK = full_disk()
 READ_ONLY_DISK = "mount -t tmpfs -o ro,size=64k tmpfs disk"
 
 
@@ -256,3 +260,109 @@ def test_atomic_write_on_a_full_disk(tmp_path):
     got = in_private_mounts(tmp_path, FULL_DISK, f"{shlex.quote(sys.executable)} -c {shlex.quote(code)}")
     assert got["out"].strip() == "cannot write disk/out.json: No space left on device"
     assert got["old"] == "old result" and got["listing"] == ["out.json"]
+
+
+# ------------------------------------------------------------------------------ run, simulate, solve
+
+SMALL = ["--map", "empty:8x8", "--agents", "2", "--max-steps", "4"]
+COMMANDS = {"simulate": ["simulate", *SMALL],
+            "solve": ["solve", "--map", "empty:8x8", "--agents", "2", "--time-limit", "0.2"],
+            "run": ["run", *SMALL, "--quiet"]}
+OUTPUTS = [("simulate", "--output", "r.json"), ("solve", "--output", "r.json"), ("run", "--output", "r.json"),
+           ("run", "--record", "r.rrd"), ("run", "--animation", "r.png"), ("run", "--animation", "r.gif")]
+
+
+@pytest.mark.parametrize("command, option, name", OUTPUTS)
+def test_an_unwritable_output_is_refused_before_the_work(tmp_path, capsys, command, option, name):
+    (tmp_path / "file").write_text("x")
+    (tmp_path / name).mkdir()
+    for path, reason in ((tmp_path / "file" / name, "is a file, not a folder"),
+                         (tmp_path / name, "is a directory, not a file")):
+        assert cli.main([*COMMANDS[command], option, str(path)]) == 2
+        captured = capsys.readouterr()
+        line = _one_error_line(captured.err)
+        assert line.startswith(f"error: cannot write {option} {path}: ") and line.endswith(reason)
+        assert captured.out == ""                        # no episode, no table
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", name]
+
+
+@pytest.mark.parametrize("command, option, name", [o for o in OUTPUTS if o[1] != "--animation"])
+def test_a_read_only_output_folder_is_refused_before_the_work(tmp_path, command, option, name):
+    argv = " ".join(shlex.quote(a) for a in COMMANDS[command])
+    got = in_private_mounts(tmp_path, READ_ONLY_DISK, f"{CLI} {argv} {option} disk/{name}")
+    assert got["rc"] == 2 and got["out"] == ""
+    assert got["err"].strip() == f"error: cannot write {option} disk/{name}: disk is on a read-only file system"
+
+
+@pytest.mark.parametrize("option, name", [("--output", "out.json"), ("--record", "out.rrd"),
+                                          ("--animation", "out.png"), ("--animation", "out.gif")])
+def test_run_on_a_full_disk_keeps_the_old_result(tmp_path, option, name):
+    argv = " ".join(shlex.quote(a) for a in COMMANDS["run"])
+    got = in_private_mounts(tmp_path, full_disk(name), f"{CLI} {argv} {option} disk/{name}", keep=name)
+    assert got["rc"] == 2, got["err"]
+    line = _one_error_line(got["err"])
+    assert line.startswith(f"error: cannot write disk/{name}: ") and "No space left on device" in line
+    assert got["old"] == "old result" and got["listing"] == [name]
+
+
+@pytest.mark.parametrize("command", ["simulate", "solve"])
+def test_simulate_and_solve_on_a_full_disk_keep_the_old_result(tmp_path, command):
+    argv = " ".join(shlex.quote(a) for a in COMMANDS[command])
+    got = in_private_mounts(tmp_path, FULL_DISK, f"{CLI} {argv} --output disk/out.json")
+    assert got["rc"] == 2
+    assert _one_error_line(got["err"]) == "error: cannot write disk/out.json: No space left on device"
+    assert got["old"] == "old result" and got["listing"] == ["out.json"]
+
+
+@pytest.mark.parametrize("command, option, name", OUTPUTS)
+def test_outputs_replace_old_files_whole(tmp_path, capsys, command, option, name):
+    target = tmp_path / "deep" / name
+    target.parent.mkdir()
+    target.write_text("old result")
+    assert cli.main([*COMMANDS[command], option, str(target)]) == 0
+    assert target.read_bytes() != b"old result" and target.stat().st_size > 0
+    assert [p.name for p in target.parent.iterdir()] == [name]
+    assert oct(target.stat().st_mode & 0o777) == "0o644"
+
+
+# ------------------------------------------------------------------------------ recordings
+
+STREAM = """
+import numpy as np
+from mapf_gpt_core.fileio import OutputError
+from mapf_gpt_core.recording import EpisodeRecorder
+rng = np.random.default_rng(0)
+goals = rng.permutation(64 * 64)[:300]
+goals = np.stack([goals // 64, goals % 64], 1)
+try:
+    rec = EpisodeRecorder("disk/out.rrd", np.zeros((64, 64), bool), goals)
+    for t in range(400):
+        rec.log_step(t, np.roll(goals, t, axis=0))
+    rec.close({"ISR": 1.0})
+    print("closed")
+except OutputError as e:
+    print("error:", e)
+"""
+
+
+def test_the_streaming_recorder_on_a_full_disk_keeps_the_old_recording(tmp_path):
+    got = in_private_mounts(tmp_path, full_disk("out.rrd"),
+                            f"{shlex.quote(sys.executable)} -c {shlex.quote(STREAM)}", keep="out.rrd")
+    assert got["out"].startswith("error: cannot write disk/out.rrd: "), got["out"] + got["err"]
+    assert "No space left on device" in got["out"]
+    assert got["old"] == "old result" and got["listing"] == ["out.rrd"]
+
+
+def test_the_streaming_recorder_replaces_the_file_only_when_closed(tmp_path):
+    from mapf_gpt_core.recording import EpisodeRecorder
+
+    target = tmp_path / "live.rrd"
+    target.write_text("old result")
+    grid, goals = np.zeros((4, 4), bool), np.array([[0, 0], [3, 3]])
+    rec = EpisodeRecorder(target, grid, goals)
+    rec.log_step(0, goals[::-1])
+    assert target.read_text() == "old result"            # the old file, whole, until close
+    rec.close()
+    assert target.read_bytes() != b"old result" and [p.name for p in tmp_path.iterdir()] == ["live.rrd"]
+    with pytest.raises(fileio.OutputError, match="is a directory"):
+        EpisodeRecorder(tmp_path, grid, goals)
