@@ -92,7 +92,8 @@ def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
 class Policy:
     """`Policy(model_or_checkpoint_path, device=None, greedy=False, seed=0)`.
 
-    `act(tokens (N, 256) uint8/int) -> (N,) int64` actions 0..4, batched by `batch_size`.
+    `act(tokens (N, 256) uint8/int) -> (N,) int64` actions 0..4, batched by `batch_size`;
+    `decide(tokens) -> (actions, probabilities (N, 5))` adds the distribution they come from.
     `load_weights(path)` swaps the model while running (a bad file raises CheckpointError
     and the old model stays). `checkpoint_id` is a sha256 prefix of the weights file, or of
     the state dict for a model given in memory.
@@ -236,20 +237,34 @@ class Policy:
 
     def act(self, tokens) -> np.ndarray:
         """(N, 256) tokens -> (N,) int64 actions in 0..4."""
+        return self._decide(tokens, want_probabilities=False)[0]
+
+    def decide(self, tokens) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 256) tokens -> (actions (N,) int64, probabilities (N, 5) float32): the same
+        actions as `act` (drawing the same numbers from the sampler) and the distribution
+        they were drawn from (softmax of the same logits; greedy takes its argmax). What a
+        collision shield ranks by (mapf_gpt_core.shield)."""
+        return self._decide(tokens, want_probabilities=True)
+
+    def _decide(self, tokens, want_probabilities: bool):
         tokens = self._check_tokens(tokens)
         if tokens.shape[0] == 0:
-            return np.zeros(0, dtype=np.int64)
+            return np.zeros(0, dtype=np.int64), np.zeros((0, NUM_ACTIONS), dtype=np.float32)
         vocab = self._model.config.vocab_size
-        actions = []
+        actions, probabilities = [], []
         with self._lock, torch.inference_mode():
             for logits in self._logits_batches(tokens):
+                softmax = torch.softmax(logits, dim=1)
+                if want_probabilities:
+                    probabilities.append(softmax)
                 if self.greedy:
                     actions.append(torch.argmax(logits, dim=1))
                     continue
-                probs = F.pad(torch.softmax(logits, dim=1), (0, vocab - NUM_ACTIONS))
+                probs = F.pad(softmax, (0, vocab - NUM_ACTIONS))
                 actions.append(torch.multinomial(probs, 1, generator=self._generator)[:, 0])
             out = torch.cat(actions).to("cpu", torch.int64)
-        return out.numpy()
+            dist = torch.cat(probabilities).cpu().numpy() if want_probabilities else None
+        return out.numpy(), dist
 
     def __repr__(self) -> str:
         c = self._model.config

@@ -73,6 +73,31 @@ def test_greedy_is_the_argmax_and_independent_of_batch_size():
     assert Policy(model, device="cpu").act(x[:0]).shape == (0,)
 
 
+def test_decide_gives_acts_actions_and_the_distribution_they_are_drawn_from():
+    model = confident(random_model("tiny", 0), scale=5.0)
+    x = tokens(120, 4)
+    act_only = Policy(model, device="cpu", precision="float32", seed=5, batch_size=16)
+    mixed = Policy(model, device="cpu", precision="float32", seed=5, batch_size=16)
+    # act and decide draw the same numbers from the sampler, call for call
+    a1, a2 = act_only.act(x[:70]), act_only.act(x[70:])
+    d1, p1 = mixed.decide(x[:70])
+    d2 = mixed.act(x[70:])
+    np.testing.assert_array_equal(a1, d1)
+    np.testing.assert_array_equal(a2, d2)
+    assert p1.shape == (70, 5) and p1.dtype == np.float32
+    expected = torch.softmax(torch.from_numpy(mixed.logits(x[:70])), dim=1).numpy()
+    np.testing.assert_allclose(p1, expected, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(p1.sum(axis=1), 1.0, atol=1e-5)
+    # sampled actions follow their probabilities: the drawn action is rarely unlikely
+    assert p1[np.arange(70), d1].mean() > p1.mean()
+    greedy = Policy(model, device="cpu", precision="float32", greedy=True)
+    g, pg = greedy.decide(x)
+    np.testing.assert_array_equal(g, pg.argmax(axis=1))
+    np.testing.assert_array_equal(g, greedy.act(x))
+    empty_a, empty_p = greedy.decide(x[:0])
+    assert empty_a.shape == (0,) and empty_p.shape == (0, 5)
+
+
 def test_act_rejects_bad_tokens():
     policy = Policy(random_model("tiny"), device="cpu")
     with pytest.raises(ValueError, match=r"shape \(N, 256\)"):
