@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .fileio import atomic_write
 from .maps import MapData, connected_components, load_map
 
 _MAX_ROUNDS = 64
@@ -479,7 +480,7 @@ def read_scen(path, num_agents: int | None = None) -> ScenData:
 
 def write_scen(path, instance: Instance, map_file: str, optimal=None, bucket_size: int = 10) -> None:
     """Write a MovingAI `.scen` (`version 1`). `optimal` defaults to each agent's single-agent
-    BFS distance; the bucket of agent i is i // bucket_size."""
+    BFS distance; the bucket of agent i is i // bucket_size. Written atomically."""
     h, w = instance.grid.shape
     if optimal is None:
         optimal = pair_distances(instance.grid, instance.starts, instance.goals)
@@ -490,8 +491,8 @@ def write_scen(path, instance: Instance, map_file: str, optimal=None, bucket_siz
                                                       optimal.tolist())):
         opt_s = str(int(opt)) if opt == int(opt) else repr(opt)
         lines.append(f"{i // bucket_size}\t{name}\t{w}\t{h}\t{sc}\t{sr}\t{gc}\t{gr}\t{opt_s}")
-    with open(os.fspath(path), "w") as f:
-        f.write("\n".join(lines) + "\n")
+    data = ("\n".join(lines) + "\n").encode()
+    atomic_write(path, lambda f: f.write(data))
 
 
 def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_distance: int | None = None) -> Instance:

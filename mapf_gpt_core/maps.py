@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .fileio import atomic_write
+
 GENERATORS = ("random", "maze", "perfect-maze", "warehouse", "empty")
 
 # POGEMA map-string characters (lowercase / uppercase letters are handled separately).
@@ -227,9 +229,9 @@ def _render(grid: np.ndarray, blocked: str, free: str) -> str:
 
 
 def write_pogema_map(path, grid_or_map) -> None:
-    """Write a grid or MapData as a POGEMA map-string file (read back by `load_map`)."""
-    with open(os.fspath(path), "w") as f:
-        f.write(to_pogema_string(grid_or_map) + "\n")
+    """Write a grid or MapData as a POGEMA map-string file (read back by `load_map`), atomically."""
+    data = (to_pogema_string(grid_or_map) + "\n").encode()
+    atomic_write(path, lambda f: f.write(data))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,11 +289,10 @@ def read_movingai_map(path) -> MapData:
 
 
 def write_movingai_map(path, grid) -> None:
-    """Write a grid as a MovingAI `.map` file ('.' free, '@' obstacle, `type octile`)."""
+    """Write a grid as a MovingAI `.map` file ('.' free, '@' obstacle, `type octile`), atomically."""
     g = _as_grid(grid.grid if isinstance(grid, MapData) else grid)
-    body = _render(g, "@", ".")
-    with open(os.fspath(path), "w") as f:
-        f.write(f"type octile\nheight {g.shape[0]}\nwidth {g.shape[1]}\nmap\n{body}\n")
+    data = f"type octile\nheight {g.shape[0]}\nwidth {g.shape[1]}\nmap\n{_render(g, '@', '.')}\n".encode()
+    atomic_write(path, lambda f: f.write(data))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -366,3 +366,22 @@ def test_the_streaming_recorder_replaces_the_file_only_when_closed(tmp_path):
     assert target.read_bytes() != b"old result" and [p.name for p in tmp_path.iterdir()] == ["live.rrd"]
     with pytest.raises(fileio.OutputError, match="is a directory"):
         EpisodeRecorder(tmp_path, grid, goals)
+
+
+# ------------------------------------------------------------------------------ map and scen files
+
+def test_map_and_scen_writers_are_atomic(tmp_path):
+    from mapf_gpt_core.instances import generate_instance, write_scen
+    from mapf_gpt_core.maps import write_movingai_map, write_pogema_map
+
+    inst = generate_instance(load_map("empty:6x6"), 3, seed=0)
+    writers = {"m.map": lambda p: write_movingai_map(p, inst.grid), "m.txt": lambda p: write_pogema_map(p, inst.grid),
+               "m.scen": lambda p: write_scen(p, inst, "m.map")}
+    for name, write in writers.items():
+        (tmp_path / name).mkdir()
+        with pytest.raises(fileio.OutputError, match="is a directory"):
+            write(tmp_path / name)
+        (tmp_path / name).rmdir()
+        write(tmp_path / name)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(writers)
+    assert make_instance(str(tmp_path / "m.map"), 3, scen=tmp_path / "m.scen").starts.tolist() == inst.starts.tolist()
