@@ -28,6 +28,7 @@ from mapf_gpt_core.model import GPT, preset  # noqa: E402
 
 from training import shards  # noqa: E402
 from training import train as tr  # noqa: E402
+from training.train_config import TrainConfig  # noqa: E402
 
 
 def bare(preset_name: str, batch: int, steps: int) -> float:
@@ -57,7 +58,7 @@ def full(preset_name: str, batch: int, steps: int, data: Path, out: Path) -> flo
                          "--batch-size", str(batch), "--max-steps", str(steps + 3), "--log-interval", "1",
                          "--eval-interval", "0", "--checkpoint-interval", str(10**9),
                          "--checkpoint-minutes", "1e9", "--warmup-steps", "2"])
-    tr.train(args)
+    tr.train(TrainConfig.from_args(args))
     log = [json.loads(line) for line in open(out / "log.jsonl")]
     rates = [r["samples_per_s"] for r in log if r["event"] == "train"][3:]  # skip warm-up steps
     return statistics.median(rates)

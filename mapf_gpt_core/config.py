@@ -23,10 +23,29 @@ class ConfigError(ValueError):
     """An option value that cannot be used (out of range, inconsistent with another option)."""
 
 
+def int_list(text: str, what: str) -> list[int]:
+    """`"16,24,32"` -> [16, 24, 32]; ConfigError naming the option `what` unless all are
+    positive integers."""
+    try:
+        values = [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{what} must be comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise ConfigError(f"{what} must list positive integers, got {text!r}")
+    return values
+
+
 def option(default, help: str, *, choices=None, flag: str | None = None,
-           metavar: str | None = None):
-    """A dataclass field with its command-line help. Mutable defaults (lists) are copied."""
+           metavar: str | tuple[str, ...] | None = None, group: str | None = None,
+           nargs: int | None = None):
+    """A dataclass field with its command-line help. Mutable defaults (lists) are copied.
+    `group` puts the option under that titled argument group of --help; `nargs` takes a
+    fixed number of values (the field is then a `list[T] | None`)."""
     meta = {"help": help, "choices": choices, "flag": flag, "metavar": metavar}
+    if group is not None:
+        meta["group"] = group
+    if nargs is not None:
+        meta["nargs"] = nargs
     if isinstance(default, (list, dict, set)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -59,11 +78,19 @@ def flag_of(f: dataclasses.Field) -> str:
 
 def add_options(parser, cls, skip: tuple[str, ...] = (), defaults: dict | None = None) -> None:
     """One argparse option per field of `cls` (except `skip`), into a parser or group.
-    `defaults` overrides a field's default for this command only (shown in --help)."""
+    `defaults` overrides a field's default for this command only (shown in --help). Fields
+    with a `group` go into argument groups of that title, made in the order fields name them."""
     defaults = defaults or {}
+    groups: dict[str, object] = {}
     for f in dataclasses.fields(cls):
         if f.name in skip or "help" not in f.metadata:
             continue
+        target = parser
+        title = f.metadata.get("group")
+        if title is not None:
+            if title not in groups:
+                groups[title] = parser.add_argument_group(title)
+            target = groups[title]
         base, _ = field_type(cls, f)
         default = defaults.get(f.name, default_of(f))
         kwargs = {"dest": f.name, "default": default, "help": f.metadata["help"]}
@@ -71,6 +98,9 @@ def add_options(parser, cls, skip: tuple[str, ...] = (), defaults: dict | None =
             kwargs["metavar"] = f.metadata["metavar"]
         if base is bool:
             kwargs["action"] = "store_true" if default is False else argparse.BooleanOptionalAction
+        elif f.metadata.get("nargs") is not None:
+            element = typing.get_args(base)
+            kwargs.update(type=element[0] if element else str, nargs=f.metadata["nargs"])
         elif base is list:
             hint = typing.get_type_hints(cls)[f.name]
             kwargs.update(type=typing.get_args(hint)[0], nargs="*")
@@ -78,7 +108,7 @@ def add_options(parser, cls, skip: tuple[str, ...] = (), defaults: dict | None =
             kwargs["type"] = base
             if f.metadata.get("choices"):
                 kwargs["choices"] = f.metadata["choices"]
-        parser.add_argument(flag_of(f), **kwargs)
+        target.add_argument(flag_of(f), **kwargs)
 
 
 def from_args(cls, args: argparse.Namespace, **overrides):

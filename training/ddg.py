@@ -303,20 +303,16 @@ def collect(root: Path, settings: dict, instances: int, workers: int = 1, progre
 
 # ----------------------------------------------------------------------------- the loop
 
-def _train_args(args, iteration: int, data_dirs: list[Path], init: Path, run: Path) -> argparse.Namespace:
-    from training import train
+def _train_config(args, iteration: int, data_dirs: list[Path], init: Path, run: Path):
+    """One iteration's fine-tuning: the original data mixed with the new, from `init`, resumable."""
+    from training.train_config import TrainConfig
 
-    p = argparse.ArgumentParser()
-    train.add_arguments(p)
-    argv = ["--data", args.data, "--mix-data", ",".join(map(str, data_dirs)),
-            "--mix-fraction", str(args.mix_fraction), "--init-from", str(init), "--out", str(run),
-            "--max-steps", str(args.steps), "--batch-size", str(args.batch_size), "--lr", str(args.lr),
-            "--min-lr", str(args.min_lr), "--warmup-steps", str(args.warmup_steps),
-            "--seed", str(args.seed + iteration), "--eval-interval", str(max(args.steps // 4, 1)),
-            "--log-interval", "50", "--resume", "auto"]
-    if args.threads:
-        argv += ["--threads", str(args.threads)]
-    return p.parse_args(argv)
+    return TrainConfig(
+        data=args.data, mix_data=",".join(map(str, data_dirs)), mix_fraction=args.mix_fraction,
+        init_from=str(init), out=str(run), max_steps=args.steps, batch_size=args.batch_size,
+        lr=args.lr, min_lr=args.min_lr, warmup_steps=args.warmup_steps, seed=args.seed + iteration,
+        eval_interval=max(args.steps // 4, 1), log_interval=50, resume="auto",
+        threads=args.threads or None)
 
 
 def _load_state(out: Path) -> dict:
@@ -380,7 +376,7 @@ def run(args) -> dict:
             raise ValueError(f"iteration {it} collected no pairs (the policy never lost by --min-delta "
                              f"{args.min_delta}); nothing to fine-tune on")
         from training.train import train as train_run
-        summary = train_run(_train_args(args, it, data_dirs, weights, folder / "run"))
+        summary = train_run(_train_config(args, it, data_dirs, weights, folder / "run"))
         if summary["step"] < args.steps:  # stopped by a signal: the iteration is not done
             raise ValueError(f"fine-tuning of iteration {it} stopped at step {summary['step']} of "
                              f"{args.steps}; run the same command again to resume it")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.config import ConfigError, int_list
 from mapf_gpt_core.constants import (EVALUATE_MAX_DRAW, EVALUATE_MAX_INSTANCES, EVALUATE_SEED_STRIDE,
                                      EVALUATE_SEEDS, SELECTION_SEED)
 
@@ -173,21 +173,11 @@ def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int 
     return out
 
 
-def _int_list(text: str, what: str) -> list[int]:
-    try:
-        values = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{what} must be comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise ValueError(f"{what} must list positive integers, got {text!r}")
-    return values
-
-
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
 
     try:
-        agents = _int_list(args.agents, "--agents")
+        agents = int_list(args.agents, "--agents")
         specs = [s.strip() for s in args.maps.split(",") if s.strip()]
         if not specs:
             raise ValueError("--maps is empty")

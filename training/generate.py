@@ -23,6 +23,7 @@ import numpy as np
 
 from mapf_gpt_core.config import ConfigError
 from mapf_gpt_core.constants import GENERATE_TRAIN_SEEDS, GENERATE_VAL_SEEDS
+from training.data_settings import DataSettings
 
 DESCRIPTION = __doc__.split("\n\n")[0] + " " + " ".join(__doc__.split("\n\n")[2].split())
 
@@ -43,54 +44,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
 
 
-def add_instance_arguments(p: argparse.ArgumentParser) -> None:
+def add_instance_arguments(p: argparse.ArgumentParser, defaults: dict | None = None) -> None:
     """Options that decide which instances are made and how the expert labels them (shared
-    with `mapf-gpt ddg`)."""
-    p.add_argument("--agents", default="32", help="agent counts, comma-separated; each instance draws one (e.g. 16,24,32)")
-    p.add_argument("--maze-ratio", type=float, default=0.9, help="fraction of instances on mazes; the rest are random maps")
-    p.add_argument("--sizes", default="17,18,19,20,21", help="square map sides to draw from, comma-separated")
-    p.add_argument("--densities", default="0.1,0.3", help="random-map obstacle density range MIN,MAX (uniform)")
-    p.add_argument("--maze-style", choices=["pogema", "corridor"], default="pogema",
-                   help="pogema: POGEMA-toolbox mazes (`maze:HxW`, density/components/go_straight drawn from the toolbox's ranges), the family MAPF-GPT trains and tests on; corridor: `perfect-maze:HxW:C:1` corridor mazes with --maze-corridors")
-    p.add_argument("--maze-corridors", default="2", help="corridor widths to draw from with --maze-style corridor, comma-separated (walls are 1 wide; 1-wide corridors make a tree, where 32 agents are rarely solvable)")
-    p.add_argument("--max-steps", type=int, default=128, help="record at most this many steps of each plan (the episode length)")
-    p.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"], help="expert solver")
-    p.add_argument("--time-limit", type=float, default=2.0, help="expert time limit per instance, seconds")
-    p.add_argument("--dedupe", choices=["pair", "observation", "none"], default="pair",
-                   help="remove repeated rows within a shard: identical (observation, action) pairs, identical observations (MAPF-GPT's reference), or nothing")
-    p.add_argument("--max-wait-fraction", type=float, default=0.2,
-                   help="per shard, drop random rows of agents waiting on their own goal until waits are at most this fraction (MAPF-GPT caps them at 0.2); 1 keeps all")
+    with `mapf-gpt ddg`): the fields of DataSettings."""
+    DataSettings.add_arguments(p, defaults)
 
 
 def settings_from_args(args) -> dict:
     """Everything that decides a shard's content (the manifest refuses to mix different settings)."""
-    agents = _int_list(args.agents, "--agents")
-    sizes = _int_list(args.sizes, "--sizes")
-    corridors = _int_list(args.maze_corridors, "--maze-corridors")
-    try:
-        dens = [float(x) for x in args.densities.split(",")]
-    except ValueError:
-        raise ValueError(f"--densities must be MIN,MAX numbers, got {args.densities!r}") from None
-    if len(dens) == 1:
-        dens = dens * 2
-    if len(dens) != 2 or not 0 <= dens[0] <= dens[1] < 1:
-        raise ValueError(f"--densities must be MIN,MAX with 0 <= MIN <= MAX < 1, got {args.densities!r}")
-    if not 0.0 < args.max_wait_fraction <= 1.0:
-        raise ValueError(f"--max-wait-fraction must be in (0, 1], got {args.max_wait_fraction}")
-    if not 0.0 <= args.maze_ratio <= 1.0:
-        raise ValueError(f"--maze-ratio must be in [0, 1], got {args.maze_ratio}")
-    if args.instances_per_shard < 1 or args.max_steps < 1 or args.time_limit <= 0:
-        raise ValueError("--instances-per-shard and --max-steps must be >= 1 and --time-limit > 0")
-    return {
-        "generator": {"maze_ratio": args.maze_ratio, "maze_style": args.maze_style, "sizes": sizes,
-                      "densities": dens, "maze_corridors": corridors, "agents": agents},
-        "solver": {"algorithm": args.algorithm, "time_limit": args.time_limit},
-        "episode": {"max_steps": args.max_steps},
-        "seeds": {"dataset_seed": args.seed, "train_base": TRAIN_SEED_BASE + args.seed,
-                  "val_base": VAL_SEED_BASE + args.seed, "instances_per_shard": args.instances_per_shard},
-        "dedupe": args.dedupe,
-        "max_wait_fraction": args.max_wait_fraction,
-    }
+    return DataSettings.from_args(args).manifest_settings(args.seed, args.instances_per_shard)
 
 
 def split_seeds(settings: dict, split: str, shards: int) -> range:
@@ -110,16 +72,6 @@ def check_seed_ranges(settings: dict, shards: int, val_shards: int) -> None:
                               f"{settings['seeds']['instances_per_shard']} instances needs instance seeds "
                               f"{seeds.start}..{seeds.stop - 1}, outside the {split} range "
                               f"{allowed.start}..{allowed.stop - 1}")
-
-
-def _int_list(text: str, what: str) -> list[int]:
-    try:
-        values = [int(x) for x in str(text).split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{what} must be comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise ValueError(f"{what} must list positive integers, got {text!r}")
-    return values
 
 
 # ----------------------------------------------------------------------------- one instance

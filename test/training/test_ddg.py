@@ -201,3 +201,11 @@ def test_bad_inputs_give_clear_errors(tmp_path, weights, capsys):
     assert "--data" in capsys.readouterr().err
     assert ddg.main(_args("--weights", str(tmp_path / "missing.pt"), "--collect-only", "--out", str(tmp_path / "r"))) == 1
     assert "missing.pt" in capsys.readouterr().err
+
+
+def test_fine_tuning_config_is_built_directly():
+    args = _args("--data", "bc", "--steps", "40", "--lr", "1e-4", "--seed", "2", "--threads", "1")
+    cfg = ddg._train_config(args, 3, [Path("a"), Path("b")], Path("w.pt"), Path("run"))
+    assert (cfg.data, cfg.mix_data, cfg.init_from, cfg.out) == ("bc", "a,b", "w.pt", "run")
+    assert (cfg.max_steps, cfg.lr, cfg.seed, cfg.eval_interval, cfg.resume, cfg.threads) == (40, 1e-4, 5, 10, "auto", 1)
+    assert cfg.batch_size == 128 and cfg.warmup_steps == 50 and cfg.mix_fraction == 0.25

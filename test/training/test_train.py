@@ -15,6 +15,7 @@ from mapf_gpt_core import fileio
 from mapf_gpt_core.checkpoint import read_raw_checkpoint
 from training import loader, shards
 from training import train as tr
+from training.train_config import TrainConfig
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = ["--preset", "tiny", "--n-layer", "1", "--n-embd", "32", "--n-head", "2"]
@@ -39,6 +40,10 @@ def _args(*argv):
     return p.parse_args(list(argv))
 
 
+def _config(*argv) -> TrainConfig:
+    return TrainConfig.from_args(_args(*argv))
+
+
 def _loss_of(ckpt: Path, data: Path) -> float:
     from mapf_gpt_core.checkpoint import load_checkpoint
 
@@ -59,9 +64,9 @@ def data(tmp_path_factory):
 def test_few_steps_lower_the_validation_loss(data, tmp_path):
     common = [*TINY, "--data", str(data), "--batch-size", "32", "--lr", "3e-3", "--warmup-steps", "2",
               "--eval-interval", "0", "--threads", "1", "--log-interval", "5"]
-    tr.train(_args(*common, "--out", str(tmp_path / "r0"), "--max-steps", "1", "--lr", "1e-9"))
+    tr.train(_config(*common, "--out", str(tmp_path / "r0"), "--max-steps", "1", "--lr", "1e-9"))
     before = _loss_of(tmp_path / "r0" / tr.CHECKPOINT_NAME, data)
-    summary = tr.train(_args(*common, "--out", str(tmp_path / "r1"), "--max-steps", "40"))
+    summary = tr.train(_config(*common, "--out", str(tmp_path / "r1"), "--max-steps", "40"))
     after = _loss_of(tmp_path / "r1" / tr.CHECKPOINT_NAME, data)
     assert before > 1.5  # ~ln 5 at initialisation
     assert after < before - 0.5, (before, after)
@@ -74,12 +79,12 @@ def test_few_steps_lower_the_validation_loss(data, tmp_path):
 def test_resume_continues_from_the_same_step_exactly(data, tmp_path):
     common = [*TINY, "--data", str(data), "--batch-size", "16", "--grad-accum", "2", "--max-steps", "12",
               "--warmup-steps", "3", "--eval-interval", "0", "--threads", "1", "--seed", "3"]
-    tr.train(_args(*common, "--out", str(tmp_path / "straight")))
-    first = tr.train(_args(*common, "--out", str(tmp_path / "split"), "--steps-this-run", "5"))
+    tr.train(_config(*common, "--out", str(tmp_path / "straight")))
+    first = tr.train(_config(*common, "--out", str(tmp_path / "split"), "--steps-this-run", "5"))
     assert first["step"] == 5
     raw = read_raw_checkpoint(tmp_path / "split" / tr.CHECKPOINT_NAME)
     assert raw["iter_num"] == 5 and "optimizer" in raw and raw["loader_state"]["position"] > 0
-    second = tr.train(_args(*common, "--out", str(tmp_path / "split"), "--resume", "auto"))
+    second = tr.train(_config(*common, "--out", str(tmp_path / "split"), "--resume", "auto"))
     assert second["step"] == 12
     a = read_raw_checkpoint(tmp_path / "straight" / tr.CHECKPOINT_NAME)["model"]
     b = read_raw_checkpoint(tmp_path / "split" / tr.CHECKPOINT_NAME)["model"]
@@ -88,7 +93,7 @@ def test_resume_continues_from_the_same_step_exactly(data, tmp_path):
 
 
 def test_export_keeps_weights_only(data, tmp_path):
-    tr.train(_args(*TINY, "--data", str(data), "--batch-size", "16", "--max-steps", "2", "--out", str(tmp_path),
+    tr.train(_config(*TINY, "--data", str(data), "--batch-size", "16", "--max-steps", "2", "--out", str(tmp_path),
                    "--threads", "1"))
     assert tr.main(_args("--export", str(tmp_path / tr.CHECKPOINT_NAME), str(tmp_path / "w.pt"))) == 0
     raw = torch.load(tmp_path / "w.pt", weights_only=True)
@@ -127,3 +132,20 @@ def test_ddp_with_two_cpu_processes(data, tmp_path):
     assert end["step"] == 4 and end["samples_seen"] == 4 * 16 * 2 * 2
     raw = read_raw_checkpoint(out / tr.CHECKPOINT_NAME)
     assert raw["iter_num"] == 4
+
+
+def test_options_come_from_train_config():
+    # one definition: the parser's defaults are the dataclass's, and every field is an option
+    import dataclasses
+
+    assert TrainConfig.from_args(_args()) == TrainConfig()
+    p = argparse.ArgumentParser()
+    tr.add_arguments(p)
+    dests = {a.dest for a in p._actions} - {"help"}
+    assert dests == {f.name for f in dataclasses.fields(TrainConfig)}
+    groups = [g.title for g in p._action_groups][2:]
+    assert groups == ["data", "model", "optimisation", "run, logging and checkpoints"]
+    # the checkpoint's `config` entry: the scalar fields, in field order
+    cfg = _config("--export", "a.pt", "b.pt", "--lr", "1e-3")
+    assert list(cfg.scalars()) == [f.name for f in dataclasses.fields(TrainConfig) if f.name != "export"]
+    assert cfg.export == ["a.pt", "b.pt"] and cfg.scalars()["lr"] == 1e-3
