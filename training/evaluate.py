@@ -8,13 +8,13 @@ step for all episodes); `--expert` also solves the same instances with LaCAM* fo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+from mapf_gpt_core.commands.outputs import check_outputs, report
 from mapf_gpt_core.config import ConfigError, int_list
 from mapf_gpt_core.constants import (EVALUATE_MAX_DRAW, EVALUATE_MAX_INSTANCES, EVALUATE_SEED_STRIDE,
                                      EVALUATE_SEEDS, SELECTION_SEED)
@@ -26,7 +26,7 @@ DEFAULT_MAPS = "maze:21x21,random:20x20:0.2"  # POGEMA-toolbox mazes, as in MAPF
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", default="weights/default.pt", help="checkpoint to evaluate (MAPF-GPT layout)")
+    p.add_argument("--weights", default=str(DEFAULT_WEIGHTS), help="checkpoint to evaluate (MAPF-GPT layout; default: the shipped weights)")
     p.add_argument("--maps", default=DEFAULT_MAPS, help="comma-separated map generator specs (each instance gets its own seeded map)")
     p.add_argument("--agents", default="8,16,32,64", help="comma-separated agent counts")
     p.add_argument("--instances", type=int, default=16, help="instances per (map, agent count)")
@@ -175,7 +175,10 @@ def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int 
 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
+    from mapf_gpt_core.fileio import OutputError, atomic_write_json
 
+    if status := check_outputs(files={"--json": args.json}):  # before any episode is played
+        return status
     try:
         agents = int_list(args.agents, "--agents")
         specs = [s.strip() for s in args.maps.split(",") if s.strip()]
@@ -199,10 +202,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"weights": args.weights, "greedy": args.greedy,
-                                               "max_steps": args.max_steps, "seed": args.seed,
-                                               "rows": rows}, indent=1) + "\n")
+        try:
+            atomic_write_json(args.json, {"weights": args.weights, "greedy": args.greedy,
+                                          "max_steps": args.max_steps, "seed": args.seed, "rows": rows})
+        except OutputError as e:
+            return report(e)
     return 0
 
 

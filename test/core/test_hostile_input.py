@@ -385,3 +385,33 @@ def test_map_and_scen_writers_are_atomic(tmp_path):
         write(tmp_path / name)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(writers)
     assert make_instance(str(tmp_path / "m.map"), 3, scen=tmp_path / "m.scen").starts.tolist() == inst.starts.tolist()
+
+
+# ------------------------------------------------------------------------------ evaluate
+
+EVALUATE = ["evaluate", "--maps", "random:8x8:0.1", "--agents", "2", "--instances", "1", "--max-steps", "4"]
+
+
+def test_evaluate_refuses_an_unwritable_json_before_the_work(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert cli.main([*EVALUATE, "--json", str(tmp_path / "file" / "r.json")]) == 2
+    captured = capsys.readouterr()
+    assert _one_error_line(captured.err).endswith(f"{tmp_path / 'file'} is a file, not a folder")
+    assert captured.out == ""
+
+
+def test_evaluate_on_a_full_disk_keeps_the_old_result(tmp_path):
+    argv = " ".join(EVALUATE)
+    got = in_private_mounts(tmp_path, FULL_DISK, f"{CLI} {argv} --json disk/out.json")
+    assert got["rc"] == 2
+    assert _one_error_line(got["err"]) == "error: cannot write disk/out.json: No space left on device"
+    assert got["old"] == "old result" and got["listing"] == ["out.json"]
+
+
+def test_evaluate_finds_the_shipped_weights_from_any_folder(tmp_path, monkeypatch, capsys):
+    from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+
+    monkeypatch.chdir(tmp_path)                      # no weights/ folder here
+    assert cli.main([*EVALUATE, "--json", "r.json"]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["weights"] == str(DEFAULT_WEIGHTS)
+    assert f"weights {DEFAULT_WEIGHTS}" in capsys.readouterr().out
