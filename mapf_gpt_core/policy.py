@@ -24,8 +24,12 @@ import torch
 import torch.nn.functional as F
 
 from mapf_gpt_core import NUM_ACTIONS
+from mapf_gpt_core.allocator import keep_freed_memory
 from mapf_gpt_core.model import (GPT, CheckpointError, _unwrap, read_checkpoint,
                                  state_dict_digest)
+
+# Activations are freed and reallocated every call: keep them in the heap (no page faults).
+keep_freed_memory()
 
 ID_LENGTH = 12  # hex characters of sha256 kept in checkpoint_id
 # "bfloat16": autocast (fp32 weights, LayerNorm and residual stream; bf16 matmuls).
