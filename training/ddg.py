@@ -404,9 +404,12 @@ def run(args) -> dict:
 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
+    from mapf_gpt_core.commands.outputs import check_outputs
 
     from training.shards import DatasetError
 
+    if status := check_outputs(folders={"--out": args.out}):
+        return status
     try:
         run(args)
     except (DatasetError, CheckpointError, ValueError) as e:

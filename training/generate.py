@@ -311,8 +311,12 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
 
 
 def main(args: argparse.Namespace) -> int:
+    from mapf_gpt_core.commands.outputs import check_outputs
+
     from training.shards import DatasetError
 
+    if status := check_outputs(folders={"--out": args.out}):
+        return status
     try:
         settings = settings_from_args(args)
         if args.shards < 0 or args.val_shards < 0 or args.workers < 1:

@@ -350,9 +350,13 @@ class _null:
 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
+    from mapf_gpt_core.commands.outputs import check_outputs
 
     from training.shards import DatasetError
 
+    if status := check_outputs(files={"--export": args.export[1] if args.export else None},
+                               folders={"--out": None if args.export else args.out}):
+        return status
     try:
         cfg = TrainConfig.from_args(args)
         if cfg.export:

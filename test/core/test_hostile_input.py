@@ -415,3 +415,29 @@ def test_evaluate_finds_the_shipped_weights_from_any_folder(tmp_path, monkeypatc
     assert cli.main([*EVALUATE, "--json", "r.json"]) == 0
     assert json.loads((tmp_path / "r.json").read_text())["weights"] == str(DEFAULT_WEIGHTS)
     assert f"weights {DEFAULT_WEIGHTS}" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------ train, ddg, generate
+
+@pytest.mark.parametrize("command", [["train"], ["ddg"], ["generate", "--shards", "1"]])
+def test_an_out_folder_that_is_a_file_is_refused_first(tmp_path, capsys, command):
+    (tmp_path / "file").write_text("x")
+    for out in (tmp_path / "file", tmp_path / "file" / "run"):
+        assert cli.main([*command, "--out", str(out)]) == 2
+        captured = capsys.readouterr()
+        assert _one_error_line(captured.err) == (f"error: cannot write --out {out}: "
+                                                 f"{tmp_path / 'file'} is a file, not a folder")
+        assert captured.out == ""
+    assert [p.name for p in tmp_path.iterdir()] == ["file"]
+
+
+def test_train_export_to_a_directory_is_refused_first(tmp_path, capsys):
+    (tmp_path / "w.pt").mkdir()
+    assert cli.main(["train", "--export", str(tmp_path / "missing.pt"), str(tmp_path / "w.pt")]) == 2
+    assert _one_error_line(capsys.readouterr().err).endswith("is a directory, not a file")
+
+
+def test_generate_on_a_read_only_folder_is_refused_first(tmp_path):
+    got = in_private_mounts(tmp_path, READ_ONLY_DISK, f"{CLI} generate --shards 1 --out disk/data")
+    assert got["rc"] == 2 and got["out"] == ""
+    assert got["err"].strip() == "error: cannot write --out disk/data: disk is on a read-only file system"
