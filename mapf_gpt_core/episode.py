@@ -8,6 +8,12 @@ transport, waiting and timing.
 
 The tokenizer's history gets the actions passed to `step` (the *intended* ones), not the
 executed ones: MAPF-GPT keeps a copy of what it chose (fixtures README quirk 9).
+
+With a collision shield (`shield="naive"` or `"cs-pibt"`, mapf_gpt_core.shield) `step` first
+turns the policy's choices (and, for cs-pibt, its probabilities) into a conflict-free joint
+move, which the simulator then executes exactly; the recorded `actions` are those executed
+moves and `policy_actions` the policy's own choices. Without one (`none`, the default)
+nothing changes: the same calls in the same order as before shields existed.
 """
 from __future__ import annotations
 
@@ -17,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapf_gpt_core.instances import Instance
+from mapf_gpt_core.shield import ShieldConfig, check_probabilities, make_shield, shield_config
 from mapf_gpt_core.simulator import Simulator
 from mapf_gpt_core.tokenizer import Tokenizer
 
@@ -24,13 +31,17 @@ from mapf_gpt_core.tokenizer import Tokenizer
 @dataclass
 class RolloutResult:
     """metrics: POGEMA's ISR, CSR, SoC, makespan, ep_length. trajectory: (T+1, N, 2) int64
-    positions, actions: (T, N) int64 intended actions (both None without keep_trajectory).
-    timings: seconds spent in the tokenizer, the policy and the simulator."""
+    positions, actions: (T, N) int64 actions passed to the simulator: the intended ones, or
+    with a shield the executed (shielded) ones, which move every agent exactly as written.
+    policy_actions: (T, N) the policy's own choices with a shield, else None. (Arrays are
+    None without keep_trajectory.) timings: seconds spent in the tokenizer, the policy, the
+    simulator (and the shield, with one)."""
 
     metrics: dict
     trajectory: np.ndarray | None
     actions: np.ndarray | None
     timings: dict = field(default_factory=dict)
+    policy_actions: np.ndarray | None = None
 
 
 def check_max_steps(max_steps) -> int:
@@ -50,18 +61,25 @@ def checked_actions(actions, n: int) -> np.ndarray:
 
 
 class Episode:
-    """`Episode(instance, max_steps=256, keep_trajectory=True)`.
+    """`Episode(instance, max_steps=256, keep_trajectory=True, shield=None)`.
 
-    `observe(out=None) -> (N, 256) uint8` tokens of the current state; `step(actions)` applies
-    one joint action (N,) and returns the executed actions (blocked moves set to 0, a
-    read-only view); `done`, `step_count`, `positions`, `goals`, `on_goal`; `metrics()`;
-    `result() -> RolloutResult`. `timings` accumulates tokenizer and simulator seconds (and
-    the policy's, which the caller adds: the episode does not know who chose the actions)."""
+    `observe(out=None) -> (N, 256) uint8` tokens of the current state; `step(actions,
+    probabilities=None)` applies one joint action (N,) and returns the executed actions
+    (blocked moves set to 0, a read-only view); `done`, `step_count`, `positions`, `goals`,
+    `on_goal`; `metrics()`; `result() -> RolloutResult`. `timings` accumulates tokenizer and
+    simulator seconds (and the policy's, which the caller adds: the episode does not know who
+    chose the actions).
 
-    def __init__(self, instance: Instance, max_steps: int = 256, keep_trajectory: bool = True):
+    shield: None / "none", "naive", "cs-pibt" or a ShieldConfig (ValueError for other names).
+    probabilities: (N, 5) the policy's distributions, which cs-pibt ranks by (None: the
+    one-hot of `actions`); ValueError when they are not distributions, shield or not."""
+
+    def __init__(self, instance: Instance, max_steps: int = 256, keep_trajectory: bool = True,
+                 shield: str | ShieldConfig | None = None):
         if not isinstance(instance, Instance):
             raise TypeError(f"expected an Instance, got {type(instance).__name__}")
         max_steps = check_max_steps(max_steps)
+        self.shield_config = shield_config(shield)
         n = instance.num_agents
         self.instance = instance
         self.sim = Simulator(instance.grid, instance.starts, instance.goals, max_steps,
@@ -72,6 +90,14 @@ class Episode:
         self.actions = np.empty((max_steps, n), np.int64) if keep_trajectory else None
         self.timings = {"tokenizer_s": 0.0, "policy_s": 0.0, "simulator_s": 0.0}
         self.num_agents = n
+        self.shield = make_shield(self.shield_config, instance)
+        self.policy_actions = None
+        if self.shield is not None:
+            self.timings["shield_s"] = 0.0
+            if keep_trajectory:
+                self.policy_actions = np.empty((max_steps, n), np.int64)
+        self._tokens = None  # this step's observation (window distances read it)
+        self._tokens_step = -1
 
     @property
     def done(self) -> bool:
@@ -98,14 +124,29 @@ class Episode:
         tokens = self.tokenizer.update(self.sim.positions, self.sim.goals, self.last_actions,
                                        out=out)
         self.timings["tokenizer_s"] += time.perf_counter() - t0
+        self._tokens, self._tokens_step = tokens, self.step_count
         return tokens
 
-    def step(self, actions) -> np.ndarray:
+    def step(self, actions, probabilities=None) -> np.ndarray:
         actions = checked_actions(actions, self.num_agents)
+        if probabilities is not None:
+            probabilities = check_probabilities(probabilities, self.num_agents)
+        executed = actions
+        if self.shield is not None:
+            bad = (actions < 0) | (actions > 4)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(f"actions[{i}] = {int(actions[i])} is not an action (0..4)")
+            t0 = time.perf_counter()
+            tokens = self._tokens if self._tokens_step == self.step_count else None
+            executed = self.shield.step(self.sim.positions, actions, probabilities, tokens)
+            self.timings["shield_s"] += time.perf_counter() - t0
+            if self.policy_actions is not None:
+                self.policy_actions[self.sim.step_count] = actions
         t0 = time.perf_counter()
         if self.actions is not None:
-            self.actions[self.sim.step_count] = actions
-        self.sim.step(actions)
+            self.actions[self.sim.step_count] = executed
+        self.sim.step(executed)
         self.last_actions = actions.copy()  # intended, not sim.executed_actions
         self.timings["simulator_s"] += time.perf_counter() - t0
         return self.sim.executed_actions
@@ -117,14 +158,17 @@ class Episode:
         sim = self.sim
         trajectory = None if sim.history is None else np.array(sim.history)
         actions = None if self.actions is None else self.actions[: sim.step_count].copy()
-        return RolloutResult(sim.metrics(), trajectory, actions, dict(self.timings))
+        chosen = (None if self.policy_actions is None
+                  else self.policy_actions[: sim.step_count].copy())
+        return RolloutResult(sim.metrics(), trajectory, actions, dict(self.timings), chosen)
 
 
-def warm_up(instance: Instance) -> None:
-    """Compile / load the tokenizer and simulator kernels now, on a throwaway two-step
-    episode with the same argument kinds as a real one (Numba specializes on them), so
-    that the first real step does not pay seconds of start-up."""
-    episode = Episode(instance, max_steps=2, keep_trajectory=True)
+def warm_up(instance: Instance, shield: str | ShieldConfig | None = None) -> None:
+    """Compile / load the tokenizer, simulator (and shield) kernels now, on a throwaway
+    two-step episode with the same argument kinds as a real one (Numba specializes on them),
+    so that the first real step does not pay seconds of start-up."""
+    episode = Episode(instance, max_steps=2, keep_trajectory=True, shield=shield)
     episode.observe()
-    episode.step(np.zeros(instance.num_agents, dtype=np.int64))
+    n = instance.num_agents
+    episode.step(np.zeros(n, dtype=np.int64), np.full((n, 5), 0.2, dtype=np.float32))
     episode.observe()

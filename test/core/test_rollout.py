@@ -122,6 +122,112 @@ def test_model_policy_rollout_is_reproducible():
     np.testing.assert_array_equal(many[0].trajectory, many[1].trajectory)
 
 
+# ----------------------------------------------------------------- shields
+
+class Decider(TokenGreedy):
+    """TokenGreedy that also says how sure it is (the shield ranks by it)."""
+
+    def decide(self, tokens):
+        actions = self.act(tokens)
+        p = np.full((len(actions), 5), 0.05)
+        p[np.arange(len(actions)), actions] = 0.8
+        return actions, p
+
+
+def crowded():
+    return generate_instance(parse_pogema_map("\n".join(["." * 6] * 6)).grid, 14, seed=4)
+
+
+@pytest.mark.parametrize("shield", ["naive", "cs-pibt"])
+def test_shielded_actions_are_executed_exactly_and_the_policys_choices_are_kept(shield):
+    inst = crowded()
+    result = rollout(inst, Decider(), max_steps=30, shield=shield)
+    t = result.metrics["ep_length"]
+    assert result.actions.shape == result.policy_actions.shape == (t, 14)
+    assert (result.actions != result.policy_actions).any()  # the shield did step in
+    assert "shield_s" in result.timings
+    # every recorded action moves its agent exactly as written
+    sim = Simulator(inst.grid, inst.starts, inst.goals, 30)
+    for a in result.actions:
+        sim.step(a)
+        assert np.array_equal(sim.executed_actions, a)
+    np.testing.assert_array_equal(sim.history, result.trajectory)
+    assert sim.metrics() == result.metrics
+
+
+def test_no_shield_records_no_policy_actions():
+    for shield in (None, "none"):
+        result = rollout(tiny_instance(), TokenGreedy(), max_steps=32, shield=shield)
+        assert result.policy_actions is None
+        assert set(result.timings) == {"tokenizer_s", "policy_s", "simulator_s"}
+    with pytest.raises(ValueError, match="unknown shield 'soft'; choose one of none, naive, "
+                                         "cs-pibt"):
+        rollout(tiny_instance(), TokenGreedy(), max_steps=4, shield="soft")
+
+
+def test_shield_history_holds_the_policys_choices():
+    # with a shield the tokenizer still sees what the policy chose, as without one
+    inst = crowded()
+    seen = []
+    result = rollout(inst, Decider(), max_steps=6, shield="cs-pibt",
+                     callback=lambda t, tokens, actions: seen.append(tokens[:, OBSERVER_H5].copy()))
+    for step in range(1, len(seen)):
+        np.testing.assert_array_equal(seen[step], result.policy_actions[step - 1] + 45)
+
+
+def test_shielded_rollout_many_matches_separate_rollouts():
+    instances = [crowded(), tiny_instance(), generate_instance(TINY, 3, seed=2)]
+    single = [rollout(inst, Decider(), max_steps=25, shield="cs-pibt") for inst in instances]
+    many = rollout_many(instances, Decider(), max_steps=25, shield="cs-pibt")
+    for a, b in zip(single, many):
+        assert a.metrics == b.metrics
+        np.testing.assert_array_equal(a.trajectory, b.trajectory)
+        np.testing.assert_array_equal(a.policy_actions, b.policy_actions)
+
+
+def test_model_policy_gives_its_probabilities_to_the_shield():
+    from mapf_gpt_core.shield import ShieldConfig
+
+    calls = []
+
+    class Spy(Policy):
+        def decide(self, tokens):
+            calls.append("decide")
+            return super().decide(tokens)
+
+        def act(self, tokens):
+            calls.append("act")
+            return super().act(tokens)
+
+    policy = Spy(random_model("tiny", 0), device="cpu", seed=1)
+    inst = crowded()
+    result = rollout(inst, policy, max_steps=8,
+                     shield=ShieldConfig("cs-pibt", shield_ranking="policy"))
+    assert set(calls) == {"decide"} and len(calls) == len(result.actions)
+    plain = rollout(inst, policy, max_steps=8)
+    assert calls.count("act") == len(plain.actions)
+    # the first observation is the same, and so is the sampler: the same first choices
+    np.testing.assert_array_equal(result.policy_actions[0], plain.actions[0])
+
+
+def test_episode_refuses_bad_probabilities_and_actions():
+    from mapf_gpt_core.episode import Episode
+
+    for shield in (None, "cs-pibt"):
+        episode = Episode(tiny_instance(), 4, shield=shield)
+        episode.observe()
+        with pytest.raises(ValueError, match="agent 1: .* negative"):
+            episode.step(np.zeros(3, np.int64), np.array([[1.0, 0, 0, 0, 0],
+                                                          [1.5, -0.5, 0, 0, 0],
+                                                          [1.0, 0, 0, 0, 0]]))
+        with pytest.raises(ValueError, match=r"shape \(3, 5\)"):
+            episode.step(np.zeros(3, np.int64), np.ones((3, 4)) / 4)
+        assert episode.step_count == 0
+    episode = Episode(tiny_instance(), 4, shield="naive")
+    with pytest.raises(ValueError, match="is not an action"):
+        episode.step(np.array([0, 7, 0]))
+
+
 # ----------------------------------------------------------------- `mapf-gpt run` end to end
 
 def run_cli(*argv):
