@@ -1,7 +1,9 @@
 """The per-agent policy node: one agent's observation in, that agent's action out.
 
-Topics /agent_<id>/observation -> /agent_<id>/action, the reload entry points of
-weights_reloader.py, and every parameter of policy_params.py declared on the node itself.
+The node is named after its agent (agent_03, zero-padded to the fleet's width) inside the
+fleet namespace, and its topics are private: ~/observation -> ~/action (NS/agent_03/...),
+with the reload entry points of weights_reloader.py (~/reload_weights) and every parameter
+of policy_params.py declared on the node itself.
 Several of these nodes may share one process (policy_node.py, `agent_ids`); an AgentBatcher
 then decides their step in one model call.
 """
@@ -15,32 +17,31 @@ from mapf_gpt_msgs.msg import AgentAction, AgentObservation
 
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
-from mapf_gpt_ros.naming import agent_topic
+from mapf_gpt_ros.name_guard import refuse_taken_name
+from mapf_gpt_ros.naming import agent_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
 from mapf_gpt_ros.weights_reloader import WeightsReloader
 
 
-def node_name(agent: int) -> str:
-    return f"mapf_gpt_policy_agent_{agent}"
-
-
 class AgentPolicyNode(Node):
     """`AgentPolicyNode(agent, flags)`: `flags` are the process's flag values (they beat
-    --ros-args); ParameterError / CheckpointError / OptionError when it cannot serve."""
+    --ros-args, and must hold num_agents: it fixes the node's name). ParameterError /
+    CheckpointError / OptionError when it cannot serve, NameTakenError when another fleet
+    already serves this agent in this namespace."""
 
     def __init__(self, agent: int, flags: dict, **node_kwargs):
         own = {**flags, "agent_id": int(agent), "agent_ids": [int(agent)]}
-        super().__init__(node_name(agent), parameter_overrides=COMMAND.overrides_for(own),
-                         **node_kwargs)
+        created = time.monotonic()
+        super().__init__(agent_name(agent, max(int(flags.get("num_agents") or 0), agent + 1)),
+                         parameter_overrides=COMMAND.overrides_for(own), **node_kwargs)
         self.config = read_config(COMMAND.declare(self))
         self.config.serving.check()
         self.agent = int(agent)
         self.batcher = None  # an AgentBatcher when several per-agent nodes share the process
         self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload)
-        n = self.config.serving.num_agents
-        self.act_pub = self.create_publisher(AgentAction, agent_topic(agent, n, "action"),
-                                             qos.ACTION_QOS)
-        self.obs_sub = self.create_subscription(AgentObservation, agent_topic(agent, n, "observation"),
+        refuse_taken_name(self, created)  # before any topic exists
+        self.act_pub = self.create_publisher(AgentAction, "~/action", qos.ACTION_QOS)
+        self.obs_sub = self.create_subscription(AgentObservation, "~/observation",
                                                 self._on_observation, qos.STEP_QOS)
         self.reloader.attach()
         self.get_logger().info(f"serving agent {agent} with {self.reloader.weights_path} "

@@ -81,6 +81,11 @@ class FleetOptions:
         None, "write FILE.json: metrics, instance, the trajectory (trajectory[step][agent] = "
         "[row, col]), actions[step][agent], the checkpoint behind each action, step latencies")
     record: str | None = option(None, "write a headless Rerun recording FILE.rrd (recorder node)")
+    namespace: str | None = option(
+        None, "ROS namespace of the whole fleet: every node and topic lives under it "
+        "(NS/simulator, NS/agent_03/action, NS/fleet/state), so fleets with different "
+        "namespaces share a domain without crosstalk; a second fleet on a taken namespace is "
+        "refused (default: /)")
     domain_id: int | None = option(None, "ROS_DOMAIN_ID of the fleet (default: $ROS_DOMAIN_ID or 0)")
     allow_network: bool = option(False, "let DDS discovery use real network interfaces "
                                         "(default: loopback only)")

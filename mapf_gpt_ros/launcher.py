@@ -169,6 +169,8 @@ def metrics_table(summary: dict) -> str:
 def main(args) -> int:
     from mapf_gpt_core.model import CheckpointError
     from mapf_gpt_ros.environment import fleet_environment
+    from mapf_gpt_ros.name_guard import NAME_TAKEN
+    from mapf_gpt_ros.naming import NamespaceError, fleet_namespace
     from mapf_gpt_ros.nodecli import argv_of
 
     try:
@@ -192,7 +194,8 @@ def main(args) -> int:
     n = int(instance.num_agents)
     try:
         shards = sim_options.shards_for(n)
-    except FleetOptionError as exc:
+        namespace = fleet_namespace(fleet.namespace)
+    except (FleetOptionError, NamespaceError) as exc:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
         return 2
     per_process = fleet.agents_per_process or default_agents_per_process(n)
@@ -220,6 +223,9 @@ def main(args) -> int:
     policy_common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
     policy_common += ["--num-agents", str(n)]
     args_map = instance_options.map_spec or instance_options.scen
+    # Every node of the fleet under one namespace, the ROS way (all names are relative).
+    ros_ns = [] if namespace == "/" else ["--ros-args", "-r", f"__ns:={namespace}"]
+    sim_argv += ros_ns
 
     children: list[Child] = []
     interrupted = {"sig": None}
@@ -229,7 +235,7 @@ def main(args) -> int:
     old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
     mode = "per-agent" if shards == 0 else f"{shards} shards"
-    print(f"[fleet] {n} agents on {args_map} ({mode}), weights: {weights_text}, "
+    print(f"[fleet] {n} agents on {args_map} ({mode}), namespace {namespace}, weights: {weights_text}, "
           f"domain {env.get('ROS_DOMAIN_ID', '0')}, {'network allowed' if fleet.allow_network else 'loopback only'}, "
           f"logs in {log_dir}" + ("" if fleet.log_dir else " (removed after a clean run)"), flush=True)
     failures: list[str] = []
@@ -243,16 +249,18 @@ def main(args) -> int:
                 ids = list(range(lo, min(n, lo + per)))
                 flag = ["--agent-id", str(ids[0])] if len(ids) == 1 else ["--agent-ids", *map(str, ids)]
                 name = f"policy_agent_{ids[0]}" if len(ids) == 1 else f"policy_agents_{ids[0]}-{ids[-1]}"
-                policies.append(Child(name, [py, "-m", POLICY_MODULE, *flag, *policy_common], env, log_dir, "policy"))
+                policies.append(Child(name, [py, "-m", POLICY_MODULE, *flag, *policy_common, *ros_ns],
+                                      env, log_dir, "policy"))
         else:
             for s in range(shards):
                 policies.append(Child(f"policy_shard_{s}", [py, "-m", POLICY_MODULE, "--shard-id", str(s),
-                                      "--num-shards", str(shards), *policy_common], env, log_dir, "policy"))
+                                      "--num-shards", str(shards), *policy_common, *ros_ns],
+                                      env, log_dir, "policy"))
         children += policies
         recorder = None
         if fleet.record:
-            recorder = Child("recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(fleet.record).resolve())],
-                             env, log_dir, "recorder")
+            recorder = Child("recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(fleet.record).resolve()),
+                                          *ros_ns], env, log_dir, "recorder")
             children.append(recorder)
         print(f"[fleet] started {len(children)} processes (1 simulator, {len(policies)} policy"
               f"{', 1 recorder' if recorder else ''})", flush=True)
@@ -278,6 +286,8 @@ def main(args) -> int:
                     print(f"[fleet] {c.name} exited with {rc}; its agents wait from now on", flush=True)
                     if rc == CONFIG_ERROR:  # bad weights or parameters: every node will fail alike
                         fatal = f"{c.name} could not start (see its log)"
+                    elif rc == NAME_TAKEN:
+                        fatal = f"another fleet already serves namespace {namespace} on this domain"
                 if fatal:
                     break
             if fatal:
@@ -297,7 +307,10 @@ def main(args) -> int:
             except subprocess.TimeoutExpired:
                 simulator.signal(signal.SIGKILL)
         sim_rc = simulator.proc.wait()
-        if sim_rc != 0:
+        if sim_rc == NAME_TAKEN:
+            failures.append(f"another fleet already runs on namespace {namespace} "
+                            f"(domain {env.get('ROS_DOMAIN_ID', '0')}): choose another --namespace")
+        elif sim_rc != 0:
             failures.append(f"simulator exited with {sim_rc}")
         if recorder is not None:
             try:  # the recorder ends by itself once it has seen the final state

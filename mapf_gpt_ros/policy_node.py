@@ -10,6 +10,7 @@ parameter requests, the watch timer).
 """
 from __future__ import annotations
 
+import os
 import signal
 import sys
 
@@ -17,14 +18,14 @@ from mapf_gpt_ros.nodecli import ParameterError, to_options
 from mapf_gpt_ros.policy_params import COMMAND, SERVING, ServingOptions
 
 SPIN_TIMEOUT = 0.05  # seconds; also how often an idle process looks at its stop flag
-PROCESS_NODE = "mapf_gpt_policy_process"  # reads which agents / shard this process serves
 
 
 def read_serving(flags: dict) -> ServingOptions:
     """What this process serves, from flags and --ros-args (a short-lived node reads them)."""
     import rclpy
 
-    probe = rclpy.create_node(PROCESS_NODE, parameter_overrides=COMMAND.overrides_for(flags, SERVING))
+    probe = rclpy.create_node(f"policy_process_{os.getpid()}",
+                              parameter_overrides=COMMAND.overrides_for(flags, SERVING))
     try:
         serving = to_options(ServingOptions, COMMAND.declare(probe, SERVING))
     finally:
@@ -37,6 +38,8 @@ def build_nodes(serving: ServingOptions, flags: dict) -> list:
     from mapf_gpt_ros.agent_policy_node import AgentPolicyNode
     from mapf_gpt_ros.shard_policy_node import ShardPolicyNode
 
+    # The fleet size fixes the nodes' names (agent_03): pass what the process read.
+    flags = {**flags, "num_agents": serving.num_agents, "num_shards": serving.num_shards}
     agents = serving.agents()
     if agents:
         return [AgentPolicyNode(a, flags) for a in agents]
@@ -52,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     from mapf_gpt_core.model import CheckpointError
     from mapf_gpt_core.policy_options import OptionError
     from mapf_gpt_ros.agent_batcher import AgentBatcher
+    from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError
     from mapf_gpt_ros.step_wait import StepWaiter
 
     rclpy.init(args=["mapf-gpt-policy-node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
@@ -69,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         except (ParameterError, CheckpointError, OptionError) as exc:
             print(f"mapf-gpt-policy-node: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 2
+        except NameTakenError as exc:
+            print(f"mapf-gpt-policy-node: {exc}", file=sys.stderr)
+            return NAME_TAKEN
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)

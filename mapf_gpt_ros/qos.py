@@ -1,4 +1,4 @@
-"""Topic names and QoS profiles of the fleet graph (the contract in DESIGN.md, "ROS graph").
+"""Topic names and QoS profiles of the fleet graph (the contract in docs/ROS.md).
 
 Kept in one place so that the simulator, the policy nodes, the recorder and users' own nodes
 agree. Importing this module imports rclpy.
@@ -7,11 +7,13 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-MAP_TOPIC = "/map"
-FLEET_STATE_TOPIC = "/fleet/state"
-RESULT_TOPIC = "/fleet/result"
-RELOAD_TOPIC = "/fleet/reload_weights"
-WEIGHTS_STATUS_TOPIC = "/fleet/weights_status"
+# Relative to the fleet namespace (naming.py): /map, /fleet/state... in the default "/".
+MAP_TOPIC = "map"
+FLEET_STATE_TOPIC = "fleet/state"
+RESULT_TOPIC = "fleet/result"
+RELOAD_TOPIC = "fleet/reload_weights"
+WEIGHTS_STATUS_TOPIC = "fleet/weights_status"
+MARKERS_TOPIC = "fleet/markers"
 RELOAD_SERVICE = "reload_weights"  # private: ~/reload_weights on every policy node
 
 # Published once, kept for late joiners (the recorder, RViz, a user's node started later).

@@ -1,4 +1,4 @@
-"""The recorder node: turns /map and /fleet/state into a headless Rerun recording (.rrd).
+"""The recorder node: turns map and fleet/state into a headless Rerun recording (.rrd).
 
 It streams every step into the file as it arrives (mapf_gpt_core.recording.EpisodeRecorder:
 map, goals, agents per step, per-step counters), so an interrupted fleet still leaves a
@@ -91,7 +91,7 @@ class RecorderNode(Node):
     `self.recording` (a StreamingRecording) and `self.result` (the episode's metrics)."""
 
     def __init__(self, flags: dict, **node_kwargs):
-        super().__init__("mapf_gpt_recorder", parameter_overrides=COMMAND.overrides_for(flags),
+        super().__init__("recorder", parameter_overrides=COMMAND.overrides_for(flags),
                          **node_kwargs)
         self.options = to_options(RecorderOptions, COMMAND.declare(self))
         self.recording = StreamingRecording(self.options.output, self.options.app_id)

@@ -2,9 +2,9 @@
 
 Finds every ~/reload_weights service (mapf_gpt_msgs/srv/ReloadWeights) on the fleet's domain,
 calls them all, and prints which nodes took the new weights, from which step, and why the
-others did not. With --broadcast it publishes one WeightsUpdate on /fleet/reload_weights
-instead and collects the nodes' answers from /fleet/weights_status. A node that cannot load
-the file keeps its old weights. Exits 0 only when at least one node was found and all took
+others did not. With --broadcast it publishes one WeightsUpdate on NS/fleet/reload_weights
+instead and collects the nodes' answers from NS/fleet/weights_status (NS: --namespace). A
+node that cannot load the file keeps its old weights. Exits 0 only when at least one node was found and all took
 the new weights.
 """
 from __future__ import annotations
@@ -29,17 +29,23 @@ def add_arguments(parser) -> None:
     parser.add_argument("--discovery", type=float, default=3.0,
                         help="seconds to discover the fleet's policy nodes")
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the answers")
+    parser.add_argument("--namespace", default=None,
+                        help="the fleet's --namespace (default: /): only its policy nodes reload")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the fleet")
     parser.add_argument("--allow-network", action="store_true",
                         help="discover over real network interfaces (default: loopback only, like the fleet)")
 
 
 def _discover(node, executor, seconds: float, expect: int) -> list[str]:
+    """The reload services of the policy nodes directly in `node`'s namespace (the fleet's:
+    NS/agent_03/reload_weights, never another fleet's NS/other/agent_03/...)."""
+    ns = node.get_namespace().rstrip("/") + "/"
     deadline = time.monotonic() + seconds
     found: list[str] = []
     while True:
         found = sorted(name for name, types in node.get_service_names_and_types()
-                       if SERVICE_TYPE in types and name.endswith("/reload_weights"))
+                       if SERVICE_TYPE in types and name.startswith(ns)
+                       and name[len(ns):].count("/") == 1 and name.endswith("/reload_weights"))
         if expect and len(found) >= expect:
             return found
         if time.monotonic() >= deadline:
@@ -109,12 +115,19 @@ def main(args) -> int:
     if not weights.is_file():
         print(f"mapf-gpt reload: {weights}: no such weights file", file=sys.stderr)
         return 2
+    from mapf_gpt_ros.naming import NamespaceError, fleet_namespace
+
+    try:
+        namespace = fleet_namespace(args.namespace)
+    except NamespaceError as exc:
+        print(f"mapf-gpt reload: {exc}", file=sys.stderr)
+        return 2
     apply_fleet_environment(args.domain_id, args.allow_network)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     rclpy.init(args=["mapf-gpt-reload"])
-    node = rclpy.create_node(f"mapf_gpt_reload_{uuid.uuid4().hex[:8]}")
+    node = rclpy.create_node(f"mapf_gpt_reload_{uuid.uuid4().hex[:8]}", namespace=namespace)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

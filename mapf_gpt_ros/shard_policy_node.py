@@ -1,8 +1,9 @@
 """The shard policy node: one ObservationArray of a contiguous shard of agents in, one
 ActionArray out, decided in one batched model call per step.
 
-Topics /shard_<k>/observation -> /shard_<k>/action, the reload entry points of
-weights_reloader.py, and every parameter of policy_params.py declared on the node itself.
+Named after its shard (shard_1) inside the fleet namespace, with private topics
+~/observation -> ~/action, the reload entry points of weights_reloader.py and every parameter
+of policy_params.py declared on the node itself.
 """
 from __future__ import annotations
 
@@ -15,13 +16,10 @@ from mapf_gpt_msgs.msg import ActionArray, ObservationArray
 
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
-from mapf_gpt_ros.naming import shard_bounds, shard_topic
+from mapf_gpt_ros.name_guard import refuse_taken_name
+from mapf_gpt_ros.naming import shard_bounds, shard_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
 from mapf_gpt_ros.weights_reloader import WeightsReloader
-
-
-def node_name(shard: int) -> str:
-    return f"mapf_gpt_policy_shard_{shard}"
 
 
 class ShardPolicyNode(Node):
@@ -29,8 +27,9 @@ class ShardPolicyNode(Node):
 
     def __init__(self, shard: int, flags: dict, **node_kwargs):
         own = {**flags, "shard_id": int(shard)}
-        super().__init__(node_name(shard), parameter_overrides=COMMAND.overrides_for(own),
-                         **node_kwargs)
+        created = time.monotonic()
+        super().__init__(shard_name(shard, max(int(flags.get("num_shards") or 0), shard + 1)),
+                         parameter_overrides=COMMAND.overrides_for(own), **node_kwargs)
         self.config = read_config(COMMAND.declare(self))
         self.config.serving.check()
         self.shard = int(shard)
@@ -40,9 +39,9 @@ class ShardPolicyNode(Node):
             bounds = shard_bounds(serving.num_agents, serving.num_shards)
             self.expected_ids = np.arange(bounds[shard], bounds[shard + 1])
         self.reloader = WeightsReloader(self, self.config.policy, self.shard, self.config.reload)
-        k = serving.num_shards
-        self.act_pub = self.create_publisher(ActionArray, shard_topic(shard, k, "action"), qos.ACTION_QOS)
-        self.obs_sub = self.create_subscription(ObservationArray, shard_topic(shard, k, "observation"),
+        refuse_taken_name(self, created)  # before any topic exists
+        self.act_pub = self.create_publisher(ActionArray, "~/action", qos.ACTION_QOS)
+        self.obs_sub = self.create_subscription(ObservationArray, "~/observation",
                                                 self._on_observation, qos.STEP_QOS)
         self.reloader.attach()
         self.get_logger().info(f"serving shard {shard} with {self.reloader.weights_path} "

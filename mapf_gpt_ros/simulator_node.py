@@ -36,6 +36,7 @@ from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.action_inbox import ActionInbox
 from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
+from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
 from nav_msgs.msg import OccupancyGrid
@@ -71,17 +72,19 @@ def make_instance_from(options: InstanceOptions):
         raise InstanceError(str(exc)) from None
 
 
+NODE_NAME = "simulator"
 STATUS_NAMES = {FleetState.STATUS_RUNNING: "running", FleetState.STATUS_SUCCESS: "success",
                 FleetState.STATUS_TRUNCATED: "truncated", FleetState.STATUS_ABORTED: "aborted"}
 
 
 class SimulatorNode(Node):
     """`SimulatorNode(flags)`: `flags` are the process's flag values (they beat --ros-args).
-    ParameterError / FleetOptionError / InstanceError when the parameters make no episode."""
+    ParameterError / InstanceError when the parameters make no episode, NameTakenError when
+    another simulator runs in this namespace."""
 
     def __init__(self, flags: dict, **node_kwargs):
-        super().__init__("mapf_gpt_simulator", parameter_overrides=COMMAND.overrides_for(flags),
-                         **node_kwargs)
+        created = time.monotonic()
+        super().__init__(NODE_NAME, parameter_overrides=COMMAND.overrides_for(flags), **node_kwargs)
         values = COMMAND.declare(self)
         try:
             self.instance_options = to_options(InstanceOptions, values)
@@ -104,6 +107,8 @@ class SimulatorNode(Node):
             f"{self.instance_options.seed}, "
             f"{'per-agent topics' if self.num_shards == 0 else f'{self.num_shards} shards'}")
         self.stop_requested = False
+        self.warm_up()  # seconds of kernel loading, while DDS discovers who else is there
+        refuse_taken_name(self, created)  # NameTakenError before any topic exists
 
         self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
         self.state_pub = self.create_publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
@@ -369,6 +374,9 @@ def main(argv: list[str] | None = None) -> int:
         except (ParameterError, InstanceError) as exc:
             print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
             return 2
+        except NameTakenError as exc:
+            print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
+            return NAME_TAKEN
 
         def stop(signum, _frame):
             node.stop_requested = True
@@ -378,7 +386,6 @@ def main(argv: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.publish_map()
-        node.warm_up()
         node.wait_for_peers(executor)
         summary = node.run_episode(executor)
         node.publish_result(summary)

@@ -109,7 +109,7 @@ def test_remote_parameter_set_gets_the_reason_and_the_node_keeps_running(context
     executor.add_node(node)
     executor.add_node(client_node)
     try:
-        client = AsyncParameterClient(client_node, "mapf_gpt_simulator")
+        client = AsyncParameterClient(client_node, "simulator")
         deadline = time.monotonic() + 30
         while not client.services_are_ready() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)

@@ -26,7 +26,7 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
     left_id = Policy(str(weights)).checkpoint_id
     # greedy and the watch settings come from a YAML scoped to this node's name.
     params = tmp_path / "policy.yaml"
-    params.write_text("mapf_gpt_policy_agent_2:\n  ros__parameters:\n    greedy: true\n"
+    params.write_text("agent_02:\n  ros__parameters:\n    greedy: true\n"
                       "    watch_weights: true\n    watch_period: 0.1\n")
     proc = subprocess.Popen([sys.executable, "-m", "mapf_gpt_ros.policy_node", "--weights", str(weights),
                              "--agent-id", "2", "--num-agents", "12",

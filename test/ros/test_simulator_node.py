@@ -80,7 +80,7 @@ def test_bad_actions_are_counted_and_dropped(ros, tmp_path):
 def test_no_policy_nodes_never_blocks(ros, tmp_path):
     # Parameters three ways: flags, a node-scoped --params-file and --ros-args -p (flags win).
     params = tmp_path / "sim.yaml"
-    params.write_text("mapf_gpt_simulator:\n  ros__parameters:\n    agents: 3\n"
+    params.write_text("simulator:\n  ros__parameters:\n    agents: 3\n"
                       "    max_steps: 3\n    action_timeout: 0.2\n"
                       "other_node:\n  ros__parameters:\n    agents: 7\n")
     proc, out = start_simulator(ros["env"], tmp_path, "--map", "empty:5x5", "--shards", "1",
