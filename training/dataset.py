@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.config import ConfigError
 from mapf_gpt_core.fileio import atomic_write_json
 from training.arrow_ipc import write_arrow
 from training.loader import load_all, open_sources
@@ -82,6 +83,8 @@ def main(args: argparse.Namespace) -> int:
             write_arrow(Path(args.out), tokens, actions)
             print(f"wrote {len(actions)} rows to {args.out}")
         elif args.tool == "from-arrow":
+            if args.rows_per_shard < 1:
+                raise ConfigError(f"--rows-per-shard must be at least 1, got {args.rows_per_shard}")
             out = Path(args.out)
             if out.exists():
                 raise DatasetError(f"{out} already exists; choose a new folder")
@@ -94,7 +97,7 @@ def main(args: argparse.Namespace) -> int:
         elif args.tool == "rebalance":
             rebalance(Path(args.dataset), Path(args.out), args.max_wait_fraction)
             print(f"wrote {args.out}: {json.dumps(read_manifest(Path(args.out))['counts'])}")
-    except DatasetError as e:
+    except (DatasetError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0
@@ -102,6 +105,8 @@ def main(args: argparse.Namespace) -> int:
 
 def rebalance(src: Path, out: Path, max_fraction: float) -> None:
     """Apply balance_waits to every shard of a generated dataset (same per-shard seeds as generate.py)."""
+    if not 0.0 < max_fraction <= 1.0:
+        raise ConfigError(f"--max-wait-fraction must be in (0, 1], got {max_fraction}")
     manifest = verify_dataset(src, checksums=False)
     if manifest["settings"].get("max_wait_fraction", 1.0) < 1.0:
         raise DatasetError(f"{src} is already balanced (max_wait_fraction {manifest['settings']['max_wait_fraction']})")

@@ -47,6 +47,10 @@ MODES = ("ddg", "dagger", "plain")
 STATE = "state.json"
 
 
+class RunStateError(ValueError):
+    """A DDG run folder that cannot go on as asked (other mode, corrupt state, nothing to learn)."""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from training.generate import add_instance_arguments
 
@@ -69,8 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--fast-time-limit", type=float, default=0.2, help="ddg: fast expert time limit per state, seconds")
     g.add_argument("--greedy", action="store_true", help="roll out with argmax actions (default: sampled, as the policy runs)")
     g = p.add_argument_group("instances and the accurate expert")
-    add_instance_arguments(p)
-    p.set_defaults(time_limit=1.0)
+    add_instance_arguments(g, defaults={"time_limit": 1.0})
     g = p.add_argument_group("fine-tuning")
     g.add_argument("--steps", type=int, default=1000, help="optimizer steps per iteration")
     g.add_argument("--batch-size", type=int, default=128, help="batch size (of which --mix-fraction is new data)")
@@ -92,11 +95,11 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
     from training.generate import settings_from_args
 
     if args.mode not in MODES:
-        raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
+        raise ConfigError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
     if args.stride < 1 or args.horizon < 1 or args.instances < 1 or args.instances_per_shard < 1:
-        raise ValueError("--stride, --horizon, --instances and --instances-per-shard must be >= 1")
+        raise ConfigError("--stride, --horizon, --instances and --instances-per-shard must be >= 1")
     if not args.fast_time_limit > 0:
-        raise ValueError(f"--fast-time-limit must be positive, got {args.fast_time_limit}")
+        raise ConfigError(f"--fast-time-limit must be positive, got {args.fast_time_limit}")
     settings = settings_from_args(args)
     seeds = iteration_seeds(iteration, args.seed, args.instances, args.instances_per_shard)
     base = seeds.start
@@ -228,7 +231,7 @@ def _policy(settings: dict):
         _POLICY.clear()
         pol = Policy(d["weights"], device="cpu", greedy=d["greedy"])
         if pol.checkpoint_id != d["weights_id"]:
-            raise ValueError(f"{d['weights']} changed since this iteration started "
+            raise RunStateError(f"{d['weights']} changed since this iteration started "
                              f"(id {pol.checkpoint_id}, recorded {d['weights_id']})")
         _POLICY[key] = pol
     return _POLICY[key]
@@ -236,6 +239,7 @@ def _policy(settings: dict):
 
 def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """All pairs of one shard (deterministic for a greedy policy), plus its statistics."""
+    from mapf_gpt_core.expert import PlanError
     from mapf_gpt_core.rollout import rollout_many
     from training.shards import NUM_ACTIONS
     from training.generate import build_shard as expert_shard
@@ -264,7 +268,7 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     for inst, seed, res in zip(instances, seeds, results):
         try:
             t, a, info = episode_fn(inst, res.trajectory, res.actions, settings, seed)
-        except ValueError as e:  # an expert plan the simulator rejects: a bug; keep going, but say so
+        except PlanError as e:  # an expert plan the simulator rejects: a bug; keep going, but say so
             print(f"warning: seed {seed}: {e}", file=sys.stderr, flush=True)
             t, a, info = None, None, {"error": str(e)}
         info.update(policy_CSR=float(res.metrics["CSR"]), policy_SoC=float(res.metrics["SoC"]))
@@ -321,7 +325,7 @@ def _load_state(out: Path) -> dict:
         try:
             return json.loads(path.read_text())
         except ValueError as e:
-            raise ValueError(f"{path} is corrupt ({e}); remove it to restart the loop") from None
+            raise RunStateError(f"{path} is corrupt ({e}); remove it to restart the loop") from None
     return {"iterations": []}
 
 
@@ -329,20 +333,20 @@ def run(args) -> dict:
     """The DDG loop (resumable: finished iterations are kept, an unfinished one continues)."""
     import torch
 
+    from mapf_gpt_core.checkpoint import CheckpointError, load_checkpoint
     from mapf_gpt_core.fileio import atomic_write_json
-    from mapf_gpt_core.checkpoint import load_checkpoint
     from training.evaluate import evaluate_model_quick
     from training.train import export_weights
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if not args.collect_only and not args.data:
-        raise ValueError("--data (the original training data to mix in) is required unless --collect-only")
+        raise ConfigError("--data (the original training data to mix in) is required unless --collect-only")
     if not Path(args.weights).exists():
-        raise ValueError(f"weights {args.weights} do not exist")
+        raise CheckpointError(f"weights {args.weights} do not exist")
     state = _load_state(out)
     if state.get("mode", args.mode) != args.mode:
-        raise ValueError(f"{out} is a --mode {state['mode']} run; use a new --out for --mode {args.mode}")
+        raise RunStateError(f"{out} is a --mode {state['mode']} run; use a new --out for --mode {args.mode}")
     state["mode"] = args.mode
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -373,12 +377,12 @@ def run(args) -> dict:
         data_dirs = [Path(r["data"]) for r in done if r.get("samples")] if args.all_iterations else []
         data_dirs.append(folder / "data")
         if counts["samples"] == 0:
-            raise ValueError(f"iteration {it} collected no pairs (the policy never lost by --min-delta "
+            raise RunStateError(f"iteration {it} collected no pairs (the policy never lost by --min-delta "
                              f"{args.min_delta}); nothing to fine-tune on")
         from training.train import train as train_run
         summary = train_run(_train_config(args, it, data_dirs, weights, folder / "run"))
         if summary["step"] < args.steps:  # stopped by a signal: the iteration is not done
-            raise ValueError(f"fine-tuning of iteration {it} stopped at step {summary['step']} of "
+            raise RunStateError(f"fine-tuning of iteration {it} stopped at step {summary['step']} of "
                              f"{args.steps}; run the same command again to resume it")
         new_weights = folder / "weights.pt"
         export_weights(folder / "run" / "ckpt.pt", new_weights)
@@ -412,7 +416,7 @@ def main(args: argparse.Namespace) -> int:
         return status
     try:
         run(args)
-    except (DatasetError, CheckpointError, ValueError) as e:
+    except (DatasetError, CheckpointError, ConfigError, RunStateError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0

@@ -69,13 +69,26 @@ def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0
     while len(out) < count:
         s = next(seeds, None)
         if s is None:
-            raise ValueError(f"cannot place {num_agents} agents on {map_spec}: too few free cells")
+            raise ConfigError(f"cannot place {num_agents} agents on {map_spec}: too few free cells")
         try:
             md = load_map(map_spec, seed=s)
             out.append(generate_instance(md, num_agents, seed=s, name=f"{map_spec}#{s}"))
         except ValueError:
             continue
     return out
+
+
+def check_map_specs(specs: list[str]) -> None:
+    """ConfigError naming the first spec that is not a map (before any episode is played;
+    held_out_instances skips a draw whose map or agents fail, so it would only say 'too few
+    free cells' at the end)."""
+    from mapf_gpt_core.maps import load_map
+
+    for spec in specs:
+        try:
+            load_map(spec, seed=EVAL_SEED_BASE)
+        except (ValueError, OSError) as exc:  # load_map's errors for a spec it cannot make
+            raise ConfigError(f"--maps {spec!r}: {exc}") from exc
 
 
 def _summary(metrics: list[dict]) -> dict:
@@ -183,22 +196,29 @@ def main(args: argparse.Namespace) -> int:
         agents = int_list(args.agents, "--agents")
         specs = [s.strip() for s in args.maps.split(",") if s.strip()]
         if not specs:
-            raise ValueError("--maps is empty")
+            raise ConfigError("--maps is empty")
         if args.instances < 1 or args.max_steps < 1:
-            raise ValueError("--instances and --max-steps must be >= 1")
+            raise ConfigError("--instances and --max-steps must be >= 1")
+        for spec in specs:
+            held_out_seeds(spec, max(agents), args.instances, args.seed)
+        check_map_specs(specs)
         import torch
-        from mapf_gpt_core.policy import Policy
+        from mapf_gpt_core.policy import Policy, resolve_device
 
+        try:
+            device = resolve_device(args.device)
+        except ValueError as exc:  # resolve_device's one error: a device this machine lacks
+            raise ConfigError(f"--device: {exc}") from exc
         if args.threads:
             torch.set_num_threads(args.threads)
-        policy = Policy(args.weights, device=args.device, greedy=args.greedy, seed=args.policy_seed)
+        policy = Policy(args.weights, device=device, greedy=args.greedy, seed=args.policy_seed)
         expert = {"algorithm": args.expert_algorithm, "time_limit": args.expert_time_limit} if args.expert else None
         print(f"weights {args.weights} (id {getattr(policy, 'checkpoint_id', '?')}), "
               f"{'greedy' if args.greedy else 'sampled'} actions, {args.max_steps} steps")
         print(table_header(expert is not None), flush=True)
         rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
                                expert, progress=True)
-    except (CheckpointError, ValueError) as e:
+    except (CheckpointError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     if args.json:

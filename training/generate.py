@@ -105,9 +105,9 @@ def expert_pairs(instance, paths: np.ndarray, max_steps: int, prefix=None) -> tu
     rollout, for DDG and DAgger), ending where the plan starts. The tokenizer replays it first,
     so the plan's observations carry that episode's action history, as they would at run time.
 
-    Raises ValueError when the simulator does not reproduce the plan (a plan the soft collision
+    Raises PlanError when the simulator does not reproduce the plan (a plan the soft collision
     rules would block, which a valid expert never produces)."""
-    from mapf_gpt_core.expert import paths_to_actions
+    from mapf_gpt_core.expert import PlanError, paths_to_actions
     from mapf_gpt_core.simulator import Simulator
 
     actions = np.asarray(paths_to_actions(paths), dtype=np.int64)
@@ -121,7 +121,7 @@ def expert_pairs(instance, paths: np.ndarray, max_steps: int, prefix=None) -> tu
         sim.step(actions[t])
         if not np.array_equal(sim.positions, paths[t + 1]):
             bad = int(np.flatnonzero((sim.positions != paths[t + 1]).any(1))[0])
-            raise ValueError(f"{instance.name}: step {t}: the simulator moved agent {bad} to "
+            raise PlanError(f"{instance.name}: step {t}: the simulator moved agent {bad} to "
                              f"{tuple(sim.positions[bad])}, the plan says {tuple(paths[t + 1][bad])}")
         last = actions[t]
     return tokens, actions[:steps].reshape(-1).astype(np.uint8)
@@ -164,7 +164,7 @@ def finish_pairs(toks: list, acts: list, settings: dict, seed) -> tuple:
 
 def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """All pairs of one shard (deterministic), plus its manifest statistics."""
-    from mapf_gpt_core.expert import solve
+    from mapf_gpt_core.expert import PlanError, solve
 
     from training.shards import NUM_ACTIONS
 
@@ -192,7 +192,7 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
         stats["makespans"].append(int(sol.makespan))
         try:
             t, a = expert_pairs(inst, np.asarray(sol.paths), settings["episode"]["max_steps"])
-        except ValueError as e:  # a plan the simulator rejects: a bug somewhere; keep going, but say so
+        except PlanError as e:  # a plan the simulator rejects: a bug somewhere; keep going, but say so
             stats["replay_errors"] = stats.get("replay_errors", 0) + 1
             stats.setdefault("first_replay_error", str(e))
             print(f"warning: seed {seed}: {e}", file=sys.stderr, flush=True)
@@ -320,12 +320,12 @@ def main(args: argparse.Namespace) -> int:
     try:
         settings = settings_from_args(args)
         if args.shards < 0 or args.val_shards < 0 or args.workers < 1:
-            raise ValueError("--shards/--val-shards must be >= 0 and --workers >= 1")
+            raise ConfigError("--shards/--val-shards must be >= 0 and --workers >= 1")
         check_seed_ranges(settings, args.shards, args.val_shards)
         t0 = time.time()
         manifest = generate(Path(args.out), settings, args.shards, args.val_shards, args.workers,
                             progress=not args.no_progress)
-    except (DatasetError, ValueError) as e:
+    except (DatasetError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     c = manifest["counts"]

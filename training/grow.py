@@ -11,6 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from mapf_gpt_core.config import ConfigError
+
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
 
@@ -28,13 +30,15 @@ def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
     from mapf_gpt_core.model import grow_depth
 
     ckpt = read_checkpoint(weights)
+    if n_layer <= ckpt.config.n_layer:
+        raise ConfigError(f"--n-layer must exceed the model's {ckpt.config.n_layer} layers, got {n_layer}")
     grown = grow_depth(ckpt.model, n_layer, seed)
     probe = torch.randint(0, ckpt.config.vocab_size, (64, ckpt.config.block_size),
                           generator=torch.Generator().manual_seed(seed))
     with torch.no_grad():
         gap = (grown.eval()(probe) - ckpt.model(probe)).abs().max().item()
     if gap > 1e-4:  # the whole point is an unchanged policy: refuse to write one that is not
-        raise ValueError(f"grown model differs from {weights} by {gap:.2e} in its logits")
+        raise RuntimeError(f"grown model differs from {weights} by {gap:.2e} in its logits")
     grown_from = {"weights": str(weights), "sha256": ckpt.sha256, "n_layer": ckpt.config.n_layer}
     keep = {k: ckpt.metadata[k] for k in ("iter_num", "best_val_loss") if k in ckpt.metadata}
     return save_checkpoint(out, grown, grown_from=grown_from, **keep)
@@ -45,7 +49,7 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)
-    except (CheckpointError, ValueError) as e:
+    except (CheckpointError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     print(f"wrote {path}: {args.n_layer} layers, same actions as {args.weights}")

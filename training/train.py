@@ -10,6 +10,7 @@ resume (model, optimizer, step, data position), and DDP with the same script:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
@@ -19,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from mapf_gpt_core.config import ConfigError
 from training.train_config import TrainConfig
 
 DESCRIPTION = __doc__.split("\n\n")[0] + (
@@ -62,10 +64,13 @@ def build_model(cfg: TrainConfig):
     from mapf_gpt_core.model import GPT, PRESETS
 
     if cfg.preset not in PRESETS:
-        raise ValueError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
+        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
     overrides = {k: v for k, v in (("n_layer", cfg.n_layer), ("n_head", cfg.n_head),
                                    ("n_embd", cfg.n_embd), ("dropout", cfg.dropout)) if v is not None}
-    config = dataclasses.replace(PRESETS[cfg.preset], **overrides)
+    try:  # GPTConfig checks its fields (ValueError) and nothing else here raises
+        config = dataclasses.replace(PRESETS[cfg.preset], **overrides)
+    except ValueError as exc:
+        raise ConfigError(f"--preset {cfg.preset} with {overrides}: {exc}") from exc
     return GPT(config)
 
 
@@ -95,7 +100,6 @@ class _Logger:
 
 def train(cfg: TrainConfig) -> dict:
     """Run (or resume) training; return a summary dict. Usable from Python as well as the CLI."""
-    import numpy as np
     import torch
     import torch.distributed as dist
     import torch.nn.functional as F
@@ -110,7 +114,10 @@ def train(cfg: TrainConfig) -> dict:
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     ddp = world_size > 1
     if cfg.device:
-        device = torch.device(cfg.device)
+        try:
+            device = torch.device(cfg.device)
+        except RuntimeError as exc:
+            raise ConfigError(f"--device {cfg.device!r}: {exc}") from exc
     elif torch.cuda.is_available():
         device = torch.device(f"cuda:{local_rank}")
     else:
@@ -259,7 +266,7 @@ def train(cfg: TrainConfig) -> dict:
             for micro in range(cfg.grad_accum):
                 x, y = to_device(next(data_iter))
                 sync = (not ddp) or micro == cfg.grad_accum - 1
-                ctx = fwd_model.no_sync() if ddp and not sync else _null()
+                ctx = fwd_model.no_sync() if ddp and not sync else contextlib.nullcontext()
                 with ctx:
                     with autocast:
                         logits = fwd_model(x)
@@ -340,14 +347,6 @@ def train(cfg: TrainConfig) -> dict:
             dist.destroy_process_group()
 
 
-class _null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.commands.outputs import check_outputs
@@ -364,7 +363,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"wrote weights of {cfg.export[0]} to {cfg.export[1]}")
             return 0
         train(cfg)
-    except (DatasetError, CheckpointError, ValueError) as e:
+    except (DatasetError, CheckpointError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0

@@ -8,13 +8,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from mapf_gpt_core.config import add_options, from_args, option
+from mapf_gpt_core.config import ConfigError, add_options, from_args, option
 
 # --help groups, in their order
 _DATA = "data"
 _MODEL = "model"
 _OPTIM = "optimisation"
 _RUN = "run, logging and checkpoints"
+DTYPES = ("auto", "float32", "bfloat16")
 
 
 @dataclass
@@ -108,6 +109,20 @@ class TrainConfig:
     export: list[str] | None = option(
         None, "instead of training: write CKPT's model alone (no optimizer) to WEIGHTS, a small file "
         "for shipping", group=_RUN, nargs=2, metavar=("CKPT", "WEIGHTS"))
+
+    def __post_init__(self):
+        at_least = {"mix_sources": 1, "batch_size": 1, "grad_accum": 1, "max_steps": 0, "warmup_steps": 0,
+                    "log_interval": 1, "eval_interval": 0, "eval_batches": 1, "checkpoint_interval": 1,
+                    "rollout_interval": 0, "rollout_instances": 1, "n_layer": 1, "n_head": 1, "n_embd": 1,
+                    "steps_this_run": 1, "threads": 1}
+        for name, low in at_least.items():
+            value = getattr(self, name)
+            if value is not None and value < low:
+                raise ConfigError(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
+        if self.dtype not in DTYPES:
+            raise ConfigError(f"--dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.export is not None and len(self.export) != 2:
+            raise ConfigError(f"--export takes CKPT and WEIGHTS, got {self.export!r}")
 
     @classmethod
     def add_arguments(cls, parser) -> None:

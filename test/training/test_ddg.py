@@ -209,3 +209,19 @@ def test_fine_tuning_config_is_built_directly():
     assert (cfg.data, cfg.mix_data, cfg.init_from, cfg.out) == ("bc", "a,b", "w.pt", "run")
     assert (cfg.max_steps, cfg.lr, cfg.seed, cfg.eval_interval, cfg.resume, cfg.threads) == (40, 1e-4, 5, 10, "auto", 1)
     assert cfg.batch_size == 128 and cfg.warmup_steps == 50 and cfg.mix_fraction == 0.25
+
+
+def test_help_groups_hold_their_options_and_bugs_surface(tmp_path, weights, monkeypatch):
+    p = argparse.ArgumentParser()
+    ddg.add_arguments(p)
+    groups = {g.title: [a.dest for a in g._group_actions] for g in p._action_groups}
+    assert all(groups[t] for t in groups if t not in ("positional arguments",)), groups  # no empty group
+    assert groups["instances and the accurate expert"][:2] == ["agents", "maze_ratio"]
+    assert p.get_default("time_limit") == 1.0  # ddg's own default for the accurate expert
+
+    def broken(args):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(ddg, "run", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        ddg.main(_args("--weights", str(weights), "--collect-only", "--out", str(tmp_path / "r")))

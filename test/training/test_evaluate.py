@@ -42,7 +42,10 @@ def test_weight_selection_never_sees_the_reported_set(monkeypatch):
 
 def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
     from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.expert import solve
     from mapf_gpt_core.model import random_model
+    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.rollout import rollout
 
     weights = tmp_path / "w.pt"
     save_checkpoint(weights, random_model("tiny", seed=0))
@@ -51,14 +54,23 @@ def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
     out = tmp_path / "r.json"
     args = p.parse_args(["--weights", str(weights), "--maps", "random:10x10:0.1", "--agents", "2,4",
                          "--instances", "2", "--max-steps", "24", "--expert", "--expert-time-limit", "0.2",
+                         "--expert-algorithm", "lacam",
                          "--greedy", "--json", str(out)])
     assert ev.main(args) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [r["agents"] for r in rows] == [2, 4]
+    policy = Policy(str(weights), greedy=True, seed=0)
     for r in rows:
-        assert 0.0 <= r["model"]["CSR"] <= r["model"]["ISR"] <= 1.0 or r["model"]["CSR"] == 0.0
+        # the rows are the means over the held-out instances, each episode played on its own
+        insts = ev.held_out_instances("random:10x10:0.1", r["agents"], 2)
+        episodes = [rollout(inst, policy, max_steps=24, keep_trajectory=False).metrics for inst in insts]
+        plans = [solve(i.grid, i.starts, i.goals, time_limit=0.2, seed=k, algorithm="lacam")
+                 for k, i in enumerate(insts)]
+        for key in ("CSR", "ISR", "SoC", "makespan"):
+            assert r["model"][key] == pytest.approx(np.mean([m[key] for m in episodes]), abs=1e-12), key
+        assert 0.0 <= r["model"]["CSR"] <= r["model"]["ISR"] <= 1.0
         assert r["expert"]["CSR"] == 1.0 and r["expert"]["ISR"] == 1.0  # easy instances
-        assert r["expert"]["SoC"] <= r["model"]["SoC"] or r["model"]["CSR"] == 1.0
+        assert r["expert"]["SoC"] == np.mean([p.pogema_soc for p in plans])  # lacam: deterministic
     table = capsys.readouterr().out
     assert "| random:10x10:0.1 | 4 | 2 |" in table
 
@@ -68,3 +80,19 @@ def test_missing_weights_is_a_clear_error(tmp_path, capsys):
     ev.add_arguments(p)
     assert ev.main(p.parse_args(["--weights", str(tmp_path / "none.pt"), "--instances", "1"])) == 1
     assert "none.pt" in capsys.readouterr().err
+
+
+def test_bad_options_are_one_line_and_bugs_surface(tmp_path, capsys, monkeypatch):
+    p = argparse.ArgumentParser()
+    ev.add_arguments(p)
+    assert ev.main(p.parse_args(["--maps", "nonsense:3", "--instances", "1"])) == 1
+    assert "nonsense:3" in capsys.readouterr().err
+    assert ev.main(p.parse_args(["--seed", "100", "--instances", "1"])) == 1
+    assert "--seed must be in 0..99" in capsys.readouterr().err
+
+    def broken(*a, **k):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(ev, "evaluate_policy", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        ev.main(p.parse_args(["--maps", "random:10x10:0.1", "--agents", "2", "--instances", "1"]))

@@ -144,3 +144,14 @@ def test_maze_style_picks_the_maze_family():
     # manifests written before the option keep their corridor mazes
     old = {**corridor, "generator": {k: v for k, v in corridor["generator"].items() if k != "maze_style"}}
     assert gen.instance_for_seed(old, 0)[2] == gen.instance_for_seed(corridor, 0)[2]
+
+
+def test_a_bug_is_not_reported_as_a_user_error(tmp_path, monkeypatch):
+    def broken(*a, **k):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(gen, "generate", broken)
+    p = argparse.ArgumentParser()
+    gen.add_arguments(p)
+    with pytest.raises(ValueError, match="a bug"):
+        gen.main(p.parse_args(["--out", str(tmp_path / "d"), "--shards", "1"]))

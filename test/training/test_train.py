@@ -149,3 +149,20 @@ def test_options_come_from_train_config():
     cfg = _config("--export", "a.pt", "b.pt", "--lr", "1e-3")
     assert list(cfg.scalars()) == [f.name for f in dataclasses.fields(TrainConfig) if f.name != "export"]
     assert cfg.export == ["a.pt", "b.pt"] and cfg.scalars()["lr"] == 1e-3
+
+
+def test_a_bug_is_not_reported_as_a_user_error(data, tmp_path, monkeypatch, capsys):
+    # the CLI edge turns dataset, checkpoint and option errors into one line; any other
+    # ValueError is a bug and must surface as one
+    def broken(cfg):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(tr, "train", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r")))
+    monkeypatch.undo()
+    assert tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--log-interval", "0")) == 1
+    assert "--log-interval must be at least 1" in capsys.readouterr().err
+    assert tr.main(_args("--data", str(data), "--out", str(tmp_path / "r"), "--preset", "tiny",
+                         "--n-head", "3")) == 1
+    assert "divisible" in capsys.readouterr().err
