@@ -29,6 +29,7 @@ from pathlib import Path
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions, add_instance_arguments
 from mapf_gpt_core.config import add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_ros.fleet_options import (MAX_RESTARTS, FleetOptionError, FleetOptions, ReloadOptions,
                                         SimulatorOptions, default_shards)
 
@@ -40,6 +41,20 @@ RECORDER_MODULE = "mapf_gpt_ros.recorder_node"
 CONFIG_ERROR = 2  # exit status of a node that refused its parameters or weights
 
 
+def node_exit_failure(name: str, rc: int) -> str:
+    """What a policy node's exit status says. A node returns CONFIG_ERROR only from its
+    start-up (it refused its parameters or weights); any other status means it died serving."""
+    if rc == CONFIG_ERROR:
+        return f"{name} could not start: it refused its parameters or weights (exit code {rc}, see its log)"
+    if rc < 0:
+        try:
+            how = f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            how = f"killed by signal {-rc}"
+        return f"{name} died during the episode: {how}"
+    return f"{name} died during the episode with exit code {rc}"
+
+
 def add_arguments(parser) -> None:
     g = parser.add_argument_group("instance (as `mapf-gpt run`)")
     add_instance_arguments(g, seed_help="seed of the map generator, the instance, the random-init "
@@ -49,6 +64,7 @@ def add_arguments(parser) -> None:
     add_options(g, ReloadOptions)
     g = parser.add_argument_group("simulator")
     add_options(g, SimulatorOptions)
+    add_options(g, ShieldConfig)
     g = parser.add_argument_group("fleet")
     add_options(g, FleetOptions)
 
@@ -167,6 +183,8 @@ def metrics_table(summary: dict) -> str:
 
 
 def main(args) -> int:
+    from mapf_gpt_core.commands.outputs import check_outputs
+    from mapf_gpt_core.fileio import OutputError, atomic_write_json
     from mapf_gpt_core.model import CheckpointError
     from mapf_gpt_ros.environment import fleet_environment
     from mapf_gpt_ros.name_guard import NAME_TAKEN
@@ -182,10 +200,19 @@ def main(args) -> int:
     except (OptionError, FleetOptionError) as exc:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
         return 2
+    try:
+        shield = from_args(ShieldConfig, args)
+    except ValueError as exc:  # ShieldConfig's verdict on a name, ranking or weight
+        print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
+        return 2
     for name in ("agents", "max_steps"):
         if getattr(instance_options, name) < 1:
             print(f"mapf-gpt fleet: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
+    # before the instance, the weights or any process: a result that cannot be written is refused
+    if status := check_outputs(files={"--output": fleet.output, "--record": fleet.record},
+                               folders={"--log-dir": fleet.log_dir}):
+        return status
     try:
         instance = instance_options.make()
     except (ValueError, OSError) as exc:  # make_instance's user errors: bad map, scen, agents
@@ -208,9 +235,9 @@ def main(args) -> int:
     except (CheckpointError, OSError) as exc:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
         return 2
-    result_json = Path(fleet.output).resolve() if fleet.output else workdir / "result.json"
-    if result_json.exists():
-        result_json.unlink()
+    # The simulator writes into the work folder; --output is replaced (atomically) only by the
+    # finished summary, so an old file there survives a failed run.
+    result_json = workdir / "result.json"
 
     py = sys.executable
     # The simulator gets the resolved instance and layout, so it builds exactly this one.
@@ -218,7 +245,7 @@ def main(args) -> int:
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
     sim_argv = [py, "-m", SIMULATOR_MODULE,
-                *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards)),
+                *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
                 "--output", str(result_json), "--expect-recorder", "true" if fleet.record else "false"]
     policy_common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
     policy_common += ["--num-agents", str(n)]
@@ -234,7 +261,7 @@ def main(args) -> int:
         interrupted["sig"] = signum
     old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
-    mode = "per-agent" if shards == 0 else f"{shards} shards"
+    mode = ("per-agent" if shards == 0 else f"{shards} shards") + f", shield {shield.describe()}"
     print(f"[fleet] {n} agents on {args_map} ({mode}), namespace {namespace}, weights: {weights_text}, "
           f"domain {env.get('ROS_DOMAIN_ID', '0')}, {'network allowed' if fleet.allow_network else 'loopback only'}, "
           f"logs in {log_dir}" + ("" if fleet.log_dir else " (removed after a clean run)"), flush=True)
@@ -282,10 +309,10 @@ def main(args) -> int:
                     c.start()
                 elif not getattr(c, "reported", False):
                     c.reported = True
-                    failures.append(f"{c.name} exited with {rc} during the episode")
+                    failures.append(node_exit_failure(c.name, rc))
                     print(f"[fleet] {c.name} exited with {rc}; its agents wait from now on", flush=True)
                     if rc == CONFIG_ERROR:  # bad weights or parameters: every node will fail alike
-                        fatal = f"{c.name} could not start (see its log)"
+                        fatal = "stopping the fleet: every policy node gets the same parameters and weights"
                     elif rc == NAME_TAKEN:
                         fatal = f"another fleet already serves namespace {namespace} on this domain"
                 if fatal:
@@ -337,7 +364,10 @@ def main(args) -> int:
             "failures": failures, "wall_time_s": round(time.monotonic() - started, 3),
             "log_dir": str(log_dir),
         }
-        result_json.write_text(json.dumps(summary))
+        try:
+            atomic_write_json(fleet.output or result_json, summary, indent=None)
+        except OutputError as exc:
+            failures.append(f"{exc} (the simulator's result is kept in {result_json})")
         print(metrics_table(summary), flush=True)
     else:
         failures.append("the simulator wrote no result")

@@ -1,9 +1,11 @@
 """The recorder node: turns map and fleet/state into a headless Rerun recording (.rrd).
 
-It streams every step into the file as it arrives (mapf_gpt_core.recording.EpisodeRecorder:
-map, goals, agents per step, per-step counters), so an interrupted fleet still leaves a
-readable recording; when the simulator publishes the final state it adds the trajectories and
-the episode's metrics (from /fleet/result) and exits. SIGINT/SIGTERM close the file cleanly.
+It streams every step as it arrives (mapf_gpt_core.recording.EpisodeRecorder: map, goals,
+agents per step, per-step counters) into a temporary file beside the output, readable while
+the episode runs; when the simulator publishes the final state it adds the trajectories and
+the episode's metrics (from /fleet/result), renames the file into place and exits.
+SIGINT/SIGTERM close and rename it too. Until then an old file at the output stays whole; a
+write that fails (full or read-only disk) removes the temporary and exits 2.
 Steps that arrive before /map are held back until it comes.
 """
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from rclpy.node import Node
 
 from mapf_gpt_core.config import option
+from mapf_gpt_core.fileio import OutputError
 from mapf_gpt_msgs.msg import EpisodeResult, FleetState
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
@@ -159,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return node.run(executor, stop)
         except OSError as exc:  # the recording cannot be written (folder, disk, permissions)
-            print(f"mapf-gpt-recorder-node: cannot write {node.options.output}: {exc}", file=sys.stderr)
+            why = exc if isinstance(exc, OutputError) else f"cannot write {node.options.output}: {exc}"
+            print(f"mapf-gpt-recorder-node: {why}", file=sys.stderr)
             return 2
     finally:
         if node is not None:

@@ -113,7 +113,8 @@ def main(args) -> int:
 
     weights = Path(args.weights).expanduser().resolve()
     if not weights.is_file():
-        print(f"mapf-gpt reload: {weights}: no such weights file", file=sys.stderr)
+        why = "is a directory, not a weights file" if weights.is_dir() else "no such weights file"
+        print(f"mapf-gpt reload: {weights}: {why}", file=sys.stderr)
         return 2
     from mapf_gpt_ros.naming import NamespaceError, fleet_namespace
 

@@ -441,3 +441,42 @@ def test_generate_on_a_read_only_folder_is_refused_first(tmp_path):
     got = in_private_mounts(tmp_path, READ_ONLY_DISK, f"{CLI} generate --shards 1 --out disk/data")
     assert got["rc"] == 2 and got["out"] == ""
     assert got["err"].strip() == "error: cannot write --out disk/data: disk is on a read-only file system"
+
+
+# ------------------------------------------------------------------------------ fleet, reload
+
+def test_reload_of_a_directory_says_so(tmp_path, capsys):
+    assert cli.main(["reload", "--weights", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"mapf-gpt reload: {tmp_path}: is a directory, not a weights file"
+    assert cli.main(["reload", "--weights", str(tmp_path / "none.pt")]) == 2
+    assert capsys.readouterr().err.strip().endswith("none.pt: no such weights file")
+
+
+@pytest.mark.parametrize("option, make", [("--output", "dir"), ("--record", "dir"), ("--log-dir", "file")])
+def test_fleet_refuses_an_unwritable_output_before_starting(tmp_path, capsys, option, make):
+    target = tmp_path / "target"
+    target.mkdir() if make == "dir" else target.write_text("x")
+    assert cli.main(["fleet", "--map", "empty:8x8", "--agents", "2", option, str(target)]) == 2
+    captured = capsys.readouterr()
+    assert _one_error_line(captured.err).startswith(f"error: cannot write {option} {target}: ")
+    assert captured.out == ""                       # no process was started
+
+
+def test_fleet_on_a_read_only_folder_fails_before_the_episode(tmp_path):
+    t0 = time.monotonic()
+    got = in_private_mounts(tmp_path, READ_ONLY_DISK,
+                            f"{CLI} fleet --map empty:8x8 --agents 2 --output disk/r.json")
+    assert got["rc"] == 2 and got["out"] == "", got
+    assert got["err"].strip() == "error: cannot write --output disk/r.json: disk is on a read-only file system"
+    assert time.monotonic() - t0 < 60                # refused at once, not after an episode
+
+
+@pytest.mark.parametrize("rc, text", [(2, "policy_agent_1 could not start: it refused its parameters or weights "
+                                         "(exit code 2, see its log)"),
+                                      (1, "policy_agent_1 died during the episode with exit code 1"),
+                                      (-9, "policy_agent_1 died during the episode: killed by SIGKILL")])
+def test_the_launcher_says_how_a_node_ended(rc, text):
+    from mapf_gpt_ros.launcher import node_exit_failure
+
+    assert node_exit_failure("policy_agent_1", rc) == text
