@@ -1,0 +1,280 @@
+"""Decision speed before and after the allocator fix (issue 17 item 4); prints markdown tables.
+
+    .venv/bin/python benchmarks/bench_decision.py [--agents 16384] [--steps 3] [--rows 512]
+        [--repeats 1] [--write benchmarks/results/decision.md]
+
+1. End to end: the shipped weights (weights/default.pt) drive an Episode of `--agents` agents
+   on the scale benchmark's instance (empty 2048x2048, goals at most 64 cells from starts,
+   seed 0). After the kernels are warm and the first step (which computes every cost-to-go
+   patch) is done, `--steps` steps are timed: µs per agent-step of the whole step and of the
+   tokenizer, policy and simulator, process CPU time (both threads), system time and minor
+   page faults per agent-step.
+2. The 2M preset (random-init: the project ships no 2M weights; speed does not depend on the
+   values) per decision: `Policy.act` on `--rows` random token rows, best of 5 calls.
+
+"before" runs with MAPF_GPT_KEEP_FREED_MEMORY=0, i.e. glibc's default malloc as before the
+fix; every configuration runs in its own process (the allocator setting is process-wide), the
+configurations interleaved over `--repeats`. Each child first times a 2048x2048 bf16 matmul:
+its GFLOP/s says how much of the CPU the benchmark had (an idle core pair: ~1100-1450).
+Page faults and system time do not depend on other jobs; wall time does, CPU time less so.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+WEIGHTS = REPO / "weights" / "default.pt"
+SCALE_MAP = "empty:2048x2048"
+GOAL_DISTANCE = 64
+
+# (label, allocator fix on, precision, batch size); "before" = the state of issue 17.
+END_TO_END = [
+    ("before: auto, batch 256 (old default)", False, "auto", 256),
+    ("before: bfloat16-full, batch 2048 (issue's run)", False, "bfloat16-full", 2048),
+    ("after: auto, batch 256 (default)", True, "auto", 256),
+    ("after: bfloat16-full, batch 256", True, "bfloat16-full", 256),
+    ("after: bfloat16-full, batch 2048", True, "bfloat16-full", 2048),
+]
+PRESET_2M = [
+    ("before: auto, batch 256", False, "auto", 256),
+    ("before: bfloat16-full, batch 256", False, "bfloat16-full", 256),
+    ("after: auto, batch 256 (default)", True, "auto", 256),
+    ("after: bfloat16-full, batch 256", True, "bfloat16-full", 256),
+    ("after: bfloat16-full, batch 1024", True, "bfloat16-full", 1024),
+]
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> str:
+    import torch
+    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    gpu = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
+    return (f"{cpu_name()}, {os.cpu_count()} cores, {mem:.0f} GB, {gpu}, torch "
+            f"{torch.__version__}, {torch.get_num_threads()} intra-op threads")
+
+
+def load_average() -> str:
+    return "/".join(f"{v:.1f}" for v in os.getloadavg())
+
+
+def matmul_gflops() -> float:
+    """Best wall GFLOP/s of a 2048x2048 bf16 matmul: the share of the CPU we have right now."""
+    import torch
+    a = torch.randn(2048, 2048, dtype=torch.bfloat16)
+    b = torch.randn(2048, 2048, dtype=torch.bfloat16)
+    best = float("inf")
+    for _ in range(4):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * 2048 ** 3 / best / 1e9
+
+
+class Usage:
+    """Wall, process CPU, system time and minor faults between start() and stop()."""
+
+    def start(self):
+        self._wall = time.perf_counter()
+        self._ru = resource.getrusage(resource.RUSAGE_SELF)
+        return self
+
+    def stop(self) -> dict:
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        return {"wall_s": time.perf_counter() - self._wall,
+                "cpu_s": (ru.ru_utime + ru.ru_stime) - (self._ru.ru_utime + self._ru.ru_stime),
+                "sys_s": ru.ru_stime - self._ru.ru_stime,
+                "minflt": ru.ru_minflt - self._ru.ru_minflt}
+
+
+# ------------------------------------------------------------------------------ children
+
+def scale_instance(agents: int, seed: int = 0):
+    from mapf_gpt_core.instances import generate_instance
+    from mapf_gpt_core.maps import load_map
+    return generate_instance(load_map(SCALE_MAP), agents, seed=seed, max_distance=GOAL_DISTANCE)
+
+
+def child_end_to_end(precision: str, batch: int, agents: int, steps: int) -> dict:
+    import numpy as np
+    from mapf_gpt_core.allocator import keep_freed_memory
+    from mapf_gpt_core.episode import Episode, warm_up
+    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.tokenizer import NUM_TOKENS
+
+    gflops = matmul_gflops()
+    instance = scale_instance(agents)
+    warm_up(instance)
+    policy = Policy(WEIGHTS, precision=precision, batch_size=batch)
+    episode = Episode(instance, max_steps=steps + 1, keep_trajectory=False)
+    buffer = np.empty((agents, NUM_TOKENS), np.uint8)
+
+    def one_step():
+        tokens = episode.observe(buffer)
+        t0 = time.perf_counter()
+        actions = policy.act(tokens)
+        episode.timings["policy_s"] += time.perf_counter() - t0
+        episode.step(actions)
+
+    first = Usage().start()
+    one_step()
+    first = first.stop()
+    before = dict(episode.timings)
+    usage = Usage().start()
+    for _ in range(steps):
+        one_step()
+    usage = usage.stop()
+    per = 1e6 / (agents * steps)
+    parts = {k: (episode.timings[k] - before[k]) * per for k in before}
+    return {"agents": agents, "steps": steps, "gflops": gflops,
+            "allocator": keep_freed_memory(), "first_step_us": first["wall_s"] * 1e6 / agents,
+            "wall_us": usage["wall_s"] * per, "cpu_us": usage["cpu_s"] * per,
+            "sys_us": usage["sys_s"] * per, "minflt": usage["minflt"] / (agents * steps),
+            "tokenizer_us": parts["tokenizer_s"], "policy_us": parts["policy_s"],
+            "simulator_us": parts["simulator_s"],
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def child_preset(precision: str, batch: int, rows: int) -> dict:
+    import numpy as np
+    from mapf_gpt_core.allocator import keep_freed_memory
+    from mapf_gpt_core.model import random_model
+    from mapf_gpt_core.policy import Policy
+
+    gflops = matmul_gflops()
+    policy = Policy(random_model("2M", seed=0), precision=precision, batch_size=batch)
+    tokens = np.random.default_rng(0).integers(0, 67, size=(rows, 256), dtype=np.uint8)
+    policy.act(tokens)
+    runs = []
+    for _ in range(5):
+        usage = Usage().start()
+        policy.act(tokens)
+        runs.append(usage.stop())
+    best = min(runs, key=lambda r: r["wall_s"])
+    return {"rows": rows, "gflops": gflops, "allocator": keep_freed_memory(),
+            "wall_ms": best["wall_s"] * 1e3 / rows,
+            "cpu_ms": min(r["cpu_s"] for r in runs) * 1e3 / rows,
+            "sys_ms": sum(r["sys_s"] for r in runs) * 1e3 / (5 * rows),
+            "minflt": sum(r["minflt"] for r in runs) / (5 * rows),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+# ------------------------------------------------------------------------------ parent
+
+def run_child(kind: str, fixed: bool, precision: str, batch: int, args) -> dict:
+    env = dict(os.environ)
+    env["MAPF_GPT_KEEP_FREED_MEMORY"] = "1" if fixed else "0"
+    cmd = [sys.executable, __file__, "--child", kind, "--precision", precision,
+           "--batch", str(batch), "--agents", str(args.agents), "--steps", str(args.steps),
+           "--rows", str(args.rows)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+    result = json.loads(out.strip().splitlines()[-1])
+    if result["allocator"] != fixed:
+        raise RuntimeError(f"allocator setting is {result['allocator']}, expected {fixed}")
+    return result
+
+
+def median_row(results: list[dict]) -> dict:
+    """Per field the median over repeats (one repeat: that run)."""
+    import statistics
+    return {k: statistics.median(r[k] for r in results) for k in results[0]}
+
+
+def end_to_end_table(rows: dict, args) -> str:
+    lines = [f"Shipped weights, {args.agents:,} agents, empty 2048x2048, {args.steps} timed steps "
+             "after the first; µs per agent-step (median over repeats).", "",
+             "| configuration | whole step, wall | tokenizer | policy | simulator | CPU (2 threads) "
+             "| system | minor faults / agent-step | first step µs/agent | peak RSS MB "
+             "| matmul GFLOP/s |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, r in rows.items():
+        lines.append(f"| {label} | {r['wall_us']:.0f} | {r['tokenizer_us']:.1f} | "
+                     f"{r['policy_us']:.0f} | {r['simulator_us']:.1f} | {r['cpu_us']:.0f} | "
+                     f"{r['sys_us']:.0f} | {r['minflt']:.1f} | {r['first_step_us']:.0f} | "
+                     f"{r['peak_rss_mb']:.0f} | {r['gflops']:.0f} |")
+    return "\n".join(lines)
+
+
+def preset_table(rows: dict, args) -> str:
+    lines = [f"2M preset (random init), {args.rows} random token rows per call; ms per decision, "
+             "wall best of 5 calls, CPU best, system and faults mean (median over repeats).", "",
+             "| configuration | wall ms | CPU ms (2 threads) | system ms | minor faults / decision "
+             "| peak RSS MB | matmul GFLOP/s |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for label, r in rows.items():
+        lines.append(f"| {label} | {r['wall_ms']:.2f} | {r['cpu_ms']:.2f} | {r['sys_ms']:.3f} | "
+                     f"{r['minflt']:.1f} | {r['peak_rss_mb']:.0f} | {r['gflops']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--agents", type=int, default=16_384, help="end-to-end agents (16384)")
+    ap.add_argument("--steps", type=int, default=3, help="timed end-to-end steps (3)")
+    ap.add_argument("--rows", type=int, default=512, help="2M preset rows per call (512)")
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each configuration (1)")
+    ap.add_argument("--skip-end-to-end", action="store_true")
+    ap.add_argument("--skip-2m", action="store_true")
+    ap.add_argument("--write", default=None, help="also write the tables to this .md file")
+    ap.add_argument("--child", choices=("end-to-end", "2m"), help=argparse.SUPPRESS)
+    ap.add_argument("--precision", default="auto", help=argparse.SUPPRESS)
+    ap.add_argument("--batch", type=int, default=256, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.agents < 1 or args.steps < 1 or args.rows < 1 or args.repeats < 1:
+        ap.error("--agents, --steps, --rows and --repeats must be positive")
+    if args.child == "end-to-end":
+        print(json.dumps(child_end_to_end(args.precision, args.batch, args.agents, args.steps)))
+        return 0
+    if args.child == "2m":
+        print(json.dumps(child_preset(args.precision, args.batch, args.rows)))
+        return 0
+
+    started = load_average()
+    report = ["# Decision speed (`benchmarks/bench_decision.py`)", "",
+              f"Machine: {machine()}. Load average (1/5/15 min) {started} at the start."]
+    suites = []
+    if not args.skip_end_to_end:
+        suites.append(("end-to-end", END_TO_END, end_to_end_table))
+    if not args.skip_2m:
+        suites.append(("2m", PRESET_2M, preset_table))
+    for kind, configs, table in suites:
+        results = {label: [] for label, *_ in configs}
+        for repeat in range(args.repeats):
+            for label, fixed, precision, batch in configs:
+                print(f"{kind} {repeat + 1}/{args.repeats}: {label} ...", file=sys.stderr,
+                      flush=True)
+                results[label].append(run_child(kind, fixed, precision, batch, args))
+        text = table({k: median_row(v) for k, v in results.items()}, args)
+        print(text, flush=True)
+        report += ["", text]
+    report += ["", f"Load average at the end: {load_average()}."]
+    text = "\n".join(report)
+    print(text)
+    if args.write:
+        Path(args.write).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.write).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
