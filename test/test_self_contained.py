@@ -39,7 +39,9 @@ def escapes(path: Path, text: str) -> list[str]:
 
 
 def test_no_tracked_file_reads_outside_the_repository():
+    # this file spells the forbidden patterns out to test the check itself
     problems = [f"{f.relative_to(REPO)}: {why}" for f in tracked_code_files()
+                if f != Path(__file__).resolve()
                 for why in escapes(f, f.read_text(errors="replace"))]
     assert problems == []
 
