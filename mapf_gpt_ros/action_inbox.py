@@ -2,9 +2,10 @@
 
 The rules (docs/ROS.md, "Step protocol"): an answer for an older step is late (dropped,
 counted); an answer with the wrong agent or shard id on a topic, for a future step, with an
-action outside 0..4, agent ids outside the shard, or a second answer for an agent is rejected
+action outside 0..4, agent ids outside the shard, probabilities that are not distributions
+(wrong length, NaN, negative, sum not 1), or a second answer for an agent is rejected
 (counted, with the reason); the first valid answer of each agent is kept with the checkpoint
-that chose it. Pure Python over the message fields (no ROS calls), so the rules are tested
+that chose it and its probabilities (what a collision shield ranks by). Pure Python over the message fields (no ROS calls), so the rules are tested
 in-process; the simulator node moves the messages and logs the reasons.
 """
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from mapf_gpt_core import NUM_ACTIONS
+from mapf_gpt_core.shield import check_probabilities, one_hot
 from mapf_gpt_ros import conversions as conv
 
 
@@ -27,6 +29,8 @@ class ActionInbox:
         self.actions = np.zeros(n, dtype=np.int64)
         self.received = np.zeros(n, dtype=bool)
         self.checkpoint = np.full(n, -1, dtype=np.int64)  # index into checkpoint_ids
+        self.probabilities = np.zeros((n, NUM_ACTIONS), dtype=np.float64)
+        self.has_probabilities = np.zeros(n, dtype=bool)
         self.checkpoint_ids: list[str] = []
         self._checkpoint_index: dict[str, int] = {}
         self.step = 0
@@ -38,12 +42,20 @@ class ActionInbox:
         self.actions[:] = 0
         self.received[:] = False
         self.checkpoint[:] = -1
+        self.has_probabilities[:] = False
         self.decision_ms = 0.0
 
     def close(self) -> int:
         missing = int(self.num_agents - self.received.sum())
         self.missed += missing
         return missing
+
+    def joint_probabilities(self) -> np.ndarray:
+        """(N, 5) this step's distributions: the policy's where it sent them, else the
+        one-hot of the action taken (a missing agent: of wait)."""
+        out = one_hot(self.actions).astype(np.float64)
+        out[self.has_probabilities] = self.probabilities[self.has_probabilities]
+        return out
 
     # ------------------------------------------------------------------ offers
     def offer_agent(self, agent: int, msg) -> str | None:
@@ -59,7 +71,10 @@ class ActionInbox:
                                 f"0..{NUM_ACTIONS - 1}")
         if self.received[agent]:
             return self._reject(f"agent {agent} answered step {msg.step} twice")
-        self._accept(np.array([agent]), np.array([msg.action]), msg)
+        probabilities, why = self._probabilities(msg, 1, f"agent {agent} step {msg.step}")
+        if why is not None:
+            return self._reject(why)
+        self._accept(np.array([agent]), np.array([msg.action]), msg, probabilities)
         return None
 
     def offer_shard(self, shard: int, msg) -> str | None:
@@ -79,7 +94,10 @@ class ActionInbox:
             return self._reject(f"shard {shard} step {msg.step}: agent ids outside {lo}..{hi - 1}")
         if np.unique(ids).size != ids.size or self.received[ids].any():
             return self._reject(f"shard {shard} step {msg.step}: duplicate agent ids")
-        self._accept(ids, actions, msg)
+        probabilities, why = self._probabilities(msg, ids.size, f"shard {shard} step {msg.step}")
+        if why is not None:
+            return self._reject(why)
+        self._accept(ids, actions, msg, probabilities)
         return None
 
     # ------------------------------------------------------------------ internals
@@ -87,9 +105,21 @@ class ActionInbox:
         self.rejected += 1
         return why
 
-    def _accept(self, ids: np.ndarray, actions: np.ndarray, msg) -> None:
+    @staticmethod
+    def _probabilities(msg, n: int, what: str):
+        """(the message's (n, 5) distributions or None, None) or (None, why it is rejected)."""
+        try:
+            p = conv.read_probabilities(msg, n)
+            return (None if p is None else check_probabilities(p, n)), None
+        except ValueError as exc:  # MessageError (length) or check_probabilities' verdict
+            return None, f"{what}: {exc}"
+
+    def _accept(self, ids: np.ndarray, actions: np.ndarray, msg, probabilities) -> None:
         self.actions[ids] = actions
         self.received[ids] = True
+        if probabilities is not None:
+            self.probabilities[ids] = probabilities
+            self.has_probabilities[ids] = True
         self.checkpoint[ids] = self._checkpoint_of(msg.checkpoint_id)
         self.decision_ms = max(self.decision_ms, float(msg.decision_ms))
 

@@ -45,7 +45,8 @@ class AgentBatcher:
         self.pending = []
         for items in groups.values():
             t0 = time.perf_counter()
-            actions = items[0][0].policy.act(np.stack([tokens for _, _, tokens in items]))
+            actions, probabilities = items[0][0].policy.decide(
+                np.stack([tokens for _, _, tokens in items]))
             decision_ms = (time.perf_counter() - t0) * 1e3
-            for (node, step, _), action in zip(items, actions):
-                node.publish_action(step, int(action), decision_ms)
+            for (node, step, _), action, p in zip(items, actions, probabilities):
+                node.publish_action(step, int(action), decision_ms, p)

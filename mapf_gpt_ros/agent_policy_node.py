@@ -69,9 +69,11 @@ class AgentPolicyNode(Node):
             self.batcher.add(self, int(msg.step), tokens)
             return
         t0 = time.perf_counter()
-        action = int(self.policy.act(tokens[None, :])[0])
-        self.publish_action(int(msg.step), action, (time.perf_counter() - t0) * 1e3)
+        actions, probabilities = self.policy.decide(tokens[None, :])
+        self.publish_action(int(msg.step), int(actions[0]), (time.perf_counter() - t0) * 1e3,
+                            probabilities[0])
 
-    def publish_action(self, step: int, action: int, decision_ms: float) -> None:
-        self.act_pub.publish(conv.make_action(self.agent, step, action,
-                                              self.policy.checkpoint_id, decision_ms))
+    def publish_action(self, step: int, action: int, decision_ms: float, probabilities) -> None:
+        """The action with the distribution it was drawn from (a shield ranks by it)."""
+        self.act_pub.publish(conv.make_action(self.agent, step, action, self.policy.checkpoint_id,
+                                              decision_ms, probabilities))

@@ -102,7 +102,13 @@ def read_observation(msg) -> np.ndarray:
     return tokens
 
 
-def make_action(agent_id: int, step: int, action: int, checkpoint_id: str, decision_ms: float = 0.0):
+def _f32(values) -> array.array:
+    return array.array("f", np.ascontiguousarray(values, dtype=np.float32).tobytes())
+
+
+def make_action(agent_id: int, step: int, action: int, checkpoint_id: str, decision_ms: float = 0.0,
+                probabilities=None):
+    """AgentAction; `probabilities` (5,) the policy's distribution (None: sent empty)."""
     from mapf_gpt_msgs.msg import AgentAction
 
     action = int(action)
@@ -112,7 +118,25 @@ def make_action(agent_id: int, step: int, action: int, checkpoint_id: str, decis
     msg.agent_id, msg.step, msg.action = int(agent_id), int(step), action
     msg.checkpoint_id = checkpoint_id
     msg.decision_ms = float(decision_ms)
+    if probabilities is not None:
+        p = np.asarray(probabilities, dtype=np.float32).reshape(-1)
+        if p.size != NUM_ACTIONS:
+            raise MessageError(f"agent {agent_id}: {p.size} probabilities, expected {NUM_ACTIONS}")
+        msg.probabilities = _f32(p)
     return msg
+
+
+def read_probabilities(msg, num_agents: int) -> np.ndarray | None:
+    """(num_agents, 5) float32 probabilities of an AgentAction (num_agents 1) or ActionArray,
+    None when the sender sent none; MessageError for a length that fits neither. Whether the
+    rows are distributions is the shield's check (mapf_gpt_core.shield.check_probabilities)."""
+    p = _as_np(msg.probabilities, np.float32)
+    if p.size == 0:
+        return None
+    if p.size != num_agents * NUM_ACTIONS:
+        raise MessageError(f"step {msg.step}: {p.size} probabilities for {num_agents} agents, "
+                           f"expected {num_agents * NUM_ACTIONS} or none")
+    return p.reshape(num_agents, NUM_ACTIONS)
 
 
 # ------------------------------------------------------------------------------ shards
@@ -145,7 +169,8 @@ def read_observation_array(msg) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_action_array(shard_id: int, step: int, agent_ids: np.ndarray, actions: np.ndarray,
-                      checkpoint_id: str, decision_ms: float = 0.0):
+                      checkpoint_id: str, decision_ms: float = 0.0, probabilities=None):
+    """ActionArray; `probabilities` (n, 5) the policy's distributions (None: sent empty)."""
     from mapf_gpt_msgs.msg import ActionArray
 
     ids = np.ascontiguousarray(agent_ids, dtype=np.uint32).reshape(-1)
@@ -160,6 +185,12 @@ def make_action_array(shard_id: int, step: int, agent_ids: np.ndarray, actions: 
     msg.actions = _u8(actions)
     msg.checkpoint_id = checkpoint_id
     msg.decision_ms = float(decision_ms)
+    if probabilities is not None:
+        p = np.asarray(probabilities, dtype=np.float32)
+        if p.shape != (ids.size, NUM_ACTIONS):
+            raise MessageError(f"shard {shard_id}: probabilities of shape {p.shape} for "
+                               f"{ids.size} agents, expected ({ids.size}, {NUM_ACTIONS})")
+        msg.probabilities = _f32(p)
     return msg
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions, add_instance_arguments
 from mapf_gpt_core.config import add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_ros.fleet_options import (MAX_RESTARTS, FleetOptionError, FleetOptions, ReloadOptions,
                                         SimulatorOptions, default_shards)
 
@@ -63,6 +64,7 @@ def add_arguments(parser) -> None:
     add_options(g, ReloadOptions)
     g = parser.add_argument_group("simulator")
     add_options(g, SimulatorOptions)
+    add_options(g, ShieldConfig)
     g = parser.add_argument_group("fleet")
     add_options(g, FleetOptions)
 
@@ -198,6 +200,11 @@ def main(args) -> int:
     except (OptionError, FleetOptionError) as exc:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
         return 2
+    try:
+        shield = from_args(ShieldConfig, args)
+    except ValueError as exc:  # ShieldConfig's verdict on a name, ranking or weight
+        print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
+        return 2
     for name in ("agents", "max_steps"):
         if getattr(instance_options, name) < 1:
             print(f"mapf-gpt fleet: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
@@ -238,7 +245,7 @@ def main(args) -> int:
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
     sim_argv = [py, "-m", SIMULATOR_MODULE,
-                *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards)),
+                *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
                 "--output", str(result_json), "--expect-recorder", "true" if fleet.record else "false"]
     policy_common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
     policy_common += ["--num-agents", str(n)]
@@ -254,7 +261,7 @@ def main(args) -> int:
         interrupted["sig"] = signum
     old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
-    mode = "per-agent" if shards == 0 else f"{shards} shards"
+    mode = ("per-agent" if shards == 0 else f"{shards} shards") + f", shield {shield.describe()}"
     print(f"[fleet] {n} agents on {args_map} ({mode}), namespace {namespace}, weights: {weights_text}, "
           f"domain {env.get('ROS_DOMAIN_ID', '0')}, {'network allowed' if fleet.allow_network else 'loopback only'}, "
           f"logs in {log_dir}" + ("" if fleet.log_dir else " (removed after a clean run)"), flush=True)

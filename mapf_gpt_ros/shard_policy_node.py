@@ -62,8 +62,9 @@ class ShardPolicyNode(Node):
                                       f"{ids[:4].tolist()}..., not its own; answering them anyway")
         self.reloader.apply(msg.step)
         t0 = time.perf_counter()
-        actions = self.policy.act(tokens) if ids.size else np.zeros(0, np.int64)
+        actions, probabilities = self.policy.decide(tokens)  # (a shield ranks by probabilities)
         decision_ms = (time.perf_counter() - t0) * 1e3
         self.reloader.served(msg.step)
         self.act_pub.publish(conv.make_action_array(
-            self.shard, msg.step, ids, np.asarray(actions), self.policy.checkpoint_id, decision_ms))
+            self.shard, msg.step, ids, actions, self.policy.checkpoint_id, decision_ms,
+            probabilities))

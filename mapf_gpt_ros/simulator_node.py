@@ -28,6 +28,7 @@ from rclpy.node import Node
 
 from mapf_gpt_core.commands.options import InstanceOptions
 from mapf_gpt_core.config import option
+from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fileio import OutputError, atomic_write_json, check_writable
 from mapf_gpt_msgs.msg import (ActionArray, AgentAction, AgentObservation, EpisodeResult,
                                FleetState, ObservationArray)
@@ -56,7 +57,7 @@ COMMAND = NodeCommand(
     description=__doc__.split("\n\n")[0] + " Publishes /map (nav_msgs/OccupancyGrid, transient "
     "local), the agents' observations, /fleet/state and /fleet/result.",
     params=(params_of(InstanceOptions) + params_of(SimulatorOptions, live=LIVE)
-            + params_of(SimulatorNodeOptions)),
+            + params_of(ShieldConfig) + params_of(SimulatorNodeOptions)),
 )
 
 
@@ -91,6 +92,10 @@ class SimulatorNode(Node):
         except FleetOptionError as exc:
             raise ParameterError(str(exc)) from None
         self.node_options = to_options(SimulatorNodeOptions, values)
+        try:
+            self.shield = to_options(ShieldConfig, values)
+        except ValueError as exc:  # ShieldConfig's verdict on a name, ranking or weight
+            raise ParameterError(str(exc)) from None
         if self.instance_options.max_steps < 1:
             raise ParameterError(f"max_steps must be >= 1, got {self.instance_options.max_steps}")
         self.instance = make_instance_from(self.instance_options)
@@ -104,7 +109,8 @@ class SimulatorNode(Node):
             f"instance: map {self.instance_options.map_spec or self.instance_options.scen!r} "
             f"{self.grid.shape[0]}x{self.grid.shape[1]}, {n} agents, seed "
             f"{self.instance_options.seed}, "
-            f"{'per-agent topics' if self.num_shards == 0 else f'{self.num_shards} shards'}")
+            f"{'per-agent topics' if self.num_shards == 0 else f'{self.num_shards} shards'}, "
+            f"shield {self.shield.describe()}")
         self.stop_requested = False
         self.warm_up()  # seconds of kernel loading, while DDS discovers who else is there
         refuse_taken_name(self, created)  # NameTakenError before any topic exists
@@ -152,7 +158,7 @@ class SimulatorNode(Node):
         latency would otherwise include seconds of Numba start-up."""
         from mapf_gpt_core.episode import warm_up
 
-        warm_up(self.instance)
+        warm_up(self.instance, self.shield)
 
     def missing_peers(self) -> list[str]:
         missing = []
@@ -245,8 +251,9 @@ class SimulatorNode(Node):
         from mapf_gpt_core.episode import Episode
 
         inbox = self.inbox
-        episode = Episode(self.instance, int(self.instance_options.max_steps), keep_trajectory=True)
-        actions_log, checkpoint_log, latencies, missed_log = [], [], [], []
+        episode = Episode(self.instance, int(self.instance_options.max_steps), keep_trajectory=True,
+                          shield=self.shield)
+        checkpoint_log, latencies, missed_log = [], [], []
         # Per step: tokenize, publish, wait (until every action is in), simulator step, and
         # the slowest policy node's own decision time; wait - decision = transport+scheduling.
         timing = {k: [] for k in ("tokenize_ms", "publish_ms", "wait_ms", "simulate_ms", "decision_ms")}
@@ -273,8 +280,10 @@ class SimulatorNode(Node):
                 self.get_logger().warning(
                     f"step {step}: no action from {missing} agents "
                     f"(e.g. {np.flatnonzero(~inbox.received)[:8].tolist()}); they wait")
-            step_actions = inbox.actions.copy()  # missing ones stay 0 = wait
-            executed = episode.step(step_actions)
+            if episode.shield is None:  # missing actions stay 0 = wait
+                executed = episode.step(inbox.actions.copy())
+            else:  # the shield ranks by what the policies sent (one-hot where they sent none)
+                executed = episode.step(inbox.actions.copy(), inbox.joint_probabilities())
             t4 = time.perf_counter()
             latency = (t4 - t0) * 1e3
             for key, value in (("tokenize_ms", t1 - t0), ("publish_ms", t2 - t1),
@@ -282,7 +291,6 @@ class SimulatorNode(Node):
                 timing[key].append(round(value * 1e3, 4))
             timing["decision_ms"].append(round(inbox.decision_ms, 4))
             latencies.append(latency)
-            actions_log.append(step_actions)
             checkpoint_log.append(inbox.checkpoint.copy())
             missed_log.append(missing)
             if episode.done:
@@ -297,7 +305,7 @@ class SimulatorNode(Node):
             status = self._final_status(episode)
         if status == FleetState.STATUS_ABORTED:
             self.publish_state(episode, status, None, 0.0)
-        summary = self._summary(episode, status, actions_log, checkpoint_log, latencies, missed_log)
+        summary = self._summary(episode, status, checkpoint_log, latencies, missed_log)
         summary["step_timing_ms"] = timing
         return summary
 
@@ -306,8 +314,11 @@ class SimulatorNode(Node):
         while not self.stop_requested and time.monotonic() < end:
             executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
-    def _summary(self, episode, status, actions_log, checkpoint_log, latencies, missed_log) -> dict:
+    def _summary(self, episode, status, checkpoint_log, latencies, missed_log) -> dict:
+        """The output JSON. With a shield `actions` are the executed (shielded) moves, which
+        move every agent exactly as written, and `policy_actions` the policies' own."""
         inbox, sim = self.inbox, episode.sim
+        result = episode.result()
         metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else int(v))
                    for k, v in episode.metrics().items()}
         lat = np.asarray(latencies, dtype=np.float64)
@@ -331,7 +342,10 @@ class SimulatorNode(Node):
             "starts": np.asarray(self.instance.starts).tolist(),
             "goals": np.asarray(self.instance.goals).tolist(),
             "trajectory": np.asarray(history).tolist(),
-            "actions": (np.stack(actions_log) if actions_log else np.zeros((0, n), np.int64)).tolist(),
+            "shield": self.shield.describe(),
+            "actions": result.actions.tolist(),
+            **({} if result.policy_actions is None
+               else {"policy_actions": result.policy_actions.tolist()}),
             "checkpoint_ids": list(inbox.checkpoint_ids),
             "action_checkpoints": (np.stack(checkpoint_log) if checkpoint_log
                                    else np.zeros((0, n), np.int64)).tolist(),

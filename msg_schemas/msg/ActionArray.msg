@@ -7,3 +7,5 @@ uint8[] actions
 string checkpoint_id
 # Wall time the policy node spent deciding (model call), for latency accounting.
 float64 decision_ms
+# Row-major (len(agent_ids), 5) action probabilities, flattened (see AgentAction), or empty.
+float32[] probabilities

@@ -8,3 +8,8 @@ uint8 action
 string checkpoint_id
 # Wall time the policy node spent deciding (model call), for latency accounting.
 float64 decision_ms
+# The policy's probabilities of the 5 actions, in the order of `action`, from the same logits
+# (and temperature) that chose it: what a collision shield ranks by (simulator `shield`).
+# Empty from a sender that has none: a shield then ranks by the one-hot of `action`. A vector
+# that is not a distribution (wrong length, NaN, negative, sum not 1) is a rejected message.
+float32[<=5] probabilities

@@ -68,3 +68,36 @@ def test_a_partial_shard_answer_counts_for_its_agents_only():
     assert inbox.offer_shard(0, shard_msg(0, 0, [2, 0], [4, 3])) is None
     np.testing.assert_array_equal(inbox.actions, [3, 0, 4, 0])
     assert inbox.close() == 2
+
+
+def test_probabilities_are_kept_or_the_message_is_rejected():
+    inbox = ActionInbox(3)
+    inbox.open(0)
+    good = [0.1, 0.2, 0.3, 0.2, 0.2]
+    msg = agent_msg(0, 0, 2)
+    msg.probabilities = good
+    assert inbox.offer_agent(0, msg) is None
+    for bad, why in (([float("nan")] * 5, "not all finite"), ([0.5, 0.6, -0.1, 0.0, 0.0], "negative"),
+                     ([0.5, 0.1, 0.1, 0.1, 0.1], "sum to"), ([0.5, 0.5], "2 probabilities")):
+        msg = agent_msg(1, 0, 1)
+        msg.probabilities = bad
+        assert why in inbox.offer_agent(1, msg)
+    assert inbox.rejected == 4 and not inbox.received[1]
+    assert inbox.offer_agent(2, agent_msg(2, 0, 3)) is None  # no probabilities: one-hot
+    joint = inbox.joint_probabilities()
+    np.testing.assert_allclose(joint, [good, [1, 0, 0, 0, 0], [0, 0, 0, 1, 0]], rtol=1e-6)
+
+
+def test_shard_probabilities_are_checked_per_row():
+    inbox = ActionInbox(4, shard_bounds(4, 2))
+    inbox.open(0)
+    msg = shard_msg(0, 0, [0, 1], [1, 2])
+    msg.probabilities = [1.0, 0.0, 0.0, 0.0, 0.0] + [0.2] * 5
+    assert inbox.offer_shard(0, msg) is None
+    msg = shard_msg(1, 0, [2, 3], [1, 2])
+    msg.probabilities = [0.2] * 5 + [0.3] * 5  # the second row sums to 1.5
+    assert "agent 1: probabilities" in inbox.offer_shard(1, msg)
+    msg.probabilities = [0.2] * 5  # one row for two agents
+    assert "5 probabilities for 2 agents" in inbox.offer_shard(1, msg)
+    assert inbox.rejected == 2 and inbox.received.tolist() == [True, True, False, False]
+    np.testing.assert_allclose(inbox.joint_probabilities()[:2], [[1, 0, 0, 0, 0], [0.2] * 5])

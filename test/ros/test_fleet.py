@@ -112,6 +112,30 @@ def test_ros_fleet_matches_in_process_rollout(ros, helpers, tmp_path, mode):
         assert len(rec[("/stats/missed_actions", "Scalars:scalars")]) == len(reference.trajectory)
 
 
+@pytest.mark.parametrize("mode", ["per-agent", "shards"])
+def test_ros_fleet_matches_in_process_rollout_with_the_shield(ros, helpers, tmp_path, mode):
+    # The policy nodes send their probabilities, the simulator's episode shields with them:
+    # the same executed moves, policy choices and trajectory as the in-process rollout.
+    weights = helpers["random_checkpoint"](tmp_path / "random.pt", seed=1)
+    n, steps, spec, seed = 12, 30, "random:10x10:0.1", 4
+    extra = ["--shards", "0", "--agents-per-process", "6"] if mode == "per-agent" else ["--shards", "2"]
+    rc, out, result = helpers["run_fleet"](
+        ["--map", spec, "--agents", str(n), "--seed", str(seed), "--max-steps", str(steps),
+         "--weights", str(weights), "--greedy", "--shield", "cs-pibt", "--domain-id", str(ros["domain"]),
+         *extra], ros["env"], tmp_path / "out.json")
+    assert rc == 0, out
+    reference = rollout(make_instance(spec, n, seed=seed), Policy(str(weights), greedy=True),
+                        max_steps=steps, shield="cs-pibt")
+    m = result["metrics"]
+    assert (m["missed_actions"], m["rejected_messages"]) == (0, 0), m
+    np.testing.assert_array_equal(np.asarray(result["policy_actions"]), reference.policy_actions)
+    np.testing.assert_array_equal(np.asarray(result["actions"]), reference.actions)
+    np.testing.assert_array_equal(np.asarray(result["trajectory"]), reference.trajectory)
+    assert result["shield"].startswith("cs-pibt")
+    # The shield must actually have overruled the policy, or equality would prove little.
+    assert np.any(reference.actions != reference.policy_actions)
+
+
 def test_sampled_decisions_match_with_one_shard(ros, helpers, tmp_path):
     # One shard sees all agents in the rollout's order, so the seeded sampler draws the same
     # stream as the in-process policy.

@@ -46,6 +46,12 @@ def test_agent_messages_roundtrip():
     np.testing.assert_array_equal(conv.read_observation(obs), tokens)
     act = roundtrip(conv.make_action(7, 42, 3, "abcdef012345"))
     assert (act.agent_id, act.step, act.action, act.checkpoint_id) == (7, 42, 3, "abcdef012345")
+    assert conv.read_probabilities(act, 1) is None  # an old-style sender: no probabilities
+    p = np.array([0.1, 0.2, 0.3, 0.15, 0.25], np.float32)
+    act = roundtrip(conv.make_action(7, 42, 3, "ck", probabilities=p))
+    np.testing.assert_array_equal(conv.read_probabilities(act, 1), p[None])
+    with pytest.raises(conv.MessageError, match="4 probabilities"):
+        conv.make_action(7, 42, 3, "ck", probabilities=p[:4])
 
 
 def test_shard_messages_roundtrip():
@@ -59,6 +65,11 @@ def test_shard_messages_roundtrip():
     msg = roundtrip(conv.make_action_array(2, 9, ids, actions, "ck"))
     got_ids, got_actions = conv.read_action_array(msg)
     np.testing.assert_array_equal(got_actions, actions)
+    probabilities = rng.dirichlet(np.ones(5), 64).astype(np.float32)
+    msg = roundtrip(conv.make_action_array(2, 9, ids, actions, "ck", probabilities=probabilities))
+    np.testing.assert_array_equal(conv.read_probabilities(msg, 64), probabilities)
+    with pytest.raises(conv.MessageError, match="320 probabilities for 63 agents"):
+        conv.read_probabilities(msg, 63)
     assert msg.checkpoint_id == "ck" and msg.step == 9 and msg.shard_id == 2
 
 

@@ -108,3 +108,45 @@ def test_bad_parameters_are_refused(ros, tmp_path):
                                capture_output=True, text=True, timeout=30).stdout
     for option in ("--map", "--scen", "--agents", "--shards", "--action-timeout", "--output"):
         assert option in help_text
+
+
+def test_bad_probabilities_under_a_shield_are_counted_never_a_crash(ros, tmp_path):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from mapf_gpt_msgs.msg import AgentAction, AgentObservation
+    from mapf_gpt_ros import qos
+
+    proc, out = start_simulator(ros["env"], tmp_path, "--map", "empty:6x6", "--agents", "2",
+                                "--max-steps", "3", "--action-timeout", "0.6", "--startup-timeout", "60",
+                                "--shield", "cs-pibt")
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("fake_policy", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    pubs = [node.create_publisher(AgentAction, f"/agent_{i}/action", qos.ACTION_QOS) for i in range(2)]
+
+    def on_obs(msg):
+        bad = [float("nan"), 0.25, 0.25, 0.25, 0.25] if msg.agent_id == 0 else [0.2, 0.2, 0.2, 0.2, 0.3]
+        pubs[msg.agent_id].publish(AgentAction(agent_id=msg.agent_id, step=msg.step, action=0,
+                                               checkpoint_id="x", probabilities=bad))
+
+    for i in range(2):
+        node.create_subscription(AgentObservation, f"/agent_{i}/observation", on_obs, qos.STEP_QOS)
+    try:
+        deadline = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        stdout = proc.communicate(timeout=30)[0]
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stdout
+    result = json.loads(out.read_text())
+    m = result["metrics"]
+    assert (m["ep_length"], m["rejected_messages"], m["missed_actions"]) == (3, 6, 6), m
+    assert "not all finite" in stdout and "sum to" in stdout
+    assert result["shield"].startswith("cs-pibt")
