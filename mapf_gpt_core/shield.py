@@ -165,6 +165,27 @@ def windows_from_tokens(tokens) -> np.ndarray:
     return np.where(exact, t - TOKEN_ZERO, UNREACHABLE).astype(np.int32)
 
 
+def ranking_bias(config: ShieldConfig, actions, probabilities, rng: np.random.Generator):
+    """(bias (N, 5) or (0, 5), dist_weight) that make PIBT's candidate keys the configured
+    ranking's (module docstring); probabilities None = the one-hot of `actions`; `rng` draws
+    the sampled order's Gumbel noise."""
+    if config.shield_ranking == "distance":
+        return np.zeros((0, NUM_ACTIONS), dtype=np.float64), 1.0
+    actions = np.asarray(actions, dtype=np.int64)
+    p = one_hot(actions) if probabilities is None else probabilities
+    if config.shield_order == "sampled":
+        if config.shield_ranking == "blend":
+            p = one_hot(actions)
+        else:
+            with np.errstate(divide="ignore"):
+                score = np.log(p) + rng.gumbel(size=p.shape)
+            score[np.arange(len(actions)), actions] = np.inf
+            return np.ascontiguousarray(-score), 0.0
+    if config.shield_ranking == "policy":
+        return np.ascontiguousarray(-p, dtype=np.float64), 0.0
+    return np.ascontiguousarray(-config.shield_weight * p, dtype=np.float64), 1.0
+
+
 # ------------------------------------------------------------------------- kernels
 
 @njit(cache=True)
@@ -314,24 +335,6 @@ class CSPIBTShield:
         self._stack = np.empty(n + 1, dtype=np.int32)
         self._swap_with = np.full(n, -1, dtype=np.int32)
 
-    def _ranking(self, actions, probabilities):
-        """(bias (N, 5) or (0, 5), dist_weight) of the configured ranking."""
-        cfg = self.config
-        if cfg.shield_ranking == "distance":
-            return np.zeros((0, NUM_ACTIONS), dtype=np.float64), 1.0
-        p = one_hot(actions) if probabilities is None else probabilities
-        if cfg.shield_order == "sampled":
-            if cfg.shield_ranking == "blend":
-                p = one_hot(actions)
-            else:
-                with np.errstate(divide="ignore"):
-                    score = np.log(p) + self._gumbel.gumbel(size=p.shape)
-                score[np.arange(len(actions)), actions] = np.inf
-                return -score, 0.0
-        if cfg.shield_ranking == "policy":
-            return -p, 0.0
-        return -cfg.shield_weight * p, 1.0
-
     def step(self, positions, actions, probabilities=None, tokens=None) -> np.ndarray:
         n = self.goals.shape[0]
         q = to_cells(positions, self.width)
@@ -348,10 +351,10 @@ class CSPIBTShield:
                 raise ValueError("window distances need this step's observation tokens")
             dist = windows_from_tokens(tokens)
             self.view[:n] = np.asarray(positions, dtype=np.int64) - WINDOW_RADIUS
-        bias, dist_weight = self._ranking(actions, probabilities)
+        bias, dist_weight = ranking_bias(self.config, actions, probabilities, self._gumbel)
         out = np.empty(n, dtype=np.int64)
         _cs_pibt_step(q, self.goals, self.priorities, self.nbr, dist, self.view,
-                      np.ascontiguousarray(bias, dtype=np.float64), dist_weight, self.width,
+                      bias, dist_weight, self.width,
                       self._occ_now, self._occ_next, self._cand, self._ncand, self._ci,
                       self._stack, self._swap_with, self.rng, out)
         return out
@@ -368,5 +371,5 @@ def make_shield(config, instance):
 
 
 __all__ = ["SHIELDS", "RANKINGS", "ORDERS", "DISTANCES", "DEFAULT_WEIGHT", "ShieldConfig",
-           "shield_config", "check_probabilities", "one_hot", "windows_from_tokens",
+           "shield_config", "check_probabilities", "one_hot", "windows_from_tokens", "ranking_bias",
            "NaiveShield", "CSPIBTShield", "make_shield"]

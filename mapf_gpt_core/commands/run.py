@@ -20,6 +20,7 @@ from mapf_gpt_core.commands.outputs import check_outputs, report
 from mapf_gpt_core.fileio import OutputError, atomic_path, atomic_write_json
 from mapf_gpt_core.config import add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.shield import ShieldConfig
 
 DESCRIPTION = __doc__
 GIF_MAX_FRAMES = 200
@@ -31,10 +32,13 @@ def add_arguments(parser) -> None:
                                         "model and the policy's sampler")
     g = parser.add_argument_group("policy")
     add_options(g, PolicyOptions, skip=("seed",))  # the sampler uses the instance --seed
+    g = parser.add_argument_group("collision shield")
+    add_options(g, ShieldConfig, skip=("shield_seed",))  # seeded by --seed too
     g = parser.add_argument_group("output")
     g.add_argument("--output", default=None,
                    help="write FILE.json: metrics, instance, policy and the trajectory "
-                        "(trajectory[step][agent] = [row, col], actions[step][agent])")
+                        "(trajectory[step][agent] = [row, col], actions[step][agent]; with a "
+                        "shield the executed actions, and policy_actions the policy's own)")
     g.add_argument("--record", default=None, help="write a headless Rerun recording FILE.rrd")
     g.add_argument("--animation", default=None,
                    help="write FILE.png (map, starts, goals and every path) or FILE.gif "
@@ -165,6 +169,11 @@ def main(args) -> int:
         print(f"error: --animation must end in .png or .gif, got {args.animation!r}",
               file=sys.stderr)
         return 2
+    try:
+        shield = from_args(ShieldConfig, args, shield_seed=args.seed)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if status := check_outputs(files={"--output": args.output, "--record": args.record,
                                       "--animation": args.animation}):
         return status
@@ -185,7 +194,7 @@ def main(args) -> int:
 
     t0 = time.perf_counter()
     result = rollout(inst, policy, max_steps=args.max_steps, keep_trajectory=True,
-                     progress=not args.quiet)
+                     progress=not args.quiet, shield=shield)
     wall = time.perf_counter() - t0
     metrics = result.metrics
     steps = metrics["ep_length"]
@@ -196,15 +205,19 @@ def main(args) -> int:
           f"{'terminated' if terminated else 'truncated'} after {steps} steps in {wall:.2f} s")
     print(f"policy {policy!r} weights {weights}; "
           f"{result.timings['policy_s'] / decisions * 1e3:.3f} ms per agent decision")
+    if shield.shield != "none":
+        print(f"shield {shield.describe()}: {result.timings['shield_s'] / decisions * 1e6:.2f} "
+              f"us per agent-step, "
+              f"{int((result.actions != result.policy_actions).sum())} actions changed")
     print(format_metrics(metrics))
     try:
-        _write_outputs(args, inst, policy, weights, result, wall, map_spec)
+        _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield)
     except OutputError as e:
         return report(e)
     return 0
 
 
-def _write_outputs(args, inst, policy, weights, result, wall, map_spec) -> None:
+def _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield) -> None:
     metrics = result.metrics
     terminated = metrics["CSR"] == 1.0
     h, w = inst.grid.shape
@@ -220,7 +233,10 @@ def _write_outputs(args, inst, policy, weights, result, wall, map_spec) -> None:
             "wall_s": wall, "timings": result.timings,
             "starts": inst.starts.tolist(), "goals": inst.goals.tolist(),
             "trajectory": result.trajectory.tolist(), "actions": result.actions.tolist(),
+            "shield": shield.describe(),
         }
+        if result.policy_actions is not None:
+            record["policy_actions"] = result.policy_actions.tolist()
         _write_json(args.output, record)
         print(f"wrote {args.output}")
     if args.record is not None:

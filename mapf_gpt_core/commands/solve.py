@@ -1,4 +1,6 @@
-"""`mapf-gpt solve`: solve one instance with the expert (LaCAM* by default, or LaCAM, PIBT).
+"""`mapf-gpt solve`: solve one instance with the expert (LaCAM* by default, or LaCAM, PIBT),
+or with LaCAM over the policy's preferences (lacam-policy: CS-PIBT ranked by the policy's
+probabilities as LaCAM's configuration generator; --weights, --shield-ranking/-weight/-order).
 
 The instance is a MovingAI .scen on its map, or agents sampled on a map (generator spec, POGEMA
 map file or MovingAI .map). Prints a summary table and optionally writes the plan to JSON:
@@ -16,7 +18,9 @@ import sys
 
 from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, add_instance_arguments, format_table
 from mapf_gpt_core.commands.outputs import check_outputs, report
+from mapf_gpt_core.config import add_options
 from mapf_gpt_core.fileio import OutputError, atomic_write_json
+from mapf_gpt_core.shield import ShieldConfig
 
 DESCRIPTION = __doc__
 
@@ -27,18 +31,45 @@ def add_arguments(parser) -> None:
                            agents_help=f"number of agents (default: every scen line, or {DEFAULT_AGENTS} sampled)")
     parser.add_argument("--time-limit", type=float, default=2.0,
                         help="seconds for the whole solve; LaCAM* returns its best plan at the limit")
-    parser.add_argument("--algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"],
+    parser.add_argument("--algorithm", default="lacam*",
+                        choices=["lacam*", "lacam", "pibt", "lacam-policy"],
                         help="lacam*: anytime (LaCAM* then LNS refinement until the limit); lacam: first "
-                             "solution of LaCAM; pibt: PIBT steps alone (fast, incomplete)")
+                             "solution of LaCAM; pibt: PIBT steps alone (fast, incomplete); "
+                             "lacam-policy: LaCAM's first solution with CS-PIBT over the policy "
+                             "(--weights) as configuration generator (complete, one policy call "
+                             "per expanded configuration)")
     parser.add_argument("--max-steps", type=int, default=None,
                         help="longest plan allowed (an episode's max_episode_steps); longer plans are "
                              "cut and reported as status timeout")
     parser.add_argument("--output", default=None, help="write the result and the paths to this JSON file")
+    g = parser.add_argument_group("lacam-policy")
+    g.add_argument("--weights", default=None,
+                   help="checkpoint of the policy (default: the shipped weights/default.pt)")
+    g.add_argument("--device", default="cpu", help="torch device of the policy")
+    add_options(g, ShieldConfig, skip=("shield", "shield_distances", "shield_seed"))
 
 
 def _error(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return 2
+
+
+def _solve_with_policy(args, inst):
+    """The Solution of lacam-policy, or an exit status for bad weights / ranking options."""
+    from mapf_gpt_core.checkpoint import CheckpointError
+    from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+    from mapf_gpt_core.lacam_policy import solve_with_policy
+    from mapf_gpt_core.policy import Policy
+
+    try:
+        ranking = ShieldConfig("cs-pibt", args.shield_ranking, args.shield_weight,
+                               args.shield_order)
+        policy = Policy(args.weights or str(DEFAULT_WEIGHTS), device=args.device,
+                        seed=args.seed)
+    except (ValueError, CheckpointError) as e:
+        return _error(str(e))
+    return solve_with_policy(inst, policy, time_limit=args.time_limit, seed=args.seed,
+                             max_steps=args.max_steps, ranking=ranking)
 
 
 def main(args) -> int:
@@ -59,11 +90,16 @@ def main(args) -> int:
         inst = make_instance(map_spec, agents, args.seed, scen=args.scen, max_distance=args.max_distance)
     except (ValueError, OSError) as e:
         return _error(str(e))
-    try:
-        sol = solve(inst.grid, inst.starts, inst.goals, time_limit=args.time_limit, seed=args.seed,
-                    algorithm=args.algorithm, max_steps=args.max_steps)
-    except ValueError as e:
-        return _error(str(e))
+    if args.algorithm == "lacam-policy":
+        sol = _solve_with_policy(args, inst)
+        if isinstance(sol, int):
+            return sol
+    else:
+        try:
+            sol = solve(inst.grid, inst.starts, inst.goals, time_limit=args.time_limit,
+                        seed=args.seed, algorithm=args.algorithm, max_steps=args.max_steps)
+        except ValueError as e:
+            return _error(str(e))
 
     h, w = inst.grid.shape
     where = args.scen if args.scen is not None else map_spec

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from mapf_gpt_core import ACTION_MOVES
 from mapf_gpt_core.instances import Instance, generate_instance
 from mapf_gpt_core.maps import parse_pogema_map
 from mapf_gpt_core.model import random_model
@@ -282,11 +283,41 @@ def test_run_command_with_weights_is_deterministic_and_refuses_bad_files(tmp_pat
     assert run_cli(*common, "--animation", tmp_path / "x.mp4") == 2
 
 
+def test_run_command_with_a_shield_writes_executed_and_policy_actions(tmp_path, capsys):
+    import json
+
+    from mapf_gpt_core.model import save_checkpoint
+    weights = save_checkpoint(tmp_path / "w.pt", random_model("tiny", 4))
+    common = ["--map", "random:8x8:0.1", "--agents", 12, "--max-steps", 6, "--quiet",
+              "--weights", weights]
+    for shield in ("naive", "cs-pibt"):
+        out = tmp_path / f"{shield}.json"
+        assert run_cli(*common, "--shield", shield, "--output", out) == 0
+        record = json.loads(out.read_text())
+        assert record["shield"].startswith(shield)
+        traj = np.array(record["trajectory"])
+        actions = np.array(record["actions"])
+        # every recorded action moves its agent exactly as written
+        np.testing.assert_array_equal(traj[1:], traj[:-1] + ACTION_MOVES[actions])
+        assert np.array(record["policy_actions"]).shape == actions.shape
+    assert "shield cs-pibt (blend" in capsys.readouterr().out
+    assert run_cli(*common, "--output", tmp_path / "none.json") == 0
+    record = json.loads((tmp_path / "none.json").read_text())
+    assert record["shield"] == "none" and "policy_actions" not in record
+    capsys.readouterr()
+    assert run_cli(*common, "--shield", "bogus") == 2
+    err = capsys.readouterr().err
+    assert err == "error: unknown shield 'bogus'; choose one of none, naive, cs-pibt\n"
+    assert run_cli(*common, "--shield", "cs-pibt", "--shield-weight", "-1") == 2
+
+
 def test_run_help_explains_every_option(capsys):
     with pytest.raises(SystemExit):
         run_cli("--help")
     text = capsys.readouterr().out
     for option in ("--map", "--scen", "--agents", "--seed", "--weights", "--preset", "--device",
                    "--greedy", "--max-steps", "--output", "--record", "--animation",
-                   "--precision", "--batch-size", "--threads", "--compile", "--quiet"):
+                   "--precision", "--batch-size", "--threads", "--compile", "--quiet",
+                   "--shield", "--shield-ranking", "--shield-weight", "--shield-order",
+                   "--shield-distances"):
         assert option in text
