@@ -26,6 +26,11 @@ from mapf_gpt_core.model import GPT, GPTConfig, _unwrap
 # Prefixes that wrappers add to state-dict keys: torch.compile and DistributedDataParallel.
 _WRAPPER_PREFIXES = ("_orig_mod.", "module.")
 
+# The largest sizes a file's model_args may claim. Past them even the empty (meta-device)
+# module tree that the tensors are checked against takes long to build; the largest
+# published MAPF-GPT (85M) has 12 layers of width 768 and 12 heads.
+MAX_SIZES = {"n_layer": 256, "n_embd": 16384, "n_head": 1024}
+
 
 class CheckpointError(ValueError):
     """A weights file that cannot be used: missing, unreadable, foreign, or mismatched."""
@@ -98,10 +103,23 @@ def _config_from_args(path: Path, args: object) -> GPTConfig:
             f"{path}: model has vocab_size={config.vocab_size}, block_size={config.block_size}, "
             f"but the MAPF-GPT tokenizer needs vocab_size={VOCAB_SIZE}, "
             f"block_size={NUM_TOKENS}")
+    for name, limit in MAX_SIZES.items():
+        if getattr(config, name) > limit:
+            raise CheckpointError(f"{path}: model_args {name}={getattr(config, name)} is beyond the "
+                                  f"limit {limit}")
     return config
 
 
-def _check_state_dict(path: Path, model: GPT, state: object) -> dict:
+def _expected_shapes(config: GPTConfig) -> dict[str, torch.Size]:
+    """Every tensor name and shape of a model with `config`, without allocating it: the module
+    tree is built on the meta device (parameters without storage)."""
+    with torch.device("meta"):
+        return {k: v.shape for k, v in GPT(config).state_dict().items()}
+
+
+def _check_state_dict(path: Path, config: GPTConfig, state: object) -> dict:
+    """The file's state dict, normalised, once its names and shapes are those of `config`
+    (so that building the model allocates no more than the file holds)."""
     if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
         raise CheckpointError(f"{path}: 'model' is not a state dict")
     state = strip_wrapper_prefix(state)
@@ -110,7 +128,7 @@ def _check_state_dict(path: Path, model: GPT, state: object) -> dict:
         raise CheckpointError(f"{path}: state dict entries are not tensors: {bad[:3]}")
     # Old nanoGPT runs (no flash attention) saved the causal-mask buffer `attn.bias`; it is
     # not a parameter of the non-causal model and is ignored when bias=False.
-    if not model.config.bias:
+    if not config.bias:
         state = {k: v for k, v in state.items() if not k.endswith(".attn.bias")}
     # Tied weights: accept a file that holds only one of the two names.
     wte, head = "transformer.wte.weight", "lm_head.weight"
@@ -121,7 +139,7 @@ def _check_state_dict(path: Path, model: GPT, state: object) -> dict:
     elif wte in state and head in state and (
             state[wte].shape != state[head].shape or not torch.equal(state[wte], state[head])):
         raise CheckpointError(f"{path}: {wte} and {head} differ, but the model ties them")
-    expected = model.state_dict()
+    expected = _expected_shapes(config)
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     if missing or unexpected:
@@ -131,9 +149,9 @@ def _check_state_dict(path: Path, model: GPT, state: object) -> dict:
         if unexpected:
             parts.append(f"unexpected {len(unexpected)} keys (e.g. {unexpected[:3]})")
         raise CheckpointError(f"{path}: state dict does not match a MAPF-GPT model with "
-                              f"{model.config}: " + "; ".join(parts))
-    shapes = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(v.shape)}"
-              for k, v in expected.items() if state[k].shape != v.shape]
+                              f"{config}: " + "; ".join(parts))
+    shapes = [f"{k}: file {tuple(state[k].shape)} vs model_args {tuple(v)}"
+              for k, v in expected.items() if state[k].shape != v]
     if shapes:
         raise CheckpointError(f"{path}: tensor shapes do not match model_args: {shapes[:3]}")
     nonfinite = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
@@ -173,8 +191,8 @@ def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> Checkpoint:
     sha = file_digest(path)
     data = _load_dict(path, map_location)
     config = _config_from_args(path, data["model_args"])
-    model = GPT(config)
-    state = _check_state_dict(path, model, data["model"])
+    state = _check_state_dict(path, config, data["model"])
+    model = GPT(config)  # only now: its tensors are exactly the file's, checked above
     model.load_state_dict(state, strict=True)
     model.to(map_location if map_location is not None else "cpu")
     model.eval()

@@ -249,3 +249,67 @@ def test_checkpoint_names_stay_importable_from_model():
         assert getattr(model, name) is getattr(checkpoint, name), name
     with pytest.raises(AttributeError):
         model.no_such_name  # noqa: B018
+
+
+def _lying_file(tmp_path, name, **model_args):
+    """The tiny model's tensors under model_args that claim another size (a 480 KB file that
+    says n_embd = 10^6, or 64 layers of 4096)."""
+    good = save_checkpoint(tmp_path / "good.pt", random_model("tiny", 1))
+    raw = torch.load(good, weights_only=True)
+    raw["model_args"].update(model_args)
+    torch.save(raw, tmp_path / name)
+    return tmp_path / name
+
+
+@pytest.mark.parametrize("model_args,message", [
+    ({"n_embd": 10 ** 6}, "n_embd=1000000 is beyond the limit"),
+    ({"n_layer": 64, "n_embd": 4096, "n_head": 32}, "missing 372 keys"),
+    ({"n_layer": 2, "n_embd": 4096, "n_head": 32}, "shapes do not match"),
+    ({"n_layer": 10 ** 6}, "n_layer=1000000 is beyond the limit"),
+    ({"n_head": 3}, "divisible"),
+    ({"n_layer": 3}, "missing 6 keys"),
+])
+def test_model_args_are_checked_against_the_tensors_before_any_model_is_built(tmp_path, monkeypatch,
+                                                                               model_args, message):
+    from mapf_gpt_core import checkpoint
+
+    built = []
+    real_gpt = checkpoint.GPT
+
+    def spy(config):
+        # a model on the meta device holds no memory; any other is a real allocation
+        if torch.get_default_device().type != "meta":
+            built.append(config)
+        return real_gpt(config)
+
+    monkeypatch.setattr(checkpoint, "GPT", spy)
+    path = _lying_file(tmp_path, "lying.pt", **model_args)
+    with pytest.raises(CheckpointError, match=message) as info:
+        read_checkpoint(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+    assert built == []  # refused before allocating anything
+    read_checkpoint(tmp_path / "good.pt")  # a true file still builds its model
+    assert len(built) == 1
+
+
+def test_a_policy_keeps_its_weights_when_a_reload_lies_about_the_size(tmp_path):
+    from mapf_gpt_core.policy import Policy
+
+    policy = Policy(random_model("tiny", 3), device="cpu", greedy=True)
+    before = policy.checkpoint_id
+    x = tokens(8).to(torch.uint8).numpy()
+    actions = policy.act(x)
+    with pytest.raises(CheckpointError):
+        policy.load_weights(_lying_file(tmp_path, "big.pt", n_layer=64, n_embd=4096, n_head=32))
+    assert policy.checkpoint_id == before
+    assert (policy.act(x) == actions).all()
+
+
+def test_run_refuses_a_lying_checkpoint_in_one_line(tmp_path, capsys):
+    from mapf_gpt_core import cli
+
+    path = _lying_file(tmp_path, "big.pt", n_embd=10 ** 6)
+    assert cli.main(["run", "--weights", str(path), "--map", "empty:8x8", "--agents", "2",
+                     "--max-steps", "4"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "big.pt" in err and len(err.splitlines()) == 1
