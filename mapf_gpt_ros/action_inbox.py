@@ -60,50 +60,52 @@ class ActionInbox:
     # ------------------------------------------------------------------ offers
     def offer_agent(self, agent: int, msg) -> str | None:
         if msg.agent_id != agent:
-            return self._reject(f"agent id {msg.agent_id} on the topic of agent {agent}")
+            return self.reject(f"agent id {msg.agent_id} on the topic of agent {agent}")
         if msg.step < self.step:
             self.late += 1
             return None
         if msg.step > self.step:
-            return self._reject(f"agent {agent} answered step {msg.step} during step {self.step}")
+            return self.reject(f"agent {agent} answered step {msg.step} during step {self.step}")
         if not 0 <= msg.action < NUM_ACTIONS:
-            return self._reject(f"agent {agent} step {msg.step}: action {msg.action} is not in "
+            return self.reject(f"agent {agent} step {msg.step}: action {msg.action} is not in "
                                 f"0..{NUM_ACTIONS - 1}")
         if self.received[agent]:
-            return self._reject(f"agent {agent} answered step {msg.step} twice")
+            return self.reject(f"agent {agent} answered step {msg.step} twice")
         probabilities, why = self._probabilities(msg, 1, f"agent {agent} step {msg.step}")
         if why is not None:
-            return self._reject(why)
+            return self.reject(why)
         self._accept(np.array([agent]), np.array([msg.action]), msg, probabilities)
         return None
 
     def offer_shard(self, shard: int, msg) -> str | None:
         if msg.shard_id != shard:
-            return self._reject(f"shard id {msg.shard_id} on the topic of shard {shard}")
+            return self.reject(f"shard id {msg.shard_id} on the topic of shard {shard}")
         if msg.step < self.step:
             self.late += 1
             return None
         if msg.step > self.step:
-            return self._reject(f"shard {shard} answered step {msg.step} during step {self.step}")
+            return self.reject(f"shard {shard} answered step {msg.step} during step {self.step}")
         try:
             ids, actions = conv.read_action_array(msg)
         except conv.MessageError as exc:
-            return self._reject(str(exc))
+            return self.reject(str(exc))
         lo, hi = int(self.bounds[shard]), int(self.bounds[shard + 1])
         if ids.size and (ids.min() < lo or ids.max() >= hi):
-            return self._reject(f"shard {shard} step {msg.step}: agent ids outside {lo}..{hi - 1}")
+            return self.reject(f"shard {shard} step {msg.step}: agent ids outside {lo}..{hi - 1}")
         if np.unique(ids).size != ids.size or self.received[ids].any():
-            return self._reject(f"shard {shard} step {msg.step}: duplicate agent ids")
+            return self.reject(f"shard {shard} step {msg.step}: duplicate agent ids")
         probabilities, why = self._probabilities(msg, ids.size, f"shard {shard} step {msg.step}")
         if why is not None:
-            return self._reject(why)
+            return self.reject(why)
         self._accept(ids, actions, msg, probabilities)
         return None
 
-    # ------------------------------------------------------------------ internals
-    def _reject(self, why: str) -> str:
+    def reject(self, why: str) -> str:
+        """Count a rejected message (also for the node's own checks, e.g. its sender)."""
         self.rejected += 1
         return why
+
+    # ------------------------------------------------------------------ internals
 
     @staticmethod
     def _probabilities(msg, n: int, what: str):

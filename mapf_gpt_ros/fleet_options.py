@@ -61,6 +61,9 @@ class ReloadOptions:
     watch_weights: bool = option(False, "policy nodes reload when their weights file is "
                                         "replaced on disk")
     watch_period: float = option(0.5, "seconds between checks of the weights file (watch_weights)")
+    weights_dir: str | None = option(
+        None, "policy nodes reload only files inside this folder (default: the folder of the "
+        "start-up weights); a reload of anything else is refused with the reason")
 
     def __post_init__(self):
         if not self.watch_period > 0:

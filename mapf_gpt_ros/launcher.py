@@ -247,6 +247,9 @@ def main(args) -> int:
     sim_argv = [py, "-m", SIMULATOR_MODULE,
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
                 "--output", str(result_json), "--expect-recorder", "true" if fleet.record else "false"]
+    if reload_options.weights_dir:
+        reload_options = dataclasses.replace(
+            reload_options, weights_dir=str(Path(reload_options.weights_dir).expanduser().resolve()))
     policy_common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
     policy_common += ["--num-agents", str(n)]
     args_map = instance_options.map_spec or instance_options.scen

@@ -39,6 +39,7 @@ from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
 from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_ros.publisher_registry import PublisherRegistry
 from nav_msgs.msg import OccupancyGrid
 
 
@@ -134,6 +135,7 @@ class SimulatorNode(Node):
                 ActionArray, shard_topic(s, k, "action"),
                 lambda msg, s=s: self._on_shard_action(s, msg), qos.ACTION_QOS) for s in range(k)]
         self.inbox = ActionInbox(n, self.bounds)
+        self.registry = PublisherRegistry(self, self.act_subs)  # registered in wait_for_peers
         self.waiter = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -172,6 +174,12 @@ class SimulatorNode(Node):
         return missing
 
     def wait_for_peers(self, executor) -> None:
+        """Until every endpoint is connected (or the start-up timeout); then the action
+        publishers there are the ones registered for their agents."""
+        self._wait_for_peers(executor)
+        self.registry.register()
+
+    def _wait_for_peers(self, executor) -> None:
         deadline = time.monotonic() + float(self.options.startup_timeout)
         last_report = time.monotonic()
         while not self.stop_requested:
@@ -192,12 +200,14 @@ class SimulatorNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def _on_agent_action(self, agent: int, msg) -> None:
-        why = self.inbox.offer_agent(agent, msg)
+        why = self.registry.refusal(agent)
+        why = self.inbox.offer_agent(agent, msg) if why is None else self.inbox.reject(why)
         if why is not None:
             self.get_logger().warning(f"rejected action message: {why}")
 
     def _on_shard_action(self, shard: int, msg) -> None:
-        why = self.inbox.offer_shard(shard, msg)
+        why = self.registry.refusal(shard)
+        why = self.inbox.offer_shard(shard, msg) if why is None else self.inbox.reject(why)
         if why is not None:
             self.get_logger().warning(f"rejected action message: {why}")
 

@@ -3,7 +3,9 @@
 Four ways in, one rule: the service ~/reload_weights (mapf_gpt_msgs/ReloadWeights), the
 fleet-wide broadcast /fleet/reload_weights (WeightsUpdate; the answer goes to
 /fleet/weights_status), `ros2 param set <node> weights <path>`, and, with `watch_weights`, a
-replaced weights file. The new file is read and checked at once, but swapped in only when an
+replaced weights file. Only files inside the weights folder (`weights_dir`, default: the
+folder of the start-up weights; symbolic links resolved) are loaded. The new file is read and
+checked at once, but swapped in only when an
 observation for the requested step (by default the node's next one) arrives: all callbacks
 run on one thread, so a step is never served by two models. A bad file keeps the old weights
 and the answer (or the parameter rejection) says why.
@@ -47,6 +49,8 @@ class WeightsReloader:
         self._watch_sig = file_signature(self.weights_path)
         self._syncing_parameter = False
         self.reload_options = reload_options
+        self.weights_dir = os.path.realpath(reload_options.weights_dir
+                                            or os.path.dirname(self.weights_path))
 
     # ------------------------------------------------------------------ the rule
     def reload(self, path: str, from_step: int) -> tuple[bool, str, str, int]:
@@ -55,6 +59,12 @@ class WeightsReloader:
         path = os.path.abspath(path or self.weights_path)
         effective = max(int(from_step), self.last_step + 1)
         log = self.node.get_logger()
+        real = os.path.realpath(path)
+        if os.path.commonpath([real, self.weights_dir]) != self.weights_dir:
+            message = (f"kept checkpoint {self.policy.checkpoint_id}: {path} is outside the "
+                       f"weights folder {self.weights_dir} (weights_dir, fleet --weights-dir)")
+            log.error(message)
+            return False, message, self.policy.checkpoint_id, self.last_step + 1
         try:
             checkpoint = read_checkpoint(path)
         except (CheckpointError, OSError) as exc:

@@ -88,6 +88,15 @@ def test_setting_weights_reloads_like_the_service(context, helpers, tmp_path):
         assert node.get_parameter("weights").value == os.path.abspath(down)
         node._on_observation(AgentObservation(agent_id=0, step=2, tokens=tokens))
         assert (sent[-1].action, sent[-1].checkpoint_id) == (2, ids[down])
+        # Only files inside the weights folder (here: the start-up weights' folder) load.
+        elsewhere = tmp_path.parent / f"{tmp_path.name}_other"  # beside it, not inside
+        elsewhere.mkdir()
+        outside = helpers["biased_checkpoint"](elsewhere / "right.pt", action=4)
+        (tmp_path / "link.pt").symlink_to(outside)
+        for path in (outside, tmp_path / "link.pt", tmp_path / ".." / elsewhere.name / "right.pt"):
+            refused = set_param(node, "weights", str(path))
+            assert not refused.successful and "outside the weights folder" in refused.reason, path
+            assert not node.reloader.reload(str(path), 0)[0]
         refused = set_param(node, "greedy", False)
         assert not refused.successful and "read-only" in refused.reason
     finally:

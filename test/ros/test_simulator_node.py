@@ -150,3 +150,51 @@ def test_bad_probabilities_under_a_shield_are_counted_never_a_crash(ros, tmp_pat
     assert (m["ep_length"], m["rejected_messages"], m["missed_actions"]) == (3, 6, 6), m
     assert "not all finite" in stdout and "sum to" in stdout
     assert result["shield"].startswith("cs-pibt")
+
+
+def test_actions_from_an_unregistered_publisher_are_never_obeyed(ros, tmp_path):
+    # The real policy of agent 0 answers "right" from the start; from step 2 an intruder (its
+    # own node, not there at start-up) answers "up" on the same topic, first.
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from mapf_gpt_msgs.msg import AgentAction, AgentObservation
+    from mapf_gpt_ros import qos
+
+    proc, out = start_simulator(ros["env"], tmp_path, "--map", "empty:8x8", "--agents", "1",
+                                "--max-steps", "8", "--action-timeout", "0.5", "--startup-timeout", "60",
+                                "--step-period", "0.3")
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("policy_agent_0", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    genuine = node.create_publisher(AgentAction, "/agent_0/action", qos.ACTION_QOS)
+    state = {"intruder": None}
+
+    def on_obs(msg):
+        if msg.step >= 2 and state["intruder"] is None:
+            intruder = rclpy.create_node("intruder", context=context)
+            state["intruder"] = intruder.create_publisher(AgentAction, "/agent_0/action", qos.ACTION_QOS)
+            time.sleep(0.2)  # let it match the simulator's reader
+        if state["intruder"] is not None:
+            state["intruder"].publish(AgentAction(agent_id=0, step=msg.step, action=1, checkpoint_id="evil"))
+        genuine.publish(AgentAction(agent_id=0, step=msg.step, action=4, checkpoint_id="ok"))
+
+    node.create_subscription(AgentObservation, "/agent_0/observation", on_obs, qos.STEP_QOS)
+    try:
+        deadline = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        stdout = proc.communicate(timeout=30)[0]
+    finally:
+        rclpy.shutdown(context=context)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stdout
+    result = json.loads(out.read_text())
+    actions = np.asarray(result["actions"])[:, 0]
+    assert 1 not in actions.tolist() and "evil" not in result["checkpoint_ids"]
+    assert actions[:2].tolist() == [4, 4]  # before the intruder: the registered policy
+    assert result["metrics"]["rejected_messages"] >= 6  # both answers of each later step
+    assert "unregistered publisher on /agent_0/action (/intruder)" in stdout
