@@ -156,13 +156,23 @@ def one_hot(actions) -> np.ndarray:
     return out
 
 
+def _window_table() -> np.ndarray:
+    """token -> relative distance (UNREACHABLE where the token holds none)."""
+    table = np.full(256, UNREACHABLE, dtype=np.int32)
+    values = np.arange(-VALUE_LIMIT, VALUE_LIMIT + 1)
+    table[values + TOKEN_ZERO] = values
+    table[TOKEN_UNDEFINED] = UNREACHABLE
+    return table
+
+
+_WINDOW_VALUES = _window_table()
+
+
 def windows_from_tokens(tokens) -> np.ndarray:
     """(N, 256) observations -> (N, 121) int32 distances relative to each agent's own, read
     from the cost-to-go window (UNREACHABLE where the token holds none: obstacles, off the map,
     other components, or more than 20 away from the agent's own value)."""
-    t = np.asarray(tokens)[:, :WINDOW_SIDE * WINDOW_SIDE].astype(np.int32)
-    exact = (t >= TOKEN_ZERO - VALUE_LIMIT) & (t <= TOKEN_ZERO + VALUE_LIMIT) & (t != TOKEN_UNDEFINED)
-    return np.where(exact, t - TOKEN_ZERO, UNREACHABLE).astype(np.int32)
+    return _WINDOW_VALUES[np.asarray(tokens)[:, :WINDOW_SIDE * WINDOW_SIDE]]
 
 
 def ranking_bias(config: ShieldConfig, actions, probabilities, rng: np.random.Generator):
