@@ -253,7 +253,7 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
     builds and writes one shard (default: expert data; training.ddg passes its own)."""
     work = work or _work
     from mapf_gpt_core.fileio import atomic_write_json
-    from training.shards import MANIFEST, DatasetError, empty_manifest, read_manifest, update_counts
+    from training.shards import MANIFEST, DatasetError, empty_manifest, find_bad_shards, read_manifest, update_counts
 
     root = Path(root)
     if (root / MANIFEST).exists():
@@ -266,10 +266,15 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
     else:
         root.mkdir(parents=True, exist_ok=True)
         manifest = empty_manifest(settings)
-    done = {split: {s["index"] for s in manifest["splits"][split]["shards"]
-                    if (root / s["tokens"]).exists() and (root / s["actions"]).exists()}
-            for split in ("train", "val")}
-    for split in ("train", "val"):  # drop manifest entries whose files vanished; they are rebuilt
+    done = {}
+    for split in ("train", "val"):
+        entries = manifest["splits"][split]["shards"]
+        bad = find_bad_shards(root, entries)  # vanished or corrupt shards are rebuilt
+        for entry, reason in bad:
+            print(f"warning: {root}: {reason}; rebuilding it", file=sys.stderr, flush=True)
+        bad_indices = {entry["index"] for entry, _ in bad}
+        done[split] = {s["index"] for s in entries if s["index"] not in bad_indices}
+    for split in ("train", "val"):  # drop the manifest entries of shards to rebuild
         manifest["splits"][split]["shards"] = [s for s in manifest["splits"][split]["shards"] if s["index"] in done[split]]
     jobs = [(str(root), settings, split, i) for split, count in (("val", val_shards), ("train", shards))
             for i in range(count) if i not in done[split]]

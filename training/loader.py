@@ -10,7 +10,7 @@ import numpy as np
 from mapf_gpt_core.config import ConfigError
 from training.arrow_ipc import read_arrow
 from training.shards import (MANIFEST, NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE, DatasetError, check_pairs,
-                             open_npy_pair, read_manifest, verify_dataset)
+                             open_npy_pair, read_manifest, verify_shards)
 
 
 @dataclass
@@ -24,24 +24,30 @@ class Source:
         return len(self.actions)
 
 
-def open_sources(spec: str | Path, split: str = "train", verify: bool = False) -> list[Source]:
+def open_sources(spec: str | Path, split: str = "train", checksums: bool = True) -> list[Source]:
     """Open a dataset for reading without loading it.
 
     `spec` may be a dataset folder with a manifest (its `split` is used), a folder of `.arrow` files
     (MAPF-GPT's published dataset: all files in it, sorted), a single `.arrow` file, or a
-    `DIR/train`-style subfolder of .npy shards without a manifest."""
+    `DIR/train`-style subfolder of .npy shards without a manifest. With a manifest, each shard
+    file of the split is checked against its recorded sha256 (once per file version, see
+    `shards.verify_shards`) unless `checksums` is False."""
     root = Path(spec)
     if not root.exists():
         raise DatasetError(f"dataset {root} does not exist")
     sources: list[Source] = []
     if root.is_dir() and (root / MANIFEST).exists():
-        manifest = verify_dataset(root, checksums=True) if verify else read_manifest(root)
+        manifest = read_manifest(root)
         if split not in manifest["splits"]:
             raise DatasetError(f"{root}: no split {split!r} (have {sorted(manifest['splits'])})")
-        for s in sorted(manifest["splits"][split]["shards"], key=lambda s: s["index"]):
+        entries = sorted(manifest["splits"][split]["shards"], key=lambda s: s["index"])
+        for s in entries:
             for kind in ("tokens", "actions"):
                 if not (root / s[kind]).exists():
                     raise DatasetError(f"{root}: shard file {s[kind]} listed in the manifest is missing")
+        if checksums:
+            verify_shards(root, entries)
+        for s in entries:
             tokens, actions = open_npy_pair(root / s["tokens"], root / s["actions"])
             if len(actions) != s["num_samples"]:
                 raise DatasetError(f"{root}: {s['actions']} has {len(actions)} rows, manifest says {s['num_samples']}")

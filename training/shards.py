@@ -14,13 +14,17 @@ from __future__ import annotations
 
 import hashlib
 import json
+import tokenize
 from pathlib import Path
 
 import numpy as np
 
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
-from mapf_gpt_core.fileio import atomic_write, file_digest
+from mapf_gpt_core.fileio import atomic_write, atomic_write_json, file_digest
 MANIFEST = "manifest.json"
+# Shard files whose checksum matched the manifest, by (size, mtime): a run pays for hashing a
+# file once, until the file changes.
+VERIFIED = ".verified.json"
 FORMAT_NAME = "mapf-gpt-shards"
 FORMAT_VERSION = 1
 SPLITS = ("train", "val")
@@ -142,12 +146,62 @@ def verify_dataset(root: Path, checksums: bool = True) -> dict:
 
 
 
+def verify_shards(root: Path, entries: list[dict]) -> None:
+    """Check the files of these manifest entries against their recorded sha256; a file that
+    passed before and still has the same size and mtime is not hashed again (VERIFIED).
+    DatasetError names the first missing or corrupt file."""
+    bad = find_bad_shards(root, entries)
+    if bad:
+        raise DatasetError(f"{root}: {bad[0][1]}")
+
+
+def find_bad_shards(root: Path, entries: list[dict]) -> list[tuple[dict, str]]:
+    """(entry, reason) for each entry with a missing file or a file whose sha256 differs from
+    the manifest's, hashing only files changed since they last passed."""
+    root = Path(root)
+    cache_path = root / VERIFIED
+    try:
+        cache = json.loads(cache_path.read_text())
+    except (OSError, ValueError):  # no cache yet, or a damaged one: verify everything
+        cache = {}
+    if not isinstance(cache, dict):
+        cache = {}
+    bad, changed = [], False
+    for s in entries:
+        for kind in ("tokens", "actions"):
+            want = s.get("sha256", {}).get(kind)
+            try:
+                st = (root / s[kind]).stat()
+            except FileNotFoundError:
+                bad.append((s, f"shard file {s[kind]} listed in the manifest is missing"))
+                break
+            if want is None:
+                continue
+            stamp = [st.st_size, st.st_mtime_ns, want]
+            if cache.get(s[kind]) == stamp:
+                continue
+            if file_digest(root / s[kind]) != want:
+                bad.append((s, f"shard file {s[kind]} is corrupt (its sha256 differs from the manifest's)"))
+                break
+            cache[s[kind]] = stamp
+            changed = True
+    if changed:
+        try:
+            atomic_write_json(cache_path, cache, indent=None)
+        except OSError:  # a read-only dataset: verified all the same, only not remembered
+            pass
+    return bad
+
+
 def open_npy_pair(tokens_path: Path, actions_path: Path) -> tuple[np.ndarray, np.ndarray]:
     try:
         tokens = np.load(tokens_path, mmap_mode="r", allow_pickle=False)
         actions = np.load(actions_path, mmap_mode="r", allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise DatasetError(f"cannot read shard {tokens_path} / {actions_path}: {e}") from e
+    except (OSError, ValueError, SyntaxError, EOFError, tokenize.TokenError) as e:
+        # np.load parses the header with ast.literal_eval: a damaged header is a SyntaxError,
+        # or tokenize's TokenError for an unterminated one
+        detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise DatasetError(f"cannot read shard {tokens_path} / {actions_path}: {detail}") from e
     if tokens.dtype != np.uint8 or actions.dtype != np.uint8:
         raise DatasetError(f"shard {tokens_path}: expected uint8 arrays, got {tokens.dtype} / {actions.dtype}")
     if tokens.ndim != 2 or tokens.shape[1] != NUM_TOKENS or actions.shape != (tokens.shape[0],):

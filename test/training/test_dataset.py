@@ -170,3 +170,92 @@ def test_balance_waits_drops_only_parked_waits_down_to_the_cap():
     t2, a2, _ = pairs.balance_waits(tokens, actions, 0.5, seed=1)
     assert abs((a2 == 0).mean() - 0.5) < 0.002
     np.testing.assert_array_equal(pairs.balance_waits(tokens, actions, 0.5, seed=1)[0], t2)  # seeded
+
+
+def _flip_a_data_byte(path):
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0x01  # the last row's last value: the header and the shape stay valid
+    path.write_bytes(bytes(data))
+
+
+def test_a_flipped_byte_is_refused_with_the_shard_name_when_a_run_opens_it(tmp_path):
+    root = tmp_path / "d"
+    _dataset(root)
+    _flip_a_data_byte(root / "train" / "shard_000001.actions.npy")
+    with pytest.raises(shards.DatasetError, match=r"train/shard_000001.actions.npy.*corrupt"):
+        loader.open_sources(root, "train")
+    with pytest.raises(shards.DatasetError, match="shard_000001"):
+        loader.load_all(root, "train")  # what `dataset to-arrow` reads
+    assert len(loader.open_sources(root, "val")) == 1  # the val split is intact
+
+
+def test_checksums_are_paid_once_per_file_version(tmp_path, monkeypatch):
+    import os
+
+    root = tmp_path / "d"
+    _dataset(root)
+    hashed = []
+    real = shards.file_digest
+    monkeypatch.setattr(shards, "file_digest", lambda p: hashed.append(p.name) or real(p))
+    loader.open_sources(root, "train")
+    assert len(hashed) == 6  # three shards, two files each
+    hashed.clear()
+    loader.open_sources(root, "train")
+    assert hashed == []  # unchanged size and mtime: the earlier verification stands
+    path = root / "train" / "shard_000002.tokens.npy"
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # touched: checked again
+    loader.open_sources(root, "train")
+    assert hashed == ["shard_000002.tokens.npy"]
+    _flip_a_data_byte(path)  # rewritten in place with the same size: caught
+    with pytest.raises(shards.DatasetError, match="shard_000002.tokens.npy.*corrupt"):
+        loader.open_sources(root, "train")
+
+
+def test_a_read_only_dataset_is_still_verified(tmp_path, monkeypatch):
+    root = tmp_path / "d"
+    _dataset(root)
+
+    def read_only(path, obj, **kw):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(shards, "atomic_write_json", read_only)
+    assert len(loader.open_sources(root, "train")) == 3  # verified; the cache just is not kept
+    _flip_a_data_byte(root / "train" / "shard_000000.tokens.npy")
+    with pytest.raises(shards.DatasetError, match="corrupt"):
+        loader.open_sources(root, "train")
+
+
+@pytest.mark.parametrize("garbage", [b"\x93NUMPY\x01\x00\x10\x00{'descr': '|u1', 'fortran_ord", b"\x93NUMPY\x01\x00"])
+def test_a_corrupt_npy_header_is_one_line(tmp_path, garbage, capsys):
+    root = tmp_path / "d"
+    _dataset(root)
+    for path in (root / "train" / "shard_000000.tokens.npy",):
+        path.write_bytes(garbage)
+    with pytest.raises(shards.DatasetError, match="shard_000000"):
+        shards.open_npy_pair(root / "train" / "shard_000000.tokens.npy", root / "train" / "shard_000000.actions.npy")
+    folder = tmp_path / "plain"  # a folder of shards without a manifest: no checksums to compare
+    folder.mkdir()
+    for name in ("shard_000000.tokens.npy", "shard_000000.actions.npy"):
+        (folder / name).write_bytes((root / "train" / name).read_bytes())
+    assert dataset.main(_ns(tool="info", dataset=str(folder), split="train")) == 1
+    err = capsys.readouterr().err.strip()
+    assert "shard_000000.tokens.npy" in err and len(err.splitlines()) == 1
+
+
+def test_train_and_to_arrow_refuse_a_corrupt_shard(tmp_path, capsys):
+    import argparse
+
+    from training import train
+
+    root = tmp_path / "d"
+    _dataset(root)
+    _flip_a_data_byte(root / "train" / "shard_000002.tokens.npy")
+    assert dataset.main(_ns(tool="to-arrow", dataset=str(root), out=str(tmp_path / "x.arrow"), split="train")) == 1
+    assert "shard_000002.tokens.npy" in capsys.readouterr().err and not (tmp_path / "x.arrow").exists()
+    p = argparse.ArgumentParser()
+    train.add_arguments(p)
+    args = p.parse_args(["--data", str(root), "--out", str(tmp_path / "run"), "--preset", "tiny", "--max-steps", "1"])
+    assert train.main(args) == 1
+    err = capsys.readouterr().err
+    assert "shard_000002.tokens.npy" in err and "corrupt" in err

@@ -155,3 +155,16 @@ def test_a_bug_is_not_reported_as_a_user_error(tmp_path, monkeypatch):
     gen.add_arguments(p)
     with pytest.raises(ValueError, match="a bug"):
         gen.main(p.parse_args(["--out", str(tmp_path / "d"), "--shards", "1"]))
+
+
+def test_resume_rebuilds_a_corrupt_shard(tmp_path):
+    settings = _settings(agents=4)
+    manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
+    good = [dict(s) for s in manifest["splits"]["train"]["shards"]]
+    path = tmp_path / good[1]["tokens"]
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0x01
+    path.write_bytes(bytes(data))
+    manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
+    assert [s["sha256"] for s in manifest["splits"]["train"]["shards"]] == [s["sha256"] for s in good]
+    shards.verify_dataset(tmp_path)
