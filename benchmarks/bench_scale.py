@@ -168,6 +168,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=512, help="episode step limit (512)")
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="JSON lines, one row per size")
     ap.add_argument("--markdown", default=None, help="write the table of --out to this file")
+    ap.add_argument("--table-only", action="store_true",
+                    help="only render the rows of --out (to stdout and --markdown); run nothing")
     ap.add_argument("--log-every", type=int, default=16, help="progress line every N steps")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -183,6 +185,8 @@ def main(argv=None) -> int:
         return 2
 
     out = Path(args.out)
+    if args.table_only:
+        return write_table(out, args.markdown)
     out.parent.mkdir(parents=True, exist_ok=True)
     passthrough = ["--weights", args.weights, "--precision", args.precision,
                    "--seed", str(args.seed), "--max-steps", str(args.max_steps),
@@ -210,10 +214,14 @@ def main(argv=None) -> int:
         with open(out, "a") as f:
             f.write(json.dumps(row) + "\n")
         print(markdown([row]).splitlines()[-1], flush=True)
+    return write_table(out, args.markdown)
+
+
+def write_table(out: Path, markdown_file: str | None) -> int:
     table = markdown(read_rows(out))
     print(table)
-    if args.markdown:
-        Path(args.markdown).write_text(table + "\n")
+    if markdown_file:
+        Path(markdown_file).write_text(table + "\n")
     return 0
 
 
