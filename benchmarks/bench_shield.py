@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mapf_gpt_core.constants import (DDG_SEEDS, EVALUATE_SEEDS, GENERATE_TRAIN_SEEDS,  # noqa: E402
                                      GENERATE_VAL_SEEDS)
-from mapf_gpt_core.shield import ShieldConfig  # noqa: E402
+from mapf_gpt_core.shield import DEFAULT_WEIGHT, ShieldConfig  # noqa: E402
 
 # our own draw for choosing the ranking: past every range the project's jobs use
 SELECTION_SEEDS = range(2**62, 2**62 + 1_000_000)
@@ -276,6 +276,135 @@ def run_scaling(args) -> list[dict]:
     return rows
 
 
+# ------------------------------------------------------------------------------ table
+
+DEFAULT_ROWS = "mazes:32,random:16,random:64,warehouse:64,warehouse:128"
+
+
+def table_algorithms(weight: float) -> list[tuple[str, str, ShieldConfig | None]]:
+    """(name, kind, shield) of the table's columns; kind policy or an expert algorithm."""
+    cs = ShieldConfig("cs-pibt", "blend", weight, "greedy")
+    return [("policy alone", "policy", None), ("policy + naive", "policy", ShieldConfig("naive")),
+            (f"policy + {cs.describe()}", "policy", cs), ("PIBT alone", "pibt", None),
+            ("LaCAM*", "lacam*", None)]
+
+
+def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def run_table(args) -> list[dict]:
+    log = Path(args.log) if args.log else None
+    done = load_log(log)
+    policy = make_policy(args.weights)
+    algorithms = table_algorithms(args.weight)
+    print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}), sampled "
+          f"actions (seeded once per row); POGEMA benchmark maps, first {args.instances} "
+          f"instances of each suite, 128 steps; LaCAM* {args.time_limit:g} s")
+    print("| suite | agents | algorithm | CSR (95 % CI) | ISR | SoC | SoC / LaCAM* (both "
+          "solved) | seconds |\n| --- | ---: | --- | --- | ---: | ---: | --- | ---: |",
+          flush=True)
+    rows = []
+    for item in args.rows.split(","):
+        suite, agents = item.split(":")
+        agents = int(agents)
+        instances = benchmark_instances(suite, agents, args.instances)
+        per_algorithm = {}
+        for name, kind, shield in algorithms:
+            key = (f"table|{suite}|{agents}|{name}|{len(instances)}|{policy.checkpoint_id}|"
+                   f"{args.time_limit}")
+            if key in done:
+                row = done[key]
+            else:
+                if kind == "policy":
+                    metrics, seconds = policy_rows(instances, policy, 128, shield)
+                else:
+                    metrics, seconds = expert_rows(instances, kind, 128, args.time_limit)
+                row = {"key": key, "suite": suite, "agents": agents, "algorithm": name,
+                       "instances": len(instances), **mean_metrics(metrics), "seconds": seconds,
+                       "per_instance": [{k: float(m[k]) for k in ("CSR", "ISR", "SoC")}
+                                        for m in metrics]}
+                append_log(log, row)
+            per_algorithm[name] = row
+            rows.append(row)
+        lacam = per_algorithm["LaCAM*"]["per_instance"]
+        for name, _, _ in algorithms:
+            row = per_algorithm[name]
+            mine = row["per_instance"]
+            both = [i for i in range(len(mine)) if mine[i]["CSR"] == 1 and lacam[i]["CSR"] == 1]
+            ratio = (f"{np.mean([mine[i]['SoC'] for i in both]) / np.mean([lacam[i]['SoC'] for i in both]):.3f}"
+                     f" ({len(both)})" if both else "n/a")
+            lo, hi = wilson(row["CSR"] * row["instances"], row["instances"])
+            print(f"| {suite} | {agents} | {name} | {row['CSR']:.3f} ({lo:.2f}-{hi:.2f}) | "
+                  f"{row['ISR']:.3f} | {row['SoC']:.1f} | {ratio} | {row['seconds']:.0f} |",
+                  flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------------------ lacam-policy
+
+def run_lacam(args) -> list[dict]:
+    from mapf_gpt_core.expert import solve
+    from mapf_gpt_core.lacam_policy import solve_with_policy
+
+    log = Path(args.log) if args.log else None
+    done = load_log(log)
+    policy = make_policy(args.weights)
+    ranking = ShieldConfig("cs-pibt", "blend", args.weight, "greedy")
+    solve_with_policy(benchmark_instances("mazes", 8, 1)[0], policy, time_limit=30)  # compile
+    print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}); first "
+          f"{args.instances} instances of each suite; time limit {args.time_limit:g} s; "
+          f"lacam-policy ranks by {ranking.describe()}")
+    print("| suite | agents | planner | solved | first solution mean / max (s) | SoC / LB "
+          "(all solved) | SoC / LaCAM* SoC |\n| --- | ---: | --- | ---: | --- | ---: | ---: |",
+          flush=True)
+    planners = [("lacam-policy", None), ("LaCAM (first solution, distance PIBT)", "lacam"),
+                ("LaCAM*", "lacam*")]
+    rows = []
+    for item in args.rows.split(","):
+        suite, agents = item.split(":")
+        instances = benchmark_instances(suite, int(agents), args.instances)
+        results = {}
+        for name, algorithm in planners:
+            key = f"lacam|{suite}|{agents}|{name}|{len(instances)}|{args.time_limit}|{ranking}"
+            if key in done:
+                results[name] = done[key]
+                continue
+            out = []
+            for k, inst in enumerate(instances):
+                if algorithm is None:
+                    policy.reset()
+                    sol = solve_with_policy(inst, policy, time_limit=args.time_limit, seed=k,
+                                            ranking=ranking)
+                else:
+                    sol = solve(inst.grid, inst.starts, inst.goals, time_limit=args.time_limit,
+                                seed=k, algorithm=algorithm)
+                out.append({"status": sol.status, "soc": sol.soc, "lb": sol.lower_bound,
+                            "first": sol.time_to_first_solution})
+            results[name] = {"key": key, "suite": suite, "agents": int(agents), "planner": name,
+                             "per_instance": out}
+            append_log(log, results[name])
+        solved_all = [i for i in range(len(instances))
+                      if all(results[n]["per_instance"][i]["status"] == "solved"
+                             for n, _ in planners)]
+        star = results["LaCAM*"]["per_instance"]
+        for name, _ in planners:
+            res = results[name]["per_instance"]
+            firsts = [r["first"] for r in res if r["first"] is not None]
+            solved = sum(r["status"] == "solved" for r in res)
+            soc = sum(res[i]["soc"] for i in solved_all)
+            lb = sum(res[i]["lb"] for i in solved_all)
+            vs = soc / max(1, sum(star[i]["soc"] for i in solved_all))
+            print(f"| {suite} | {agents} | {name} | {solved}/{len(res)} | "
+                  f"{np.mean(firsts):.3f} / {np.max(firsts):.3f} | "
+                  f"{soc / max(lb, 1):.3f} ({len(solved_all)}) | {vs:.3f} |", flush=True)
+            rows.append(results[name])
+    return rows
+
+
 # ------------------------------------------------------------------------------ main
 
 def main(argv=None) -> int:
@@ -292,12 +421,23 @@ def main(argv=None) -> int:
     c.add_argument("--max-exponent", type=int, default=17)
     c.add_argument("--steps", type=int, default=8)
     c.add_argument("--repeats", type=int, default=3)
-    for q in (s, c):
+    t = sub.add_parser("table", help="success table on the POGEMA benchmark maps")
+    t.add_argument("--rows", default=DEFAULT_ROWS, help="suite:agents,...")
+    t.add_argument("--instances", type=int, default=64)
+    t.add_argument("--weight", type=float, default=DEFAULT_WEIGHT, help="blend weight")
+    t.add_argument("--time-limit", type=float, default=2.0, help="LaCAM* seconds")
+    m = sub.add_parser("lacam", help="lacam-policy against LaCAM and LaCAM*")
+    m.add_argument("--rows", default="mazes:32", help="suite:agents,...")
+    m.add_argument("--instances", type=int, default=64)
+    m.add_argument("--weight", type=float, default=DEFAULT_WEIGHT, help="blend weight")
+    m.add_argument("--time-limit", type=float, default=10.0)
+    for q in (s, c, t, m):
         q.add_argument("--weights", type=Path, default=WEIGHTS)
         q.add_argument("--log", default=None, help="JSON lines of finished rows (resumable)")
         q.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    rows = {"select": run_select, "scaling": run_scaling}[args.mode](args)
+    rows = {"select": run_select, "scaling": run_scaling, "table": run_table,
+            "lacam": run_lacam}[args.mode](args)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0
