@@ -34,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="held-out set seed (shifts every instance seed; keep 0 to compare runs)")
     p.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling from the policy")
     p.add_argument("--policy-seed", type=int, default=0, help="seed of the policy's action sampling")
+    p.add_argument("--shield", default="none", help="collision shield over the policy's choices: none (the paper's setting), naive or cs-pibt (mapf_gpt_core.shield, its default ranking)")
     p.add_argument("--expert", action="store_true", help="also solve every instance with the expert and report its CSR/ISR/SoC")
     p.add_argument("--expert-algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"], help="expert solver for --expert")
     p.add_argument("--expert-time-limit", type=float, default=2.0, help="expert time limit per instance, seconds")
@@ -123,8 +124,9 @@ def expert_metrics(instance, max_steps: int, algorithm: str, time_limit: float, 
 
 def evaluate_policy(policy, map_specs: list[str], agent_counts: list[int], instances: int,
                     max_steps: int = 128, seed: int = 0, expert: dict | None = None,
-                    progress: bool = False) -> list[dict]:
-    """One row per (map, agents): the policy's CSR/ISR/SoC, and the expert's with `expert` set."""
+                    progress: bool = False, shield=None) -> list[dict]:
+    """One row per (map, agents): the policy's CSR/ISR/SoC (through `shield`, a name or
+    ShieldConfig, when given), and the expert's with `expert` set."""
     from mapf_gpt_core.rollout import rollout_many
 
     rows = []
@@ -132,7 +134,8 @@ def evaluate_policy(policy, map_specs: list[str], agent_counts: list[int], insta
         for n in agent_counts:
             insts = held_out_instances(spec, n, instances, seed)
             t0 = time.time()
-            results = rollout_many(insts, policy, max_steps=max_steps, keep_trajectory=False)
+            results = rollout_many(insts, policy, max_steps=max_steps, keep_trajectory=False,
+                                   shield=shield)
             row = {"map": spec, "agents": n, "instances": len(insts),
                    "model": _summary([r.metrics for r in results]), "model_seconds": time.time() - t0}
             if expert is not None:
@@ -192,6 +195,12 @@ def main(args: argparse.Namespace) -> int:
 
     if status := check_outputs(files={"--json": args.json}):  # before any episode is played
         return status
+    from mapf_gpt_core.shield import shield_config
+    try:
+        shield = shield_config(args.shield)
+    except ValueError as e:  # an unknown shield name
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         agents = int_list(args.agents, "--agents")
         specs = [s.strip() for s in args.maps.split(",") if s.strip()]
@@ -214,17 +223,19 @@ def main(args: argparse.Namespace) -> int:
         policy = Policy(args.weights, device=device, greedy=args.greedy, seed=args.policy_seed)
         expert = {"algorithm": args.expert_algorithm, "time_limit": args.expert_time_limit} if args.expert else None
         print(f"weights {args.weights} (id {getattr(policy, 'checkpoint_id', '?')}), "
-              f"{'greedy' if args.greedy else 'sampled'} actions, {args.max_steps} steps")
+              f"{'greedy' if args.greedy else 'sampled'} actions, {args.max_steps} steps, "
+              f"shield {shield.describe()}")
         print(table_header(expert is not None), flush=True)
         rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
-                               expert, progress=True)
+                               expert, progress=True, shield=shield)
     except (CheckpointError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     if args.json:
         try:
             atomic_write_json(args.json, {"weights": args.weights, "greedy": args.greedy,
-                                          "max_steps": args.max_steps, "seed": args.seed, "rows": rows})
+                                          "max_steps": args.max_steps, "seed": args.seed, "rows": rows,
+                                          "shield": shield.describe()})
         except OutputError as e:
             return report(e)
     return 0

@@ -351,3 +351,20 @@ def test_initial_priorities_follow_pibt():
     initial_priorities(to_cells(inst.starts, 21), goal_distance_table(inst.grid, inst.goals),
                        expected)
     assert np.array_equal(shield.priorities, expected)
+
+
+def test_evaluate_takes_a_shield_name_and_refuses_unknown_ones(tmp_path, capsys):
+    import json
+
+    from mapf_gpt_core import cli
+    from mapf_gpt_core.model import random_model, save_checkpoint
+
+    weights = str(save_checkpoint(tmp_path / "w.pt", random_model("tiny", 0)))
+    common = ["evaluate", "--weights", weights, "--maps", "random:8x8:0.1", "--agents", "6",
+              "--instances", "2", "--max-steps", "8"]
+    assert cli.main(common + ["--shield", "cs-pibt", "--json", str(tmp_path / "e.json")]) == 0
+    assert "shield cs-pibt (blend" in capsys.readouterr().out
+    assert json.loads((tmp_path / "e.json").read_text())["shield"].startswith("cs-pibt")
+    assert cli.main(common + ["--shield", "soft"]) == 2
+    assert capsys.readouterr().err == ("error: unknown shield 'soft'; choose one of none, "
+                                       "naive, cs-pibt\n")
