@@ -30,8 +30,9 @@ once per episode), the expert's own; `window` reads the 11 x 11 cost-to-go windo
 policy already sees in its tokens (no tables, linear memory), where the swap check looks at
 most 5 cells down a corridor; `auto` takes `table` while it fits TABLE_BUDGET_BYTES.
 
-Errors: ValueError for a shield, ranking or order that does not exist (naming the choices)
-and for probabilities that are not distributions (`check_probabilities`).
+Errors: ConfigError (a ValueError) for a shield, ranking or order that does not exist
+(naming the choices); ValueError for probabilities that are not distributions
+(`check_probabilities`).
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ import numpy as np
 from numba import njit
 
 from mapf_gpt_core import NUM_ACTIONS
-from mapf_gpt_core.config import option
+from mapf_gpt_core.config import ConfigError, option
 from mapf_gpt_core.costtogo import TOKEN_UNDEFINED, TOKEN_ZERO, VALUE_LIMIT, WINDOW_RADIUS, WINDOW_SIDE
 from mapf_gpt_core.expert._cache import drop_stale_numba_cache
 from mapf_gpt_core.expert.grid import build_neighbors, goal_distance_table, to_cells
@@ -65,7 +66,7 @@ drop_stale_numba_cache(_HERE, (_HERE / "shield.py", _HERE / "expert" / "pibt.py"
 
 def _choice(value, choices, what):
     if value not in choices:
-        raise ValueError(f"unknown {what} {value!r}; choose one of {', '.join(choices)}")
+        raise ConfigError(f"unknown {what} {value!r}; choose one of {', '.join(choices)}")
     return value
 
 
@@ -93,7 +94,7 @@ class ShieldConfig:
         _choice(self.shield_order, ORDERS, "shield order")
         _choice(self.shield_distances, DISTANCES, "shield distances")
         if not np.isfinite(self.shield_weight) or self.shield_weight < 0:
-            raise ValueError(f"shield weight must be a finite number >= 0, got "
+            raise ConfigError(f"shield weight must be a finite number >= 0, got "
                              f"{self.shield_weight!r}")
 
     def describe(self) -> str:

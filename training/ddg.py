@@ -72,6 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--fast-algorithm", default="lacam", choices=["lacam", "pibt", "lacam*"], help="ddg: the fast expert")
     g.add_argument("--fast-time-limit", type=float, default=0.2, help="ddg: fast expert time limit per state, seconds")
     g.add_argument("--greedy", action="store_true", help="roll out with argmax actions (default: sampled, as the policy runs)")
+    g.add_argument("--shield", default="none", help="play the collection episodes through this collision shield: none (default), naive or cs-pibt (mapf_gpt_core.shield); the observations keep the policy's own choices")
     g = p.add_argument_group("instances and the accurate expert")
     add_instance_arguments(g, defaults={"time_limit": 1.0})
     g = p.add_argument_group("fine-tuning")
@@ -110,6 +111,9 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
                        "greedy": bool(args.greedy), "stride": args.stride, "horizon": args.horizon,
                        "min_delta": args.min_delta, "fast": {"algorithm": args.fast_algorithm,
                                                              "time_limit": args.fast_time_limit}}
+    if args.shield != "none":  # absent otherwise, so runs from before shields still resume
+        from mapf_gpt_core.shield import shield_config
+        settings["ddg"]["shield"] = shield_config(args.shield).shield  # or ConfigError
     return settings
 
 
@@ -166,7 +170,7 @@ def worst_window(ts: np.ndarray, costs: np.ndarray) -> tuple[int, float]:
 def ddg_episode(instance, trajectory, actions, settings: dict, seed: int):
     """DDG pairs of one episode: (tokens, actions, info) or (None, None, info)."""
     from mapf_gpt_core.expert import solve
-    from training.generate import expert_pairs
+    from training.generate import expert_options, expert_pairs
 
     d = settings["ddg"]
     ts, costs = projected_costs(instance, trajectory, d["stride"], d["fast"], seed)
@@ -174,8 +178,7 @@ def ddg_episode(instance, trajectory, actions, settings: dict, seed: int):
     info = {"J0": float(costs[0]), "rise": rise, "t": t, "expert_s": 0.0}
     if t < 0 or not rise >= d["min_delta"]:
         return None, None, info
-    sol = solve(instance.grid, trajectory[t], instance.goals, time_limit=settings["solver"]["time_limit"],
-                seed=seed, algorithm=settings["solver"]["algorithm"])
+    sol = solve(instance.grid, trajectory[t], instance.goals, seed=seed, **expert_options(settings))
     info["expert_s"] = float(sol.runtime)
     if sol.status != "solved":
         return None, None, info
@@ -188,7 +191,7 @@ def dagger_episode(instance, trajectory, actions, settings: dict, seed: int):
     """DAgger pairs of one episode: every agent's observation at every --stride-th state the
     policy visited (agents not all on goal), labelled with the accurate expert's first action."""
     from mapf_gpt_core.expert import paths_to_actions, solve
-    from training.generate import replay_tokenizer
+    from training.generate import expert_options, replay_tokenizer
 
     d = settings["ddg"]
     goals = instance.goals
@@ -200,8 +203,7 @@ def dagger_episode(instance, trajectory, actions, settings: dict, seed: int):
         last = np.asarray(actions[t], np.int64)
         if t % d["stride"] or (trajectory[t] == goals).all():
             continue
-        sol = solve(instance.grid, trajectory[t], goals, time_limit=settings["solver"]["time_limit"],
-                    seed=seed + t, algorithm=settings["solver"]["algorithm"])
+        sol = solve(instance.grid, trajectory[t], goals, seed=seed + t, **expert_options(settings))
         info["expert_s"] += float(sol.runtime)
         if sol.status != "solved" or len(sol.paths) < 2:
             continue
@@ -262,12 +264,13 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     policy = _policy(settings)
     policy.reset(seed_start)
     results = rollout_many(instances, policy, settings["episode"]["max_steps"], keep_trajectory=True,
-                           reset_policy=False)  # keep the per-shard sampling seed
+                           reset_policy=False, shield=d.get("shield"))  # keep the per-shard sampling seed
     episode_fn = ddg_episode if d["mode"] == "ddg" else dagger_episode
     toks, acts, infos = [], [], []
     for inst, seed, res in zip(instances, seeds, results):
         try:
-            t, a, info = episode_fn(inst, res.trajectory, res.actions, settings, seed)
+            chosen = res.actions if res.policy_actions is None else res.policy_actions  # the history
+            t, a, info = episode_fn(inst, res.trajectory, chosen, settings, seed)
         except PlanError as e:  # an expert plan the simulator rejects: a bug; keep going, but say so
             print(f"warning: seed {seed}: {e}", file=sys.stderr, flush=True)
             t, a, info = None, None, {"error": str(e)}

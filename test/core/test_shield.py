@@ -368,3 +368,43 @@ def test_evaluate_takes_a_shield_name_and_refuses_unknown_ones(tmp_path, capsys)
     assert cli.main(common + ["--shield", "soft"]) == 2
     assert capsys.readouterr().err == ("error: unknown shield 'soft'; choose one of none, "
                                        "naive, cs-pibt\n")
+
+
+def test_dagger_collection_through_a_shield_observes_what_the_policy_saw(tmp_path):
+    import argparse
+
+    import torch
+
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import GPT, PRESETS
+    from mapf_gpt_core.rollout import rollout
+    from training import ddg, shards
+    from training import generate as gen
+    from mapf_gpt_core.config import ConfigError
+
+    torch.manual_seed(0)
+    weights = save_checkpoint(tmp_path / "w.pt", GPT(PRESETS["tiny"]))
+    p = argparse.ArgumentParser()
+    ddg.add_arguments(p)
+    argv = ["--agents", "6", "--sizes", "8", "--maze-ratio", "0.5", "--time-limit", "0.2",
+            "--max-steps", "16", "--dedupe", "none", "--max-wait-fraction", "1", "--mode",
+            "dagger", "--instances", "2", "--instances-per-shard", "2", "--stride", "4",
+            "--greedy", "--fast-algorithm", "lacam"]
+    assert "shield" not in ddg.collect_settings(p.parse_args(argv), weights, 0)["ddg"]
+    with pytest.raises(ConfigError, match="unknown shield 'soft'"):
+        ddg.collect_settings(p.parse_args(argv + ["--shield", "soft"]), weights, 0)
+    settings = ddg.collect_settings(p.parse_args(argv + ["--shield", "cs-pibt"]), weights, 0)
+    assert settings["ddg"]["shield"] == "cs-pibt"
+    manifest = ddg.collect(tmp_path / "data", settings, 2, workers=1, progress=False)
+    shard = manifest["splits"]["train"]["shards"][0]
+    tokens, _ = shards.open_npy_pair(tmp_path / "data" / shard["tokens"],
+                                     tmp_path / "data" / shard["actions"])
+    # the same episodes, watched: every stored observation is one the policy was shown
+    seen = []
+    policy = ddg._policy(settings)
+    for s in range(shard["seed_start"], shard["seed_stop"]):
+        inst = gen.instance_for_seed(settings, s)[0]
+        rollout(inst, policy, 16, shield="cs-pibt", reset_policy=False,
+                callback=lambda t, tok, a: seen.append(tok.copy()))
+    seen = {row.tobytes() for step in seen for row in step}
+    assert len(tokens) > 0 and all(row.tobytes() in seen for row in tokens)
