@@ -11,7 +11,8 @@ rerun with the same DIR skips the rows it already has. The plots and the Markdow
 
 Algorithms: `policy` (the weights of --weights, sampled actions re-seeded per episode as
 MAPF-GPT's inference does; --greedy for argmax), `lacam*` (LaCAM* + LNS for
---lacam-time-limit seconds), `pibt`, `baseline` (shortest path and wait). An expert's plan is
+--lacam-time-limit seconds), `pibt`, `baseline` (shortest path and wait), and
+`policy+naive` / `policy+cs-pibt`: the policy through a collision shield (mapf_gpt_core.shield). An expert's plan is
 cut at the episode length and replayed through the simulator, so its CSR / ISR / SoC follow
 the same conventions as the policy's.
 """
@@ -31,9 +32,9 @@ import numpy as np
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
 BASE_ALGORITHMS = ("policy", "lacam*", "pibt", "baseline")
-# Shields wrap the policy's actions (`policy+NAME`). Adding one is one entry here:
-# name -> "module:factory", factory(policy, instance) -> an object `rollout` can drive.
-SHIELDS: dict[str, str] = {}
+# Shields over the policy's actions (`policy+NAME`): mapf_gpt_core.shield's, at their defaults
+# (cs-pibt: its blend ranking), run by rollout(..., shield=NAME).
+SHIELDS = ("naive", "cs-pibt")
 COLUMNS = ("suite", "map", "agents", "seed", "algorithm", "weights", "CSR", "ISR", "SoC",
            "makespan", "runtime")
 KEY_COLUMNS = COLUMNS[:6]
@@ -159,22 +160,11 @@ def baseline_episode(instance, max_steps: int) -> tuple[dict, float]:
     return sim.metrics(), time.perf_counter() - t0
 
 
-def shielded(policy, shield: str | None, instance):
-    """The one place a shield wraps the policy for an episode (SHIELDS)."""
-    if shield is None:
-        return policy
-    import importlib
-
-    module, _, factory = SHIELDS[shield].partition(":")
-    return getattr(importlib.import_module(module), factory)(policy, instance)
-
-
 def policy_episode(instance, policy, max_steps: int, shield: str | None = None) -> tuple[dict, float]:
     from mapf_gpt_core.rollout import rollout
 
     t0 = time.perf_counter()
-    result = rollout(instance, shielded(policy, shield, instance), max_steps=max_steps,
-                     keep_trajectory=False)
+    result = rollout(instance, policy, max_steps=max_steps, keep_trajectory=False, shield=shield)
     return result.metrics, time.perf_counter() - t0
 
 

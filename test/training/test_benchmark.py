@@ -212,7 +212,7 @@ def test_resume_skips_finished_rows_and_repairs_a_cut_line(tmp_path, monkeypatch
     (("--agents", "8,x"), "--agents must be comma-separated integers"),
     (("--agents", "0"), "--agents must list positive integers"),
     (("--algorithms", "policy,astar"), "unknown algorithm 'astar'"),
-    (("--algorithms", "policy+cs-pibt"), "unknown shield 'cs-pibt'"),
+    (("--algorithms", "policy+soft"), "unknown shield 'soft'"),
     (("--suite", "puzzles", "--agents", "5"), "holds at most 4 agents"),
 ])
 def test_bad_requests_are_one_line_errors(tmp_path, capsys, argv, message):
@@ -238,10 +238,14 @@ def test_resume_with_other_settings_is_refused(tmp_path, capsys):
     assert "lacam_time_limit was 2.0, now 5.0" in capsys.readouterr().err
 
 
-def test_shield_names_reach_the_policy_through_one_place(monkeypatch):
-    monkeypatch.setitem(bm.SHIELDS, "demo", "test_benchmark_shield:factory")
-    spec = bm.parse_algorithm("policy+demo")
-    assert (spec.kind, spec.shield, spec.name) == ("policy", "demo", "policy+demo")
-    assert bm.shielded("P", None, "I") == "P"
+def test_shield_names_reach_the_policy_episode(monkeypatch):
+    for name in ("naive", "cs-pibt"):
+        spec = bm.parse_algorithm(f"policy+{name}")
+        assert (spec.kind, spec.shield, spec.name) == ("policy", name, f"policy+{name}")
     with pytest.raises(bm.BenchmarkError):
-        bm.parse_algorithm("pibt+demo")
+        bm.parse_algorithm("pibt+naive")
+    seen = []
+    monkeypatch.setattr("mapf_gpt_core.rollout.rollout",
+                        lambda *a, shield=None, **k: seen.append(shield) or argparse.Namespace(metrics={}))
+    bm.policy_episode("I", "P", 8, "cs-pibt")
+    assert seen == ["cs-pibt"]
