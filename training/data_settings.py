@@ -36,7 +36,11 @@ class DataSettings:
     algorithm: str = option(
         "lacam*", "expert solver", choices=["lacam*", "lacam", "pibt"])
     time_limit: float = option(
-        2.0, "expert time limit per instance, seconds")
+        2.0, "expert time limit per instance, seconds (only with --expert-budget 0)")
+    expert_budget: int = option(
+        20000, "deterministic work budget of the expert per instance (LNS iterations; LaCAM* gets "
+        "1/8 of it as search iterations), so a shard's content never depends on machine load, "
+        "workers or interruptions; 0 = stop on --time-limit instead (not reproducible)")
     dedupe: str = option(
         "pair", "remove repeated rows within a shard: identical (observation, action) pairs, identical "
         "observations (MAPF-GPT's reference), or nothing", choices=["pair", "observation", "none"])
@@ -74,10 +78,15 @@ class DataSettings:
             raise ConfigError(f"--maze-ratio must be in [0, 1], got {self.maze_ratio}")
         if instances_per_shard < 1 or self.max_steps < 1 or self.time_limit <= 0:
             raise ConfigError("--instances-per-shard and --max-steps must be >= 1 and --time-limit > 0")
+        if self.expert_budget < 0:
+            raise ConfigError(f"--expert-budget must be >= 0, got {self.expert_budget}")
+        solver = {"algorithm": self.algorithm, "time_limit": float(self.time_limit)}
+        if self.expert_budget:  # absent with 0, so datasets made before the budget still resume
+            solver["budget"] = int(self.expert_budget)
         return {
             "generator": {"maze_ratio": float(self.maze_ratio), "maze_style": self.maze_style, "sizes": sizes,
                           "densities": dens, "maze_corridors": corridors, "agents": agents},
-            "solver": {"algorithm": self.algorithm, "time_limit": float(self.time_limit)},
+            "solver": solver,
             "episode": {"max_steps": int(self.max_steps)},
             "seeds": {"dataset_seed": seed, "train_base": GENERATE_TRAIN_SEEDS.start + seed,
                       "val_base": GENERATE_VAL_SEEDS.start + seed, "instances_per_shard": instances_per_shard},

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -146,6 +147,15 @@ def replay_tokenizer(instance, prefix=None):
     return tok, last
 
 
+def expert_options(settings: dict) -> dict:
+    """solve()'s algorithm and limits for the accurate expert of these settings. With a budget
+    (the default) no clock applies: the plan depends on the instance, seed and budget alone."""
+    solver = settings["solver"]
+    if solver.get("budget"):
+        return {"algorithm": solver["algorithm"], "time_limit": math.inf, "budget": int(solver["budget"])}
+    return {"algorithm": solver["algorithm"], "time_limit": solver["time_limit"]}
+
+
 # ----------------------------------------------------------------------------- one shard
 
 def finish_pairs(toks: list, acts: list, settings: dict, seed) -> tuple:
@@ -182,8 +192,7 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
         except ValueError:  # e.g. a dense random map without room for every agent
             stats["num_skipped"] += 1
             continue
-        sol = solve(inst.grid, inst.starts, inst.goals, time_limit=settings["solver"]["time_limit"],
-                    seed=seed, algorithm=settings["solver"]["algorithm"])
+        sol = solve(inst.grid, inst.starts, inst.goals, seed=seed, **expert_options(settings))
         stats["expert_seconds"] += float(sol.runtime)
         if sol.status != "solved":
             continue

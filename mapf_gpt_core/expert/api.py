@@ -13,6 +13,7 @@ Cost conventions reported on a Solution:
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -39,6 +40,9 @@ _RESTART_SHARE = 0.2
 _RESTART_PATIENCE = 6  # ... or until this many restarts in a row gave nothing better
 # LaCAM3's swap emulation inside PIBT: needed in corridors (mazes), where PIBT deadlocks
 _USE_SWAP = True
+# With a work budget B, LaCAM*'s anytime search gets B / 8 iterations and LNS B: about the
+# split the time shares give (a LaCAM* iteration costs several LNS iterations).
+_BUDGET_PER_LACAM_ITER = 8
 
 
 def _restarts(plan, start_cells, goal_cells, nbr, dist, rng, node_cap, ll_cap, deadline, stats):
@@ -54,7 +58,7 @@ def _restarts(plan, start_cells, goal_cells, nbr, dist, rng, node_cap, ll_cap, d
             break
         sub = np.array([rng[0] ^ np.uint64(0x9E3779B97F4A7C15 * (count + 1) % 2**64)], np.uint64)
         cand, st = lacam_search(nbr, dist, start_cells, goal_cells, sub, left, False, node_cap,
-                                ll_cap, 0.001, 0.0, _USE_SWAP)
+                                ll_cap, 0.001, 0.0, _USE_SWAP, 0)
         count += 1
         since_gain += 1
         if st[ST_FOUND]:
@@ -177,7 +181,7 @@ def _infeasible_reason(starts, goals, dist, start_cells):
 
 def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
           algorithm: str = "lacam*", max_steps: int | None = None,
-          steps_taken: int = 0) -> Solution:
+          steps_taken: int = 0, budget: int | None = None) -> Solution:
     """Plan collision-free paths from `starts` to `goals` (both (N, 2) (row, col)).
 
     `time_limit` (seconds) bounds the whole call; LaCAM* returns its best plan at the limit
@@ -188,6 +192,10 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
     Determinism: for a seed, "pibt" and "lacam" return the same plan every time (unless they
     hit the time limit); "lacam*" always reaches the same first solution (stats["first_soc"]),
     and how far it improves on it depends on how much work fits in the time limit.
+    `budget` (an int) bounds that improvement by counted work instead of seconds: at most
+    budget / 8 LaCAM* iterations after the first solution, restarts until a run of them gives
+    nothing better, and `budget` LNS iterations. With time_limit=math.inf the plan then depends
+    only on the instance, the seed and the budget, never on the machine or its load.
     Memory: the distance table takes 4 * N * H * W bytes."""
     t0 = time.perf_counter()
     if algorithm not in ALGORITHMS:
@@ -196,6 +204,9 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
         raise ValueError(f"time_limit must be positive, got {time_limit}")
     if steps_taken < 0:
         raise ValueError(f"steps_taken must be >= 0, got {steps_taken}")
+    if budget is not None and (isinstance(budget, bool) or int(budget) != budget or budget < 1):
+        raise ValueError(f"budget must be a positive integer or None, got {budget!r}")
+    budget = int(budget) if budget is not None else 0
     grid, starts, goals = _validate_input(grid, starts, goals)
     h, w = grid.shape
     n = len(starts)
@@ -207,6 +218,8 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
 
     stats: dict = {"algorithm": algorithm, "seed": int(seed), "num_agents": n,
                    "steps_taken": int(steps_taken)}
+    if budget:
+        stats["budget"] = budget
     if n == 0:
         return _finish("solved", np.zeros((1, 0, 2), np.int64), goals, 0, t0, 0.0, stats,
                        steps_taken)
@@ -241,9 +254,11 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
         node_cap = int(np.clip(_NODE_BYTES_BUDGET / (16 * n + 64), 1000, 2_000_000))
         ll_cap = int(np.clip(_LL_BYTES_BUDGET / 28, 10_000, 8_000_000))
         t_search = time.perf_counter()
+        # with a budget, LaCAM*'s improvement stops by iterations, not after a quiet spell
+        after_first = math.inf if budget else _LACAM_STAR_SHARE * remaining
         plan, st = lacam_search(nbr, dist, start_cells, goal_cells, rng, remaining, anytime,
-                                node_cap, ll_cap, 0.001, _LACAM_STAR_SHARE * remaining,
-                                _USE_SWAP)
+                                node_cap, ll_cap, 0.001, after_first, _USE_SWAP,
+                                max(1, budget // _BUDGET_PER_LACAM_ITER) if budget else 0)
         stats.update(iterations=int(st[ST_ITERS]), nodes=int(st[ST_NODES]),
                      low_level_nodes=int(st[ST_LLNODES]),
                      improvements=int(st[ST_IMPROVEMENTS]),
@@ -255,8 +270,9 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
             stats["lacam_star_soc"] = int(path_soc(plan, goal_cells))
             stats["optimal_loss"] = bool(st[ST_EXHAUSTED]) and anytime
             if anytime and not stats["optimal_loss"]:
+                restart_share = 1.0 if budget else _RESTART_SHARE  # budget: patience decides
                 plan = _restarts(plan, start_cells, goal_cells, nbr, dist, rng, node_cap, ll_cap,
-                                 t0 + _RESTART_SHARE * time_limit, stats)
+                                 t0 + restart_share * time_limit, stats)
             left = time_limit - (time.perf_counter() - t0)
             slack = _lns_slack(plan, h, w)
             # LNS keeps six (horizon x cells) int32 tables: skip it where they would not fit
@@ -265,7 +281,7 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
                 stats["lns_skipped"] = f"needs {lns_bytes / 1e6:.0f} MB of tables"
             elif anytime and left > 0.001 and not stats["optimal_loss"]:
                 plan, it, acc = lns_refine(plan, goal_cells, nbr, dist, left, rng, _LNS_SIZE,
-                                           slack)
+                                           slack, budget)
                 stats.update(lns_iterations=int(it), lns_accepted=int(acc))
         elif st[ST_EXHAUSTED]:
             stats["reason"] = ("LaCAM explored every reachable configuration without reaching "

@@ -132,12 +132,15 @@ def _backtrack(node, parent, cfg):
 
 @njit(cache=True)
 def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, max_ll,
-                 restart_rate, after_first, use_swap):
+                 restart_rate, after_first, use_swap, max_iters=0):
     """Returns (plan (T+1, N) int32, stats float64[NUM_STATS]).
 
     plan is the best solution found, or when none was found the path to the configuration
     closest to the goal (smallest h). With `anytime`, the search goes on after the first
     solution until `after_first` seconds pass without an improvement (or `time_limit`).
+    `max_iters` > 0 also stops the anytime search that many high-level iterations after the
+    first solution: a budget that does not depend on the machine (the first solution itself
+    is reached the same way with or without it).
     stats: see the ST_* indices."""
     t0 = _now()
     n = start.shape[0]
@@ -220,7 +223,10 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
     out_of_memory = False
     timed_out = False
 
+    first_iter = 0
     while top > 0:
+        if max_iters > 0 and goal_node != -1 and iters - first_iter >= max_iters:
+            break  # the improvement budget is spent
         iters += 1
         if (iters & 31) == 0:
             elapsed = _now() - t0
@@ -235,6 +241,7 @@ def lacam_search(nbr, dist, start, goals, rng, time_limit, anytime, max_nodes, m
             goal_node = node
             stats[ST_T_FIRST] = _now() - t0
             last_gain = stats[ST_T_FIRST]
+            first_iter = iters
             best_plan = _backtrack(node, parent, cfg)
             best_soc = path_soc(best_plan, goals)
             stats[ST_FIRST_SOC] = best_soc

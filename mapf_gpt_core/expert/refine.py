@@ -144,8 +144,11 @@ def _add_from_cells(cells, ncells, res, tmax, k, cnt, chosen, mark, rng, buf):
 
 
 @njit(cache=True)
-def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
-    """Improve a valid joint plan (T+1, N) of cells. Returns (plan, iterations, accepted)."""
+def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack, max_iters=0):
+    """Improve a valid joint plan (T+1, N) of cells. Returns (plan, iterations, accepted).
+    Stops at `time_limit` seconds or, with `max_iters` > 0, after that many iterations; then
+    the adaptive weights also price an iteration by its work (a nominal 0.05 ms per replanned
+    agent) instead of the clock, so the refinement never depends on the machine."""
     t0 = _now()
     t_len, n = plan.shape
     ncell = nbr.shape[0]
@@ -212,7 +215,7 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
     while True:
         # one iteration can take milliseconds on big maps: check the clock every time
         t_iter = _now()
-        if t_iter - t0 > time_limit:
+        if t_iter - t0 > time_limit or (max_iters > 0 and iters >= max_iters):
             break
         iters += 1
         # choose a strategy by weight
@@ -336,12 +339,13 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
             L[i] = length
             _reserve(i, P, L, goals, res, park, tmax)
             planned += 1
+        cost_ms = 0.05 * cnt if max_iters > 0 else 1000.0 * (_now() - t_iter)
         if ok and new_sum <= old_sum:
             gain = old_sum - new_sum
             soc -= gain
             accepted += 1
             # reward gain per millisecond, so that sizes that are slow to replan lose weight
-            rate = (gain + 0.01) / max(1000.0 * (_now() - t_iter), 0.01)
+            rate = (gain + 0.01) / max(cost_ms, 0.01)
             weights[strategy] = 0.9 * weights[strategy] + 0.1 * rate
             size_w[si] = 0.9 * size_w[si] + 0.1 * rate
         else:
@@ -352,7 +356,7 @@ def lns_refine(plan, goals, nbr, dist, time_limit, rng, nbhd_size, slack):
                 P[i] = old_P[x]
                 L[i] = old_L[x]
                 _reserve(i, P, L, goals, res, park, tmax)
-            rate = 0.01 / max(1000.0 * (_now() - t_iter), 0.01)
+            rate = 0.01 / max(cost_ms, 0.01)
             weights[strategy] = 0.9 * weights[strategy] + 0.1 * rate
             size_w[si] = 0.9 * size_w[si] + 0.1 * rate
         for x in range(cnt):

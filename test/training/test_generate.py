@@ -168,3 +168,31 @@ def test_resume_rebuilds_a_corrupt_shard(tmp_path):
     manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
     assert [s["sha256"] for s in manifest["splits"]["train"]["shards"]] == [s["sha256"] for s in good]
     shards.verify_dataset(tmp_path)
+
+
+def _lacam_star_settings(**over):
+    """LaCAM* (the default expert) on instances big enough for its anytime part to matter."""
+    p = argparse.ArgumentParser()
+    gen.add_arguments(p)
+    argv = ["--agents", "16", "--sizes", "12", "--maze-ratio", "0.5", "--instances-per-shard", "2",
+            "--max-steps", "64", "--dedupe", "none", "--max-wait-fraction", "1"]
+    for k, v in over.items():
+        argv += [f"--{k.replace('_', '-')}", str(v)]
+    return gen.settings_from_args(p.parse_args(argv))
+
+
+def test_two_clean_runs_with_the_default_expert_write_identical_shards(tmp_path):
+    settings = _lacam_star_settings(expert_budget=3000)
+    assert settings["solver"] == {"algorithm": "lacam*", "time_limit": 2.0, "budget": 3000}
+    a = gen.generate(tmp_path / "a", settings, shards=2, val_shards=0, workers=1, progress=False)
+    b = gen.generate(tmp_path / "b", settings, shards=2, val_shards=0, workers=2, progress=False)
+    assert [s["sha256"] for s in a["splits"]["train"]["shards"]] == \
+        [s["sha256"] for s in b["splits"]["train"]["shards"]]
+    assert a["counts"] == b["counts"]
+
+
+def test_the_default_is_a_budget_and_the_time_limit_stays_an_option():
+    assert _lacam_star_settings()["solver"]["budget"] == 20000
+    timed = _lacam_star_settings(expert_budget=0, time_limit=0.5)
+    assert timed["solver"] == {"algorithm": "lacam*", "time_limit": 0.5}  # as manifests had it
+    assert gen.expert_options(timed) == {"algorithm": "lacam*", "time_limit": 0.5}
