@@ -8,14 +8,17 @@ from pathlib import Path
 import numpy as np
 
 from mapf_gpt_core.fileio import atomic_write
-from training.shards import NUM_TOKENS, DatasetError, check_pairs
+from training.shards import (NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE, DatasetError, check_pairs, read_stamps,
+                             write_stamps)
 
 
 def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     """Open a MAPF-GPT Arrow IPC file; return one (tokens (M,256) uint8 view, actions (M,) uint8) per record batch.
 
     The file is memory-mapped, and for the usual fixed-stride layout the arrays are views into it
-    (no copy). Values are checked lazily by the training loader only for their range, per batch."""
+    (no copy). Every value is checked here, at open: tokens must lie in the vocabulary and
+    actions in 0..4, as integers (a wider or float column is never wrapped or truncated into
+    range). A file that passed keeps its result by size and mtime, so the scan is paid once."""
     import pyarrow as pa
     import pyarrow.ipc as ipc
 
@@ -30,6 +33,10 @@ def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     names = reader.schema.names
     if "input_tensors" not in names or "gt_actions" not in names:
         raise DatasetError(f"{path}: expected columns input_tensors and gt_actions, found {names}")
+    stamps = read_stamps(path.parent)
+    st = path.stat()
+    stamp = [st.st_size, st.st_mtime_ns, "values in range"]
+    check = stamps.get(path.name) != stamp
     out = []
     for b in range(reader.num_record_batches):
         batch = reader.get_batch(b)
@@ -52,13 +59,30 @@ def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
                 bad = int(np.flatnonzero(lengths != NUM_TOKENS)[0])
                 raise DatasetError(f"{path}: row {bad} of batch {b} has {int(lengths[bad])} tokens, expected {NUM_TOKENS}")
             flat = col.values.slice(int(offsets[0]) if n else 0, n * NUM_TOKENS)
-        values = flat.to_numpy(zero_copy_only=False)
-        tokens = values.view(np.uint8).reshape(n, NUM_TOKENS) if values.dtype.itemsize == 1 \
-            else values.astype(np.uint8).reshape(n, NUM_TOKENS)
-        actions = acts.to_numpy(zero_copy_only=False)
-        actions = actions.view(np.uint8) if actions.dtype.itemsize == 1 else actions.astype(np.uint8)
-        out.append((tokens, actions))
+        where = f"{path}: batch {b}"
+        tokens = _as_uint8(flat.to_numpy(zero_copy_only=False), VOCAB_SIZE, "token", where, check)
+        actions = _as_uint8(acts.to_numpy(zero_copy_only=False), NUM_ACTIONS, "action", where, check)
+        out.append((tokens.reshape(n, NUM_TOKENS), actions))
+    if check:
+        stamps[path.name] = stamp
+        write_stamps(path.parent, stamps)
     return out
+
+
+def _as_uint8(values: np.ndarray, bound: int, what: str, where: str, check: bool) -> np.ndarray:
+    """`values` as uint8 (a view for 1-byte integers), refusing any value outside 0..bound-1."""
+    if values.dtype.kind not in "iu":
+        raise DatasetError(f"{where}: {what} values must be integers, got {values.dtype}")
+    if values.dtype.itemsize == 1:
+        out = values.view(np.uint8)  # a negative int8 becomes >= 128, so one bound check covers it
+        if check and out.size and int(out.max()) >= bound:
+            i = int(np.flatnonzero(out >= bound)[0])
+            raise DatasetError(f"{where}: {what} value {int(values[i])} at flat index {i} is outside 0..{bound - 1}")
+        return out
+    if values.size and (int(values.min()) < 0 or int(values.max()) >= bound):
+        i = int(np.flatnonzero((values < 0) | (values >= bound))[0])
+        raise DatasetError(f"{where}: {what} value {int(values[i])} at flat index {i} is outside 0..{bound - 1}")
+    return values.astype(np.uint8)
 
 
 def write_arrow(path: Path, tokens: np.ndarray, actions: np.ndarray, rows_per_batch: int = 1 << 20) -> None:

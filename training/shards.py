@@ -159,13 +159,7 @@ def find_bad_shards(root: Path, entries: list[dict]) -> list[tuple[dict, str]]:
     """(entry, reason) for each entry with a missing file or a file whose sha256 differs from
     the manifest's, hashing only files changed since they last passed."""
     root = Path(root)
-    cache_path = root / VERIFIED
-    try:
-        cache = json.loads(cache_path.read_text())
-    except (OSError, ValueError):  # no cache yet, or a damaged one: verify everything
-        cache = {}
-    if not isinstance(cache, dict):
-        cache = {}
+    cache = read_stamps(root)
     bad, changed = [], False
     for s in entries:
         for kind in ("tokens", "actions"):
@@ -186,11 +180,24 @@ def find_bad_shards(root: Path, entries: list[dict]) -> list[tuple[dict, str]]:
             cache[s[kind]] = stamp
             changed = True
     if changed:
-        try:
-            atomic_write_json(cache_path, cache, indent=None)
-        except OSError:  # a read-only dataset: verified all the same, only not remembered
-            pass
+        write_stamps(root, cache)
     return bad
+
+
+def read_stamps(folder: Path) -> dict:
+    """The files of `folder` that passed a check, name -> [size, mtime_ns, what was checked]."""
+    try:
+        stamps = json.loads((Path(folder) / VERIFIED).read_text())
+    except (OSError, ValueError):  # none yet, or a damaged one: check everything again
+        return {}
+    return stamps if isinstance(stamps, dict) else {}
+
+
+def write_stamps(folder: Path, stamps: dict) -> None:
+    try:
+        atomic_write_json(Path(folder) / VERIFIED, stamps, indent=None)
+    except OSError:  # a read-only dataset: checked all the same, only not remembered
+        pass
 
 
 def open_npy_pair(tokens_path: Path, actions_path: Path) -> tuple[np.ndarray, np.ndarray]:

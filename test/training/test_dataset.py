@@ -259,3 +259,74 @@ def test_train_and_to_arrow_refuse_a_corrupt_shard(tmp_path, capsys):
     assert train.main(args) == 1
     err = capsys.readouterr().err
     assert "shard_000002.tokens.npy" in err and "corrupt" in err
+
+
+def _arrow_file(path, tokens, actions, token_type=None, action_type=None):
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    token_type = token_type or pa.int8()
+    action_type = action_type or pa.int8()
+    schema = pa.schema([("input_tensors", pa.list_(token_type)), ("gt_actions", action_type)])
+    table = pa.Table.from_arrays([pa.array([list(map(int, r)) for r in tokens], type=pa.list_(token_type)),
+                                  pa.array(list(actions), type=action_type)], schema=schema)
+    with open(path, "wb") as f, ipc.new_file(f, schema) as w:
+        w.write(table)
+    return path
+
+
+@pytest.mark.parametrize("case", ["actions 256..260 int64", "actions 0.7..4.7 float", "action -1",
+                                  "token 67", "token -3", "tokens int16 67+256"])
+def test_arrow_values_outside_the_ranges_are_refused_at_open_and_import(tmp_path, case):
+    import pyarrow as pa
+
+    tokens, actions = _pairs(20, seed=5)
+    tok_type = act_type = None
+    acts = actions.astype(np.int64).tolist()
+    toks = tokens.astype(np.int64)
+    if case == "actions 256..260 int64":
+        acts, act_type = [a + 256 for a in acts], pa.int64()
+    elif case == "actions 0.7..4.7 float":
+        acts, act_type = [a + 0.7 for a in acts], pa.float32()
+    elif case == "action -1":
+        acts[3] = -1
+    elif case == "token 67":
+        toks[2, 7] = 67
+    elif case == "token -3":
+        toks[2, 7] = -3
+    else:
+        toks[2, 7], tok_type = 67 + 256, pa.int16()
+    path = _arrow_file(tmp_path / "bad.arrow", toks, acts, tok_type, act_type)
+    with pytest.raises(shards.DatasetError, match="bad.arrow"):
+        loader.open_sources(path)
+    assert dataset.main(_ns(tool="from-arrow", arrow=str(path), out=str(tmp_path / "imp"),
+                            val_arrow=None, rows_per_shard=64)) == 1
+    assert not (tmp_path / "imp" / shards.MANIFEST).exists()
+
+
+def test_arrow_with_wider_integer_columns_in_range_still_reads(tmp_path):
+    import pyarrow as pa
+
+    tokens, actions = _pairs(20, seed=6)
+    path = _arrow_file(tmp_path / "wide.arrow", tokens.astype(np.int64), actions.astype(np.int64),
+                       pa.int16(), pa.int64())
+    t, a = loader.load_all(path)
+    np.testing.assert_array_equal(t, tokens)
+    np.testing.assert_array_equal(a, actions)
+
+
+def test_an_arrow_file_is_range_checked_once_per_file_version(tmp_path, monkeypatch):
+    import os
+
+    tokens, actions = _pairs(30, seed=8)
+    path = tmp_path / "part.arrow"
+    arrow_ipc.write_arrow(path, tokens, actions)
+    checks = []
+    real = arrow_ipc._as_uint8
+    monkeypatch.setattr(arrow_ipc, "_as_uint8", lambda v, b, w, where, check: checks.append(check) or real(v, b, w, where, check))
+    loader.open_sources(path)
+    loader.open_sources(path)
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    loader.open_sources(path)
+    assert checks == [True, True, False, False, True, True]  # tokens and actions per open
