@@ -39,7 +39,7 @@ class AgentPolicyNode(Node):
         self.agent = int(agent)
         self.batcher = None  # an AgentBatcher when several per-agent nodes share the process
         self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload)
-        refuse_taken_name(self, created)  # before any topic exists
+        refuse_taken_name(self, created, "~/action")  # before any topic exists
         self.act_pub = self.create_publisher(AgentAction, "~/action", qos.ACTION_QOS)
         self.obs_sub = self.create_subscription(AgentObservation, "~/observation",
                                                 self._on_observation, qos.STEP_QOS)

@@ -2,35 +2,58 @@
 
 A node that would serve a name another live node already has (a second `mapf-gpt fleet` on
 the same --namespace and domain, a policy node started twice) stops before it creates any
-topic: it waits until DISCOVERY_WINDOW_S after its creation, so that DDS discovery has had
-time to report the nodes already on the domain, and raises NameTakenError if its fully
-qualified name appears twice. The simulator additionally accepts actions only from the
-publishers it registered at start-up (action_inbox.py), so a late intruder is counted, not
-obeyed.
+topic: NameTakenError when its fully qualified name appears twice in the graph, or when its
+`topic` already has a publisher (endpoint discovery, which DDS completes before it matches
+any reader, so it does not lag behind the data). It looks for DISCOVERY_WINDOW_S after its
+creation, and at least MIN_LOOK_S after the call, so that a slow start-up (a loaded machine)
+still gives discovery time. The simulator looks again while it waits for its policy nodes,
+before it publishes anything. Actions are moreover accepted only from the publishers the
+simulator registered (publisher_registry.py), so an intruder that slips through is counted,
+never obeyed.
 """
 from __future__ import annotations
 
 import time
 
 DISCOVERY_WINDOW_S = 2.0
+MIN_LOOK_S = 0.5
 NAME_TAKEN = 3  # exit status of a node that refused a taken name
 
 
 class NameTakenError(RuntimeError):
-    """Another live node already has this node's fully qualified name."""
+    """Another live node already has this node's fully qualified name (or its topic)."""
 
 
-def refuse_taken_name(node, created: float, window_s: float = DISCOVERY_WINDOW_S) -> None:
-    """Block until `window_s` after `created` (time.monotonic()); NameTakenError as soon as
-    another node with this node's name and namespace is seen."""
+def taken(node, topic: str | None = None) -> str | None:
+    """Why `node`'s name or `topic` is taken, or None."""
     me = (node.get_name(), node.get_namespace())
+    if sum(1 for entry in node.get_node_names_and_namespaces() if entry == me) > 1:
+        return f"node {node.get_fully_qualified_name()} already runs"
+    if topic is not None:
+        resolved = node.resolve_topic_name(topic)
+        others = [info for info in node.get_publishers_info_by_topic(resolved)
+                  if (info.node_name, info.node_namespace) != me]
+        if others:
+            who = f"{others[0].node_namespace.rstrip('/')}/{others[0].node_name}"
+            return f"{resolved} already has a publisher ({who})"
+    return None
+
+
+def refuse_taken_name(node, created: float, topic: str | None = None,
+                      window_s: float = DISCOVERY_WINDOW_S) -> None:
+    """Block until `window_s` after `created` (time.monotonic()) and at least MIN_LOOK_S;
+    NameTakenError as soon as the name or `topic` is seen taken."""
+    until = max(created + window_s, time.monotonic() + MIN_LOOK_S)
     while True:
-        same = sum(1 for entry in node.get_node_names_and_namespaces() if entry == me)
-        if same > 1:
-            raise NameTakenError(
-                f"node {node.get_fully_qualified_name()} already runs on ROS domain "
-                f"{node.context.get_domain_id()}: another fleet uses this namespace "
-                f"(choose another --namespace or --domain-id)")
-        if time.monotonic() - created >= window_s:
+        check_not_taken(node, topic)
+        if time.monotonic() >= until:
             return
         time.sleep(0.05)
+
+
+def check_not_taken(node, topic: str | None = None) -> None:
+    why = taken(node, topic)
+    if why is not None:
+        raise NameTakenError(
+            f"{why} on ROS domain {node.context.get_domain_id()}: another fleet uses this "
+            f"namespace (choose another --namespace or --domain-id)")

@@ -39,7 +39,7 @@ class ShardPolicyNode(Node):
             bounds = shard_bounds(serving.num_agents, serving.num_shards)
             self.expected_ids = np.arange(bounds[shard], bounds[shard + 1])
         self.reloader = WeightsReloader(self, self.config.policy, self.shard, self.config.reload)
-        refuse_taken_name(self, created)  # before any topic exists
+        refuse_taken_name(self, created, "~/action")  # before any topic exists
         self.act_pub = self.create_publisher(ActionArray, "~/action", qos.ACTION_QOS)
         self.obs_sub = self.create_subscription(ObservationArray, "~/observation",
                                                 self._on_observation, qos.STEP_QOS)

@@ -36,7 +36,7 @@ from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.action_inbox import ActionInbox
 from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
-from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, refuse_taken_name
+from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, check_not_taken, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
 from mapf_gpt_ros.publisher_registry import PublisherRegistry
@@ -114,7 +114,7 @@ class SimulatorNode(Node):
             f"shield {self.shield.describe()}")
         self.stop_requested = False
         self.warm_up()  # seconds of kernel loading, while DDS discovers who else is there
-        refuse_taken_name(self, created)  # NameTakenError before any topic exists
+        refuse_taken_name(self, created, qos.FLEET_STATE_TOPIC)  # before any topic exists
 
         self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
         self.state_pub = self.create_publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
@@ -177,12 +177,28 @@ class SimulatorNode(Node):
         """Until every endpoint is connected (or the start-up timeout); then the action
         publishers there are the ones registered for their agents."""
         self._wait_for_peers(executor)
+        self._check_alone()
         self.registry.register()
+
+    def _check_alone(self) -> None:
+        """NameTakenError when another simulator serves this namespace (state publishers
+        other than this node's own)."""
+        check_not_taken(self, None)
+        others = [i for i in self.get_publishers_info_by_topic(self.state_pub.topic_name)
+                  if (i.node_name, i.node_namespace) != (self.get_name(), self.get_namespace())]
+        if others:
+            raise NameTakenError(
+                f"{self.state_pub.topic_name} already has a publisher ({others[0].node_namespace}"
+                f"/{others[0].node_name}) on ROS domain {self.context.get_domain_id()}: another "
+                f"fleet uses this namespace (choose another --namespace or --domain-id)")
 
     def _wait_for_peers(self, executor) -> None:
         deadline = time.monotonic() + float(self.options.startup_timeout)
-        last_report = time.monotonic()
+        last_report = last_check = time.monotonic()
         while not self.stop_requested:
+            if time.monotonic() - last_check > 0.5:  # discovery may have been slow
+                self._check_alone()
+                last_check = time.monotonic()
             missing = self.missing_peers()
             if not missing:
                 self.get_logger().info("all policy endpoints connected: starting the episode")
@@ -411,8 +427,12 @@ def main(argv: list[str] | None = None) -> int:
 
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        try:
+            node.wait_for_peers(executor)
+        except NameTakenError as exc:  # nothing published yet: the other fleet saw nothing
+            print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
+            return NAME_TAKEN
         node.publish_map()
-        node.wait_for_peers(executor)
         summary = node.run_episode(executor)
         node.publish_result(summary)
         if node.node_options.output:

@@ -198,9 +198,10 @@ def test_killed_policy_node_is_survived(ros, helpers, process_watcher, tmp_path,
     watcher = process_watcher
     weights = helpers["random_checkpoint"](tmp_path / "random.pt", seed=1)
     # With restarts the episode must outlast the new process's start-up (torch + rclpy
-    # imports, several seconds on a loaded 2-core machine) plus the 3 s DDS lease during which
-    # the dead node still counts as connected: 45 steps of 0.1 s left too little margin once.
-    n, steps = 4, (70 if restart else 45)
+    # imports, several seconds on a loaded 2-core machine; 13 s at load 11) plus the 3 s DDS
+    # lease during which the dead node still counts as connected, plus its 2 s look for a
+    # taken name (name_guard.py): 45, then 70 steps of 0.1 s left too little margin once.
+    n, steps = 4, (120 if restart else 45)
     fleet = helpers["Fleet"](
         ["--map", "empty:10x10", "--agents", str(n), "--max-steps", str(steps), "--step-period", "0.1",
          "--action-timeout", "1.0", "--weights", str(weights), "--greedy", "--shards", "0",

@@ -3,6 +3,8 @@ every name of a fleet lives under its --namespace, and a second fleet on a names
 taken is refused while the first runs on undisturbed."""
 from __future__ import annotations
 
+import os
+import signal
 import time
 
 import numpy as np
@@ -86,17 +88,27 @@ def test_a_second_fleet_on_a_taken_namespace_is_refused(ros, helpers, tmp_path):
               "--namespace", "shared"]
     watcher = TwoFleetWatcher(["/shared"])
     try:
-        first = helpers["Fleet"]([*common, "--agents", "4", "--max-steps", "80", "--step-period", "0.15",
+        # The first fleet runs (much) longer than the second needs to start; it is stopped
+        # with Ctrl-C once the second has been refused.
+        first = helpers["Fleet"]([*common, "--agents", "4", "--max-steps", "2000", "--step-period", "0.1",
                                   "--weights", str(right)], ros["env"], tmp_path / "first.json")
         assert watcher.spin_until(lambda: len(watcher.seen["/shared"]) > 3, 150)
         rc, out, _ = helpers["run_fleet"]([*common, "--agents", "2", "--max-steps", "10",
                                            "--weights", str(down)], ros["env"], tmp_path / "second.json")
-        assert rc != 0 and "another fleet already" in out, out
+        running = first.proc.poll() is None
+        os.killpg(first.proc.pid, signal.SIGINT)
         rc_first, out_first = first.wait()
     finally:
         watcher.close()
-    assert rc_first == 0, out_first
+    assert running, out_first  # the second fleet met a running first one
+    assert rc != 0 and "another fleet already" in out, out
+    assert rc_first == 130, out_first
     result = first.result()
-    m = result["metrics"]
-    assert (m["missed_actions"], m["rejected_messages"], m["ep_length"]) == (0, 0, 80), m
-    assert set(np.asarray(result["actions"]).ravel()) == {4}
+    assert result["status"] == "aborted" and result["metrics"]["ep_length"] > 10
+    # Never mixed: every action the first fleet applied came from its own nodes ("right").
+    # (A node of the second fleet that slips past its start-up look is rejected as an
+    # unregistered publisher: its agent waits, counted, until that node is stopped.)
+    actions = np.asarray(result["actions"])
+    answered = np.asarray(result["action_checkpoints"]) >= 0
+    assert (actions[answered] == 4).all() and (actions[~answered] == 0).all()
+    assert len(result["checkpoint_ids"]) == 1
