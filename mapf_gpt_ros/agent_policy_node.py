@@ -76,4 +76,5 @@ class AgentPolicyNode(Node):
     def publish_action(self, step: int, action: int, decision_ms: float, probabilities) -> None:
         """The action with the distribution it was drawn from (a shield ranks by it)."""
         self.act_pub.publish(conv.make_action(self.agent, step, action, self.policy.checkpoint_id,
-                                              decision_ms, probabilities))
+                                              decision_ms, probabilities,
+                                              stamp=self.get_clock().now().to_msg()))

@@ -14,6 +14,8 @@ import numpy as np
 
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE  # imports nothing heavy
 OCCUPIED, FREE = 100, 0
+FRAME_ID = "map"  # the fleet's one frame: NS/map's, every header's, the markers'
+CELL_SIZE = 1.0  # metres per grid cell (OccupancyGrid resolution) unless the simulator is told
 
 
 class MessageError(ValueError):
@@ -48,9 +50,18 @@ def check_tokens(tokens: np.ndarray, what: str) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ map
 
-def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = "map"):
+def _header(msg, stamp):
+    msg.header.frame_id = FRAME_ID
+    if stamp is not None:
+        msg.header.stamp = stamp
+    return msg
+
+
+def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = FRAME_ID,
+                      resolution: float = CELL_SIZE):
     """nav_msgs/OccupancyGrid of a (H, W) bool grid (True = obstacle): 100 occupied, 0 free,
-    1 m cells, data row-major with cell (row, col) at index row * W + col (so +y is +row)."""
+    `resolution` m cells, data row-major with cell (row, col) at index row * W + col (so +x
+    is +col and +y is +row, origin at the map's corner)."""
     from nav_msgs.msg import OccupancyGrid
 
     grid = np.asarray(grid, dtype=bool)
@@ -60,7 +71,7 @@ def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = "map"):
     msg.header.frame_id = frame_id
     if stamp is not None:
         msg.header.stamp = stamp
-    msg.info.resolution = 1.0
+    msg.info.resolution = float(resolution)
     msg.info.height, msg.info.width = int(grid.shape[0]), int(grid.shape[1])
     msg.info.origin.orientation.w = 1.0
     msg.data = array.array("b", np.where(grid, OCCUPIED, FREE).astype(np.int8).tobytes())
@@ -78,13 +89,13 @@ def occupancy_to_grid(msg) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ per agent
 
-def make_observation(agent_id: int, step: int, tokens_row: np.ndarray):
+def make_observation(agent_id: int, step: int, tokens_row: np.ndarray, stamp=None):
     from mapf_gpt_msgs.msg import AgentObservation
 
     row = np.ascontiguousarray(tokens_row, dtype=np.uint8)
     if row.shape != (NUM_TOKENS,):
         raise MessageError(f"agent {agent_id}: observation must hold {NUM_TOKENS} tokens, got shape {row.shape}")
-    msg = AgentObservation()
+    msg = _header(AgentObservation(), stamp)
     msg.agent_id, msg.step = int(agent_id), int(step)
     msg.tokens = row
     return msg
@@ -107,14 +118,14 @@ def _f32(values) -> array.array:
 
 
 def make_action(agent_id: int, step: int, action: int, checkpoint_id: str, decision_ms: float = 0.0,
-                probabilities=None):
+                probabilities=None, stamp=None):
     """AgentAction; `probabilities` (5,) the policy's distribution (None: sent empty)."""
     from mapf_gpt_msgs.msg import AgentAction
 
     action = int(action)
     if not 0 <= action < NUM_ACTIONS:
         raise MessageError(f"agent {agent_id}: action {action} is not in 0..{NUM_ACTIONS - 1}")
-    msg = AgentAction()
+    msg = _header(AgentAction(), stamp)
     msg.agent_id, msg.step, msg.action = int(agent_id), int(step), action
     msg.checkpoint_id = checkpoint_id
     msg.decision_ms = float(decision_ms)
@@ -211,7 +222,7 @@ def read_action_array(msg) -> tuple[np.ndarray, np.ndarray]:
 
 def make_fleet_state(step: int, positions: np.ndarray, goals: np.ndarray, on_goal: np.ndarray,
                      executed_actions: np.ndarray | None, status: int, missed: int = 0,
-                     rejected: int = 0, late: int = 0, step_latency_ms: float = 0.0):
+                     rejected: int = 0, late: int = 0, step_latency_ms: float = 0.0, stamp=None):
     from mapf_gpt_msgs.msg import FleetState
 
     positions = np.asarray(positions)
@@ -219,7 +230,7 @@ def make_fleet_state(step: int, positions: np.ndarray, goals: np.ndarray, on_goa
     if positions.shape != (n, 2) or np.shape(goals) != (n, 2) or np.shape(on_goal) != (n,):
         raise MessageError(f"fleet state: positions {positions.shape}, goals {np.shape(goals)} "
                            f"and on_goal {np.shape(on_goal)} disagree")
-    msg = FleetState()
+    msg = _header(FleetState(), stamp)
     msg.step, msg.num_agents, msg.status = int(step), int(n), int(status)
     msg.positions = _i32(positions)
     msg.goals = _i32(goals)
@@ -243,6 +254,8 @@ def read_fleet_state(msg) -> dict:
     executed = _as_np(msg.executed_actions, np.uint8).astype(np.int64)
     return {
         "step": int(msg.step), "status": int(msg.status),
+        "stamp": (int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)),
+        "frame_id": msg.header.frame_id,
         "positions": positions.reshape(n, 2).astype(np.int64),
         "goals": goals.reshape(n, 2).astype(np.int64),
         "on_goal": on_goal, "executed_actions": executed,

@@ -37,6 +37,8 @@ class SimulatorOptions:
         180.0, "seconds the simulator waits for every policy node (and the recorder) to connect "
         "before step 0; the episode then starts anyway and missing agents wait")
     step_period: float = option(0.0, "minimum seconds per step (0: as fast as the policies answer)")
+    cell_size: float = option(1.0, "metres per grid cell: the resolution of NS/map, so RViz, "
+                                   "Foxglove and the markers draw the grid at this scale")
 
     def __post_init__(self):
         if self.shards is not None and self.shards < 0:
@@ -47,6 +49,8 @@ class SimulatorOptions:
             raise FleetOptionError(f"startup_timeout must be >= 0, got {self.startup_timeout}")
         if not self.step_period >= 0:
             raise FleetOptionError(f"step_period must be >= 0, got {self.step_period}")
+        if not self.cell_size > 0:
+            raise FleetOptionError(f"cell_size must be > 0, got {self.cell_size}")
 
     def shards_for(self, num_agents: int) -> int:
         shards = default_shards(num_agents) if self.shards is None else int(self.shards)
@@ -93,6 +97,8 @@ class FleetOptions:
     allow_network: bool = option(False, "let DDS discovery use real network interfaces "
                                         "(default: loopback only)")
     log_dir: str | None = option(None, "folder for the nodes' logs (default: a temp folder)")
+    markers: bool = option(False, "also run the marker node: NS/fleet/markers "
+                                  "(visualization_msgs/MarkerArray of agents, goals, obstacles)")
     timeout: float = option(0.0, "abort the whole fleet after this many seconds (0: no limit)")
 
     def __post_init__(self):

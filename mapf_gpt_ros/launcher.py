@@ -38,6 +38,7 @@ DESCRIPTION = __doc__
 POLICY_MODULE = "mapf_gpt_ros.policy_node"
 SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
 RECORDER_MODULE = "mapf_gpt_ros.recorder_node"
+MARKER_MODULE = "mapf_gpt_ros.marker_node"
 CONFIG_ERROR = 2  # exit status of a node that refused its parameters or weights
 
 
@@ -292,8 +293,11 @@ def main(args) -> int:
             recorder = Child("recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(fleet.record).resolve()),
                                           *ros_ns], env, log_dir, "recorder")
             children.append(recorder)
+        if fleet.markers:
+            children.append(Child("markers", [py, "-m", MARKER_MODULE, *ros_ns], env, log_dir, "markers"))
         print(f"[fleet] started {len(children)} processes (1 simulator, {len(policies)} policy"
-              f"{', 1 recorder' if recorder else ''})", flush=True)
+              f"{', 1 recorder' if recorder else ''}{', 1 marker node' if fleet.markers else ''})",
+              flush=True)
 
         fatal = None
         while simulator.poll() is None:

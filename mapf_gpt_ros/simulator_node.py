@@ -153,7 +153,8 @@ class SimulatorNode(Node):
 
     # ------------------------------------------------------------------ set-up
     def publish_map(self) -> None:
-        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.get_clock().now().to_msg()))
+        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.get_clock().now().to_msg(),
+                                                    resolution=self.options.cell_size))
 
     def warm_up(self) -> None:
         """Compile/load the tokenizer and simulator kernels now, not inside step 0, whose
@@ -230,8 +231,9 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ episode
     def _publish_observations(self, step: int, tokens: np.ndarray) -> None:
         if self.num_shards == 0:
+            stamp = self.get_clock().now().to_msg()  # one stamp for the step's observations
             for i, pub in enumerate(self.obs_pubs):
-                pub.publish(conv.make_observation(i, step, tokens[i]))
+                pub.publish(conv.make_observation(i, step, tokens[i], stamp))
         else:
             for s, pub in enumerate(self.obs_pubs):
                 lo, hi = int(self.bounds[s]), int(self.bounds[s + 1])
@@ -268,7 +270,8 @@ class SimulatorNode(Node):
         inbox = self.inbox
         self.state_pub.publish(conv.make_fleet_state(
             episode.step_count, episode.positions, episode.goals, episode.on_goal, executed,
-            status, inbox.missed, inbox.rejected, inbox.late, latency_ms))
+            status, inbox.missed, inbox.rejected, inbox.late, latency_ms,
+            stamp=self.get_clock().now().to_msg()))
 
     def _final_status(self, episode) -> int:
         return FleetState.STATUS_SUCCESS if bool(np.all(episode.on_goal)) else FleetState.STATUS_TRUNCATED

@@ -20,6 +20,7 @@ endif()
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development NumPy)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AgentObservation.msg"
@@ -31,6 +32,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/WeightsUpdate.msg"
   "msg/WeightsStatus.msg"
   "srv/ReloadWeights.srv"
+  DEPENDENCIES std_msgs
 )
 
 # The wheels' exported *__rosidl_generator_py targets carry include directories of the
@@ -58,5 +60,5 @@ foreach(_target IN LISTS _imported)
   endif()
 endforeach()
 
-ament_export_dependencies(rosidl_default_runtime)
+ament_export_dependencies(rosidl_default_runtime std_msgs)
 ament_package()

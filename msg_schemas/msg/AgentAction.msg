@@ -1,4 +1,7 @@
 # One agent's decision for one simulator step (per-agent topic /agent_<id>/action).
+# stamp: when the simulator published the step (FleetState, AgentObservation) or the policy
+# node its decision (AgentAction); frame_id: the fleet's map frame ("map"), as /map's.
+std_msgs/Header header
 uint32 agent_id
 # The step of the observation this action answers.
 uint32 step

@@ -8,6 +8,9 @@ uint8 STATUS_TRUNCATED=2
 # the simulator stopped early (shutdown, error)
 uint8 STATUS_ABORTED=3
 
+# stamp: when the simulator published the step (FleetState, AgentObservation) or the policy
+# node its decision (AgentAction); frame_id: the fleet's map frame ("map"), as /map's.
+std_msgs/Header header
 uint32 step
 uint32 num_agents
 # Flattened (num_agents, 2) arrays of unpadded (row, col) cells.

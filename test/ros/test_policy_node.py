@@ -56,6 +56,9 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
         spin_until(lambda: len(answers) == 1, 30, "the first action")
         a = answers[0]
         assert (a.agent_id, a.step, a.action, a.checkpoint_id) == (2, 0, 3, left_id)
+        assert a.header.frame_id == "map" and (a.header.stamp.sec, a.header.stamp.nanosec) != (0, 0)
+        assert len(a.probabilities) == 5 and abs(sum(a.probabilities) - 1) < 1e-5
+        assert int(np.argmax(a.probabilities)) == 3  # greedy: the action is the mode
 
         bad = tokens.copy()
         bad[5] = 99  # outside the vocabulary

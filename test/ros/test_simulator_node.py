@@ -43,6 +43,7 @@ def test_bad_actions_are_counted_and_dropped(ros, tmp_path):
     def on_obs(msg):
         s = msg.step
         seen.append((msg.agent_id, s, len(msg.tokens)))
+        assert msg.header.frame_id == "map" and msg.header.stamp.sec > 0
         if msg.agent_id == 0:
             pubs[0].publish(AgentAction(agent_id=0, step=s, action=4, checkpoint_id="ok"))
             pubs[0].publish(AgentAction(agent_id=0, step=s, action=2, checkpoint_id="dup"))  # duplicate
