@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -413,6 +414,7 @@ def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.commands.outputs import check_outputs
 
+    from training.generate import Stopped
     from training.shards import DatasetError
 
     if status := check_outputs(folders={"--out": args.out}):
@@ -422,6 +424,9 @@ def main(args: argparse.Namespace) -> int:
     except (DatasetError, CheckpointError, ConfigError, RunStateError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except Stopped:
+        print(f"ddg: stopped by SIGTERM while collecting; the same command resumes {args.out}", file=sys.stderr)
+        return 128 + signal.SIGTERM
     return 0
 
 

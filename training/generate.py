@@ -13,10 +13,14 @@ and raising --shards extends a dataset. The validation split uses a separate see
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -265,6 +269,7 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
     from training.shards import MANIFEST, DatasetError, empty_manifest, find_bad_shards, read_manifest, update_counts
 
     root = Path(root)
+    remove_temporaries(root)
     if (root / MANIFEST).exists():
         manifest = read_manifest(root)
         if manifest["settings"] != settings:
@@ -309,19 +314,62 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
             bar.set_postfix(samples=new_samples, samples_per_s=f"{new_samples / max(time.time() - t0, 1e-9):.0f}")
 
     try:
-        if workers <= 1:
-            for job in jobs:
-                record(*work(job))
-        else:
-            import multiprocessing as mp
-            ctx = mp.get_context("spawn")  # no inherited threads (tqdm, numba) in the workers
-            with ctx.Pool(workers) as pool:
-                for split, entry in pool.imap_unordered(work, jobs):
-                    record(split, entry)
+        with _stop_on_sigterm():
+            if workers <= 1:
+                for job in jobs:
+                    record(*work(job))
+            else:
+                import multiprocessing as mp
+                ctx = mp.get_context("spawn")  # no inherited threads (tqdm, numba) in the workers
+                # leaving the block (a signal, an error) terminates the workers at once
+                with ctx.Pool(workers, initializer=_die_with, initargs=(os.getpid(),)) as pool:
+                    for split, entry in pool.imap_unordered(work, jobs):
+                        record(split, entry)
     finally:
         if bar is not None:
             bar.close()
+        remove_temporaries(root)  # of shards whose writer was stopped mid-write
     return manifest
+
+
+class Stopped(Exception):
+    """SIGTERM reached `generate`: completed shards are in the manifest, the rest resume."""
+
+
+@contextlib.contextmanager
+def _stop_on_sigterm():
+    """SIGTERM raises Stopped in the main thread, so that the worker pool is torn down and
+    the caller reports it (the default action would leave the workers running)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise Stopped("stopped by SIGTERM")
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _die_with(parent: int) -> None:
+    """Pool worker start-up: die with the main process even when it is killed (SIGKILL gives
+    it no chance to stop us), so that no worker writes a shard the manifest never lists."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the main process died before the line above
+        os._exit(1)
+
+
+def remove_temporaries(root: Path) -> None:
+    """Remove the temporary files that a stopped shard writer left (fileio.atomic_write names
+    them .NAME.RANDOM.tmp beside NAME)."""
+    for split in ("train", "val"):
+        for tmp in (Path(root) / split).glob(".shard_*.tmp"):
+            tmp.unlink(missing_ok=True)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -342,6 +390,10 @@ def main(args: argparse.Namespace) -> int:
     except (DatasetError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except Stopped:
+        print(f"generate: stopped by SIGTERM; the shards completed so far are in {Path(args.out) / 'manifest.json'}, "
+              "the same command resumes", file=sys.stderr)
+        return 128 + signal.SIGTERM
     c = manifest["counts"]
     dt = time.time() - t0
     print(f"{args.out}: train {c['train']['samples']:,} samples in {c['train']['shards']} shards "

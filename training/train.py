@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.fileio import atomic_write
 from training.train_config import TrainConfig
 
 DESCRIPTION = __doc__.split("\n\n")[0] + (
@@ -86,7 +87,19 @@ def make_optimizer(model, cfg: TrainConfig, fused: bool):
 
 class _Logger:
     def __init__(self, out: Path | None):
-        self.file = open(out / "log.jsonl", "a") if out is not None else None
+        self.path = out / "log.jsonl" if out is not None else None
+        self.file = open(self.path, "a") if out is not None else None
+
+    def forget_after(self, step: int) -> None:
+        """Drop the records of steps after `step`: a run resumed from a checkpoint at `step`
+        trains those steps again, and the log must hold each step once."""
+        if self.file is None:
+            return
+        self.file.close()
+        kept = [line for line in self.path.read_text().splitlines(keepends=True)
+                if json.loads(line).get("step", 0) <= step]
+        atomic_write(self.path, lambda f: f.write("".join(kept).encode()))
+        self.file = open(self.path, "a")
 
     def __call__(self, record: dict, text: str | None = None) -> None:
         if text:
@@ -176,6 +189,7 @@ def train(cfg: TrainConfig) -> dict:
         samples_seen = 0
         elapsed_before = 0.0
         if raw is not None:
+            log.forget_after(int(raw.get("iter_num", 0)))
             if "optimizer" not in raw:
                 raise CheckpointError(f"{resume} holds weights only (no optimizer state): use --init-from to fine-tune from it")
             optimizer.load_state_dict(raw["optimizer"])
@@ -251,6 +265,7 @@ def train(cfg: TrainConfig) -> dict:
         old_handler = signal.signal(signal.SIGTERM, _on_signal) if master or ddp else None
 
         first_step = step
+        signalled = False
         data_iter = iter(loader)
         t_start = time.time()
         t_log, samples_log = time.time(), 0
@@ -285,10 +300,11 @@ def train(cfg: TrainConfig) -> dict:
             # stopping conditions are agreed by all ranks so that DDP never hangs
             want_stop = (stop["flag"] or (cfg.max_minutes is not None and time.time() - t_start > 60 * cfg.max_minutes)
                          or (cfg.steps_this_run is not None and step - first_step >= cfg.steps_this_run))
+            signalled = stop["flag"]
             if ddp:
-                flag = torch.tensor([1.0 if want_stop else 0.0], device=device)
+                flag = torch.tensor([1.0 if want_stop else 0.0, 1.0 if signalled else 0.0], device=device)
                 dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-                want_stop = bool(flag.item())
+                want_stop, signalled = bool(flag[0].item()), bool(flag[1].item())
 
             if master and (step % cfg.log_interval == 0 or step == cfg.max_steps):
                 loss_value = loss_sum.item()
@@ -337,8 +353,14 @@ def train(cfg: TrainConfig) -> dict:
                 save(CHECKPOINT_NAME)
             rate = (step - first_step) * cfg.batch_size * cfg.grad_accum * world_size / max(train_seconds, 1e-9)
             summary["samples_per_s"] = rate
-            log({"event": "end", **summary},
-                f"done: step {step}, best val loss {best_val:.4f}, {rate:,.0f} samples/s over this run")
+            if signalled:  # not done: the same command with --resume auto continues
+                log({"event": "stopped", **summary})
+                print(f"train: stopped by SIGTERM at step {step} of {cfg.max_steps}; the checkpoint "
+                      f"{out / CHECKPOINT_NAME} is saved, --resume auto continues", file=sys.stderr, flush=True)
+            else:
+                log({"event": "end", **summary},
+                    f"done: step {step}, best val loss {best_val:.4f}, {rate:,.0f} samples/s over this run")
+        summary["stopped_by_signal"] = signalled
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
         return summary
@@ -362,11 +384,11 @@ def main(args: argparse.Namespace) -> int:
             export_weights(Path(cfg.export[0]), Path(cfg.export[1]))
             print(f"wrote weights of {cfg.export[0]} to {cfg.export[1]}")
             return 0
-        train(cfg)
+        summary = train(cfg)
     except (DatasetError, CheckpointError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    return 0
+    return 128 + signal.SIGTERM if summary["stopped_by_signal"] else 0
 
 
 if __name__ == "__main__":

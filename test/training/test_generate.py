@@ -196,3 +196,67 @@ def test_the_default_is_a_budget_and_the_time_limit_stays_an_option():
     timed = _lacam_star_settings(expert_budget=0, time_limit=0.5)
     assert timed["solver"] == {"algorithm": "lacam*", "time_limit": 0.5}  # as manifests had it
     assert gen.expert_options(timed) == {"algorithm": "lacam*", "time_limit": 0.5}
+
+
+def _children(pid):
+    """Pool workers of process `pid` (spawned interpreters running multiprocessing's spawn_main)."""
+    from pathlib import Path as P
+
+    out = []
+    for proc in P("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (proc / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid and b"spawn_main" in cmd:
+            out.append(int(proc.name))
+    return out
+
+
+def _alive(pid):
+    from pathlib import Path as P
+
+    try:
+        state = (P("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_workers_stop_with_the_main_process(tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path as P
+
+    out = tmp_path / "d"
+    cmd = [sys.executable, "-m", "training.generate", "--out", str(out), "--shards", "40", "--val-shards", "0",
+           "--instances-per-shard", "2", "--agents", "32", "--sizes", "20", "--workers", "2", "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=P(__file__).resolve().parents[2], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    workers = []
+    while time.time() < deadline and len(workers) < 2:
+        time.sleep(0.2)
+        workers = _children(proc.pid)
+    assert len(workers) == 2, proc.communicate(timeout=30)
+    time.sleep(1.0)  # they are working on shards now
+    proc.send_signal(getattr(signal, sig))
+    _, stderr = proc.communicate(timeout=60)
+    if sig == "SIGTERM":
+        assert proc.returncode == 128 + signal.SIGTERM and "stopped by SIGTERM" in stderr, stderr[-2000:]
+    gone_by = time.time() + 2.0
+    while time.time() < gone_by and any(_alive(w) for w in workers):
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers)
+    time.sleep(1.0)
+    listed = {s["tokens"] for s in json.loads((out / shards.MANIFEST).read_text())["splits"]["train"]["shards"]}
+    on_disk = {f"train/{p.name}" for p in (out / "train").glob("*.tokens.npy")} if (out / "train").exists() else set()
+    assert on_disk <= listed  # no worker went on to write a shard the manifest does not list
+    if sig == "SIGTERM":
+        assert not list(out.rglob("*.tmp"))

@@ -166,3 +166,46 @@ def test_a_bug_is_not_reported_as_a_user_error(data, tmp_path, monkeypatch, caps
     assert tr.main(_args("--data", str(data), "--out", str(tmp_path / "r"), "--preset", "tiny",
                          "--n-head", "3")) == 1
     assert "divisible" in capsys.readouterr().err
+
+
+def test_sigterm_stops_with_a_checkpoint_a_nonzero_exit_and_no_done(data, tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "training.train", *TINY, "--data", str(data), "--out", str(out),
+           "--batch-size", "16", "--max-steps", "100000", "--log-interval", "1", "--eval-interval", "0",
+           "--threads", "1"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "log.jsonl").exists():
+        time.sleep(0.2)
+    while time.time() < deadline and '"event": "train"' not in (out / "log.jsonl").read_text():
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, stdout[-2000:] + stderr[-2000:]
+    assert "done" not in stdout and "stopped by SIGTERM" in stderr
+    raw = read_raw_checkpoint(out / tr.CHECKPOINT_NAME)  # the state is kept for --resume auto
+    log = [json.loads(line) for line in open(out / "log.jsonl")]
+    assert raw["iter_num"] == log[-1]["step"] and log[-1]["event"] == "stopped"
+    assert not any(r["event"] == "end" for r in log)
+
+
+def test_a_resumed_log_holds_each_step_once(data, tmp_path):
+    import shutil
+
+    common = [*TINY, "--data", str(data), "--batch-size", "16", "--max-steps", "12", "--warmup-steps", "2",
+              "--eval-interval", "4", "--log-interval", "1", "--threads", "1", "--out", str(tmp_path)]
+    tr.train(_config(*common, "--steps-this-run", "4"))
+    shutil.copy(tmp_path / tr.CHECKPOINT_NAME, tmp_path / "step4.pt")
+    tr.train(_config(*common, "--steps-this-run", "4", "--resume", "auto"))
+    # the process dies at step 8 after logging it, before its checkpoint reached the disk:
+    shutil.copy(tmp_path / "step4.pt", tmp_path / tr.CHECKPOINT_NAME)
+    tr.train(_config(*common, "--resume", "auto"))
+    log = [json.loads(line) for line in open(tmp_path / "log.jsonl")]
+    for event in ("train", "val"):
+        steps = [r["step"] for r in log if r["event"] == event]
+        assert steps == sorted(set(steps)), (event, steps)
+    assert [r["step"] for r in log if r["event"] == "train"] == list(range(1, 13))
