@@ -9,13 +9,22 @@
   <maintainer email="maintainers@mapf-gpt-ros.invalid">MAPF-GPT-ROS maintainers</maintainer>
   <license>MIT</license>
 
+  <!-- Exactly the ROS packages the Python code imports (mapf_gpt_ros/*.py). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>mapf_gpt_msgs</exec_depend>
+  <!-- Python libraries with rosdep keys. torch, numba, rerun-sdk and pyarrow have none that
+       this project could check; they come from requirements.txt (scripts/setup.sh). -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
