@@ -1,0 +1,48 @@
+"""The docs/ROS.md subscriber example is the file docs/examples/follow_actions.py, and it
+works: it prints the agent's actions from step 0 on, and ends with exit 0 and no traceback
+on SIGTERM and on SIGINT."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+pytestmark = pytest.mark.ros
+EXAMPLE = REPO / "docs" / "examples" / "follow_actions.py"
+
+
+def test_the_docs_show_the_example_file():
+    doc = (REPO / "docs" / "ROS.md").read_text()
+    block = doc.split("```python\n# docs/examples/follow_actions.py\n", 1)[1].split("```", 1)[0]
+    assert block == EXAMPLE.read_text()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_follower_keeps_the_first_batch_and_stops_cleanly(ros, helpers, tmp_path, sig):
+    weights = helpers["biased_checkpoint"](tmp_path / "right.pt", action=4)
+    follower = subprocess.Popen([sys.executable, str(EXAMPLE), "--agents", "3", "--agent", "2",
+                                 "--namespace", "docs", "--domain-id", str(ros["domain"])],
+                                env=ros["env"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.0)  # subscribed long before the fleet's policy nodes have loaded torch
+        rc, out, result = helpers["run_fleet"](
+            ["--map", "empty:6x6", "--agents", "3", "--max-steps", "5", "--weights", str(weights),
+             "--greedy", "--shards", "0", "--namespace", "docs", "--domain-id", str(ros["domain"])],
+            ros["env"], tmp_path / "out.json")
+        assert rc == 0, out
+        time.sleep(1.0)
+        follower.send_signal(sig)
+        stdout, stderr = follower.communicate(timeout=30)
+    finally:
+        if follower.poll() is None:
+            follower.kill()
+    assert follower.returncode == 0 and "Traceback" not in stderr, stderr
+    lines = stdout.splitlines()
+    assert lines[0].startswith("step 0: agent 2 -> action 4")
+    assert [int(line.split()[1].rstrip(":")) for line in lines] == list(range(len(result["actions"])))
