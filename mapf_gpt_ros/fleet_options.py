@@ -96,6 +96,11 @@ class FleetOptions:
     domain_id: int | None = option(None, "ROS_DOMAIN_ID of the fleet (default: $ROS_DOMAIN_ID or 0)")
     allow_network: bool = option(False, "let DDS discovery use real network interfaces "
                                         "(default: loopback only)")
+    interface: str | None = option(
+        None, "IPv4 address of the one network interface DDS may use (implies network use; "
+        "the other machines go in --peers); default: loopback only")
+    peers: list[str] = option([], "IPv4 addresses of the fleet's other machines (unicast "
+                                  "discovery peers, with --interface)")
     log_dir: str | None = option(None, "folder for the nodes' logs (default: a temp folder)")
     markers: bool = option(False, "also run the marker node: NS/fleet/markers "
                                   "(visualization_msgs/MarkerArray of agents, goals, obstacles)")

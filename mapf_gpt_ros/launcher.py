@@ -230,7 +230,17 @@ def main(args) -> int:
     workdir = Path(tempfile.mkdtemp(prefix="mapf_gpt_fleet_"))
     log_dir = Path(fleet.log_dir) if fleet.log_dir else workdir
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = fleet_environment(fleet.domain_id, fleet.allow_network)
+    profile = None
+    if fleet.interface:
+        from mapf_gpt_ros.environment import interface_profile
+        try:
+            text = interface_profile(fleet.interface, fleet.peers)
+        except ValueError as exc:  # ipaddress: not an IPv4 address
+            print(f"mapf-gpt fleet: --interface/--peers: {exc}", file=sys.stderr)
+            return 2
+        profile = workdir / "fastdds_interface.xml"
+        profile.write_text(text)
+    env = fleet_environment(fleet.domain_id, fleet.allow_network, interface_profile_file=profile)
     try:
         weights, weights_text = _resolve_weights(policy_options, workdir)
     except (CheckpointError, OSError) as exc:
@@ -267,7 +277,8 @@ def main(args) -> int:
     started = time.monotonic()
     mode = ("per-agent" if shards == 0 else f"{shards} shards") + f", shield {shield.describe()}"
     print(f"[fleet] {n} agents on {args_map} ({mode}), namespace {namespace}, weights: {weights_text}, "
-          f"domain {env.get('ROS_DOMAIN_ID', '0')}, {'network allowed' if fleet.allow_network else 'loopback only'}, "
+          f"domain {env.get('ROS_DOMAIN_ID', '0')}, "
+          f"{'interface ' + fleet.interface if fleet.interface else 'network allowed' if fleet.allow_network else 'loopback only'}, "
           f"logs in {log_dir}" + ("" if fleet.log_dir else " (removed after a clean run)"), flush=True)
     failures: list[str] = []
     try:
