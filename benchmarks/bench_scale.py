@@ -59,7 +59,6 @@ def run_size(args) -> dict:
     from mapf_gpt_core.instances import generate_instance
     from mapf_gpt_core.maps import load_map
     from mapf_gpt_core.policy import Policy
-    from mapf_gpt_core.rollout import rollout
 
     n = args.child
     load_start, gflops = load_average(), matmul_gflops()
@@ -76,15 +75,8 @@ def run_size(args) -> dict:
     if policy.device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
     started = time.perf_counter()
-
-    def progress(step, tokens, actions):
-        if step % args.log_every == 0:
-            print(f"  {n:,} agents: step {step}, {time.perf_counter() - started:.0f} s",
-                  file=sys.stderr, flush=True)
-
     cpu0 = time.process_time()
-    result = rollout(instance, policy, max_steps=args.max_steps, keep_trajectory=False,
-                     callback=progress)
+    result, isr_curve = run_episode(instance, policy, args.max_steps, args.log_every, started)
     total_s = time.perf_counter() - started
     cpu_s = time.process_time() - cpu0
     steps = int(result.metrics["ep_length"])
@@ -99,13 +91,39 @@ def run_size(args) -> dict:
         "model_us": timings["policy_s"] * per, "simulator_us": timings["simulator_s"] * per,
         "cpu_us": cpu_s * per, "generate_s": generate_s, "warm_up_s": warm_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "peak_gpu_mb": gpu_mb,
+        "peak_gpu_mb": gpu_mb, "isr_every_log_step": isr_curve,
         "weights_id": policy.checkpoint_id, "precision": args.precision,
         "batch_size": policy.batch_size, "device": str(policy.device), "seed": args.seed,
         "max_steps": args.max_steps, "machine": machine(), "matmul_gflops": gflops,
         "load_start": load_start, "load_end": load_average(),
         "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
+
+
+def run_episode(instance, policy, max_steps: int, log_every: int, started: float):
+    """rollout()'s loop (same calls, same order), with a progress line and the ISR every
+    `log_every` steps: a long run shows how far it is and whether agents still arrive."""
+    import numpy as np
+    from mapf_gpt_core.episode import Episode
+    from mapf_gpt_core.tokenizer import NUM_TOKENS
+
+    episode = Episode(instance, max_steps, keep_trajectory=False)
+    policy.reset()
+    buffer = np.empty((instance.num_agents, NUM_TOKENS), dtype=np.uint8)
+    curve = []
+    while not episode.done:
+        if episode.step_count % log_every == 0:
+            isr = float(episode.metrics()["ISR"])
+            curve.append(isr)
+            print(f"  {instance.num_agents:,} agents: step {episode.step_count}, ISR "
+                  f"{isr:.4f}, {time.perf_counter() - started:.0f} s", file=sys.stderr,
+                  flush=True)
+        tokens = episode.observe(buffer)
+        t0 = time.perf_counter()
+        actions = policy.act(tokens)
+        episode.timings["policy_s"] += time.perf_counter() - t0
+        episode.step(actions)
+    return episode.result(), curve
 
 
 def instance_tokens(instance, rows: int):
