@@ -20,6 +20,7 @@ import torch
 import torch.nn as nn
 from torch.nn import functional as F
 
+from mapf_gpt_core.attention import attention
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
 
 
@@ -95,9 +96,8 @@ class SelfAttention(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, t, c = x.shape
         q, k, v = self.c_attn(x).split(c, dim=2)
-        y = F.scaled_dot_product_attention(
-            self._heads(q), self._heads(k), self._heads(v), attn_mask=None,
-            dropout_p=self.dropout if self.training else 0.0, is_causal=False)
+        y = attention(self._heads(q), self._heads(k), self._heads(v),
+                      dropout_p=self.dropout if self.training else 0.0)
         y = y.transpose(1, 2).reshape(b, t, c)
         return self.resid_dropout(self.c_proj(y))
 
@@ -108,9 +108,8 @@ class SelfAttention(nn.Module):
         q = F.linear(x[:, -1:], w[:c], None if bias is None else bias[:c])
         kv = F.linear(x, w[c:], None if bias is None else bias[c:])
         k, v = kv.split(c, dim=2)
-        y = F.scaled_dot_product_attention(
-            self._heads(q), self._heads(k), self._heads(v), attn_mask=None,
-            dropout_p=self.dropout if self.training else 0.0, is_causal=False)
+        y = attention(self._heads(q), self._heads(k), self._heads(v),
+                      dropout_p=self.dropout if self.training else 0.0)
         return self.resid_dropout(self.c_proj(y.transpose(1, 2).reshape(b, 1, c)))
 
 
