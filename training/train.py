@@ -51,6 +51,21 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.min_lr + 0.5 * (1.0 + math.cos(math.pi * ratio)) * (cfg.lr - cfg.min_lr)
 
 
+def resolve_dtype(name: str, device):
+    """--dtype as a torch dtype. auto: bfloat16 autocast where bf16 matmuls are native (a CUDA
+    device that supports it, a CPU with AMX or AVX512-BF16), else float32. On such a CPU the
+    bf16 step is faster at the same loss curve (benchmarks/results/training_precision.md,
+    test_training_precision); weights, optimizer state, LayerNorm and the residual stream stay
+    float32 either way."""
+    import torch
+
+    from mapf_gpt_core.policy import native_bf16
+
+    if name == "auto":
+        return torch.bfloat16 if native_bf16(device) else torch.float32
+    return {"float32": torch.float32, "bfloat16": torch.bfloat16}[name]
+
+
 def export_weights(src: Path, dst: Path) -> None:
     """Keep only the model (and descriptive metadata) of a training checkpoint."""
     from mapf_gpt_core.checkpoint import read_checkpoint, save_checkpoint
@@ -143,6 +158,10 @@ def train(cfg: TrainConfig) -> dict:
     master = rank == 0
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    # every step frees and reallocates the same activations: keep them in the heap instead of
+    # faulting them in again (5-10 % of a CPU step; benchmarks/results/training_precision.md)
+    from mapf_gpt_core.allocator import keep_freed_memory
+    keep_freed_memory()
 
     out = Path(cfg.out)
     if master:
@@ -207,9 +226,7 @@ def train(cfg: TrainConfig) -> dict:
                     loader.load_state_dict(ls)
         n_params = sum(p.numel() for p in model.parameters())
 
-        dtype = {"float32": torch.float32, "bfloat16": torch.bfloat16}.get(cfg.dtype)
-        if cfg.dtype == "auto":
-            dtype = torch.bfloat16 if device.type == "cuda" and torch.cuda.is_bf16_supported() else torch.float32
+        dtype = resolve_dtype(cfg.dtype, device)
         autocast = torch.autocast(device_type=device.type, dtype=dtype, enabled=dtype != torch.float32)
 
         raw_model = model

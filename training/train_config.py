@@ -75,7 +75,10 @@ class TrainConfig:
     grad_clip: float = option(
         1.0, "clip the global gradient norm to this (0 disables)", group=_OPTIM)
     dtype: str = option(
-        "auto", "autocast dtype; auto = bfloat16 on a CUDA device that supports it, else float32", group=_OPTIM, choices=["auto", "float32", "bfloat16"])
+        "auto", "compute dtype of the forward and backward (weights, optimizer state, LayerNorm and the residual "
+        "stream stay float32): bfloat16 = bf16 autocast; auto = bfloat16 where bf16 matmuls are native (a CUDA "
+        "device that supports it, a CPU with AMX or AVX512-BF16; benchmarks/results/training_precision.md), else float32; "
+        "float32 = no autocast", group=_OPTIM, choices=["auto", "float32", "bfloat16"])
     compile: bool = option(
         False, "torch.compile the model (worth it on GPUs)", group=_OPTIM)
     seed: int = option(
