@@ -3,9 +3,10 @@
 A small fixed dataset whose action is written in the last token, with 20 % of the labels
 redrawn at random (so the loss falls over the run to a floor near 0.66 instead of to 0); the
 same model, data order and schedule trained in float32 and in bf16 autocast give the same
-validation loss at every evaluation within TOLERANCE. Two float32 runs that differ only in
-their seed differ by about 0.02 at the middle of this curve: the tolerance is well inside
-that noise, and far above the 3e-4 that bf16 and float32 differed by when this was written.
+validation loss at every evaluation within TOLERANCE. Measured when this was written: bf16 and
+float32 differed by at most 1.5e-4 at the four evaluations, while two float32 runs that differ
+only in their seed differed by 0.054, 0.034, 0.013 and 0.008 (the noise the tolerance sits
+well inside).
 """
 import json
 from pathlib import Path
@@ -20,7 +21,7 @@ from training import shards
 from training import train as tr
 from training.train_config import TrainConfig
 
-TOLERANCE = 0.01
+TOLERANCE = 0.005
 STEPS = 120
 
 
