@@ -44,6 +44,7 @@ def plot(results: dict, out: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     panels = [p for p in PANELS if any(key_present(results, p[0]))]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
@@ -62,6 +63,7 @@ def plot(results: dict, out: Path) -> None:
             ax.text(0.02, 0.97, "band: ±1 standard error", transform=ax.transAxes, va="top", fontsize=8)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("iteration (0 = BC start)")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
