@@ -63,7 +63,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--iterations", type=int, default=2, help="collect + fine-tune rounds (a finished run extends when raised)")
     g.add_argument("--instances", type=int, default=160, help="fresh instances played per iteration")
     g.add_argument("--instances-per-shard", type=int, default=16, help="instances per data shard (rolled out as one batch)")
-    g.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="collection worker processes")
+    g.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="collection worker processes (--backend ray: the CPUs of the local Ray it starts; the cluster's own with --ray-address)")
+    from training.ray_backend import CollectionBackend
+    CollectionBackend.add_arguments(g)
+    g.add_argument("--async-collect", action="store_true", help="with --backend ray: collect iteration K+1's data while iteration K fine-tunes, with the weights iteration K started from (the synchronous loop waits for K's weights): iterations 0 and 1 collect with --weights, iteration K >= 2 with iteration K-2's fine-tuned weights (OUT/iter_{K-2}/weights.pt); each iteration still fine-tunes from the latest weights")
     g.add_argument("--seed", type=int, default=0, help="run seed: shifts every instance seed and the policy's sampling")
     g.add_argument("--collect-only", action="store_true", help="collect the next iteration's data with the current weights and stop (no fine-tuning; a later run without this flag fine-tunes on it)")
     g = p.add_argument_group("delta data")
@@ -301,12 +304,22 @@ def _work(job):
     return shard_job(job, build_shard)
 
 
-def collect(root: Path, settings: dict, instances: int, workers: int = 1, progress: bool = True) -> dict:
-    """Collect (or resume collecting) one iteration's data; return its manifest."""
+def collect(root: Path, settings: dict, instances: int, workers: int = 1, progress: bool = True,
+            pool=None) -> dict:
+    """Collect (or resume collecting) one iteration's data; return its manifest. `pool`: run the
+    shards there (training.ray_backend.RayShardPool(build_shard)) instead of `workers` processes."""
     from training.generate import generate
 
     shards = -(-instances // settings["seeds"]["instances_per_shard"])
-    return generate(Path(root), settings, shards, 0, workers, progress, work=_work)
+    return generate(Path(root), settings, shards, 0, workers, progress, work=_work, pool=pool)
+
+
+def collection_weights(start: Path, done: list[dict], iteration: int, lag: int) -> Path:
+    """The weights that collect `iteration`'s data: those `lag` iterations before the latest
+    (0: the synchronous loop; 1: --async-collect, which collects while the previous iteration
+    fine-tunes); `start` before the first iteration's weights exist."""
+    source = iteration - lag  # the iteration whose starting weights collect
+    return Path(done[source - 1]["weights"]) if source >= 1 else Path(start)
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -334,8 +347,24 @@ def _load_state(out: Path) -> dict:
 
 
 def run(args) -> dict:
-    """The DDG loop (resumable: finished iterations are kept, an unfinished one continues)."""
+    """The DDG loop (resumable: finished iterations are kept, an unfinished one continues), its
+    collection in worker processes or on Ray (training.ray_backend), ahead with --async-collect."""
+    import contextlib
+
+    from training.ray_backend import CollectionAhead, CollectionBackend, RaySession
+
+    backend = CollectionBackend.from_args(args)
+    if getattr(args, "async_collect", False) and not backend.uses_ray:
+        raise ConfigError("--async-collect collects on Ray: add --backend ray (or --ray-address)")
+    with RaySession(args.workers, backend.ray_address) if backend.uses_ray else contextlib.nullcontext():
+        with CollectionAhead() as ahead:
+            return _run(args, backend, ahead)
+
+
+def _run(args, backend, ahead) -> dict:
     import torch
+
+    from training.ray_backend import RayShardPool
 
     from mapf_gpt_core.checkpoint import CheckpointError, load_checkpoint
     from mapf_gpt_core.fileio import atomic_write_json
@@ -352,6 +381,16 @@ def run(args) -> dict:
     if state.get("mode", args.mode) != args.mode:
         raise RunStateError(f"{out} is a --mode {state['mode']} run; use a new --out for --mode {args.mode}")
     state["mode"] = args.mode
+    async_collect = bool(getattr(args, "async_collect", False))
+    if state.get("async_collect", async_collect) != async_collect and state["iterations"]:
+        raise RunStateError(f"{out} was collected {'with' if state['async_collect'] else 'without'} --async-collect "
+                            "(which decides the weights that collect each iteration); use the same, or a new --out")
+    state["async_collect"] = async_collect
+    lag = 1 if async_collect else 0
+
+    def pool():
+        return RayShardPool(build_shard, stop=ahead.stop) if backend.uses_ray else None
+
     if args.threads:
         torch.set_num_threads(args.threads)
     done = state["iterations"]
@@ -365,8 +404,12 @@ def run(args) -> dict:
     for it in range(len(done), iterations):
         t0 = time.time()
         folder = out / f"iter_{it:02d}"
-        settings = collect_settings(args, weights, it)
-        manifest = collect(folder / "data", settings, args.instances, args.workers, not args.no_progress)
+        collector = collection_weights(Path(args.weights), done, it, lag)
+        settings = collect_settings(args, collector, it)
+        if ahead.running(it):  # started while the previous iteration fine-tuned
+            manifest = ahead.result(it)
+        else:
+            manifest = collect(folder / "data", settings, args.instances, args.workers, not args.no_progress, pool())
         counts = manifest["counts"]["train"]
         shards = manifest["splits"]["train"]["shards"]
         policy_csr = float(np.mean([s["policy_CSR"] for s in shards if s.get("policy_CSR") is not None] or [np.nan]))
@@ -374,7 +417,7 @@ def run(args) -> dict:
         print(f"ddg: iteration {it}: {counts['samples']:,} new pairs from {args.instances} instances{seen}", flush=True)
         record = {"iteration": it, "data": str(folder / "data"), "samples": counts["samples"],
                   "collect_policy_CSR": None if np.isnan(policy_csr) else policy_csr,
-                  "collected_with": str(weights)}
+                  "collected_with": str(collector)}
         if args.collect_only:  # not a finished iteration: a later run fine-tunes on this data
             state["collected"] = record
             break
@@ -383,6 +426,10 @@ def run(args) -> dict:
         if counts["samples"] == 0:
             raise RunStateError(f"iteration {it} collected no pairs (the policy never lost by --min-delta "
                              f"{args.min_delta}); nothing to fine-tune on")
+        if async_collect and it + 1 < iterations:  # the next iteration's data, while this one fine-tunes
+            ahead.start(it + 1, collect, out / f"iter_{it + 1:02d}" / "data",
+                        collect_settings(args, collection_weights(Path(args.weights), done, it + 1, lag), it + 1),
+                        args.instances, progress=False, pool=pool())
         from training.train import train as train_run
         summary = train_run(_train_config(args, it, data_dirs, weights, folder / "run"))
         if summary["step"] < args.steps:  # stopped by a signal: the iteration is not done

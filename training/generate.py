@@ -45,7 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instances-per-shard", type=int, default=50, help="instances (seeds) per shard")
     add_instance_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="dataset seed: shifts every instance seed (train and val)")
-    p.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="worker processes")
+    p.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)),
+                   help="worker processes (--backend ray: the CPUs of the local Ray it starts; the cluster's own with --ray-address)")
+    from training.ray_backend import CollectionBackend
+    CollectionBackend.add_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
 
 
@@ -261,9 +264,11 @@ _work = shard_job
 # ----------------------------------------------------------------------------- the driver
 
 def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: int = 1,
-             progress: bool = True, work=None) -> dict:
+             progress: bool = True, work=None, pool=None) -> dict:
     """Create or resume a dataset; return the final manifest. `work(job) -> (split, entry)`
-    builds and writes one shard (default: expert data; training.ddg passes its own)."""
+    builds and writes one shard (default: expert data; training.ddg passes its own), run in
+    `workers` processes; or `pool(jobs)` yields (split, entry) for the jobs as they finish
+    (training.ray_backend.RayShardPool: Ray tasks), and `work` and `workers` are not used."""
     work = work or _work
     from mapf_gpt_core.fileio import atomic_write_json
     from training.shards import MANIFEST, DatasetError, empty_manifest, find_bad_shards, read_manifest, update_counts
@@ -315,7 +320,10 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
 
     try:
         with _stop_on_sigterm():
-            if workers <= 1:
+            if pool is not None:
+                for split, entry in pool(jobs):
+                    record(split, entry)
+            elif workers <= 1:
                 for job in jobs:
                     record(*work(job))
             else:
@@ -385,8 +393,11 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError("--shards/--val-shards must be >= 0 and --workers >= 1")
         check_seed_ranges(settings, args.shards, args.val_shards)
         t0 = time.time()
-        manifest = generate(Path(args.out), settings, args.shards, args.val_shards, args.workers,
-                            progress=not args.no_progress)
+        from training.ray_backend import CollectionBackend, RaySession, RayShardPool
+        backend = CollectionBackend.from_args(args)
+        with RaySession(args.workers, backend.ray_address) if backend.uses_ray else contextlib.nullcontext():
+            manifest = generate(Path(args.out), settings, args.shards, args.val_shards, args.workers,
+                                progress=not args.no_progress, pool=RayShardPool() if backend.uses_ray else None)
     except (DatasetError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
