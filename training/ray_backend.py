@@ -80,20 +80,22 @@ def import_ray():
 class RaySession:
     """A connection to Ray for one command: `with RaySession(num_cpus, address): ...`.
     No address: a new local Ray (loopback, no dashboard) of num_cpus CPUs, shut down at exit.
-    An address: that cluster, disconnected (not stopped) at exit."""
+    An address: that cluster, disconnected (not stopped) at exit. A process already connected
+    to Ray (a library caller, a test) keeps its connection: it is used and left open."""
 
     def __init__(self, num_cpus: int, address: str | None = None):
         if address is None and num_cpus < 1:
             raise ConfigError(f"a local Ray needs at least 1 CPU, got {num_cpus}")
         self.num_cpus = num_cpus
         self.address = address
+        self.owned = False
 
     def __enter__(self) -> "RaySession":
         import logging
 
         ray = import_ray()
         if ray.is_initialized():
-            raise RayUnavailable("Ray is already initialised in this process")
+            return self
         common = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
         try:
             if self.address is None:
@@ -107,12 +109,15 @@ class RaySession:
                 ray.init(address=self.address, **common)
         except ConnectionError as e:
             raise RayUnavailable(f"--ray-address {self.address}: {e}") from None
+        self.owned = True
         return self
 
     def __exit__(self, *exc) -> None:
-        import ray
+        if self.owned:
+            import ray
 
-        ray.shutdown()
+            ray.shutdown()
+            self.owned = False
 
 
 def _build_task(build, settings: dict, split: str, index: int):
