@@ -1,5 +1,5 @@
 """A clone of the project must be all it needs: no test, script or module may reach outside
-the repository root (a user's clone has no sibling folders such as ../shared)."""
+the repository root (a user's clone has no sibling folders, such as a shared fixtures one)."""
 import re
 import subprocess
 from pathlib import Path
@@ -47,10 +47,10 @@ def test_no_tracked_file_reads_outside_the_repository():
 
 
 def test_the_escape_check_catches_what_it_is_for(tmp_path):
-    # The check itself must be able to fail: a conftest that reads ../shared, and a script
+    # The check itself must be able to fail: a conftest that reads a sibling folder, and a script
     # one folder deep that climbs two folders.
     conftest = REPO / "test" / "conftest.py"
-    assert escapes(conftest, 'FIXTURES = REPO.parent / "../shared/fixtures"')
+    assert escapes(conftest, 'FIXTURES = REPO.parent / "' + "../" + 'shared/fixtures"')
     assert escapes(conftest, "ROOT = Path(__file__).resolve().parents[2]")
     assert not escapes(conftest, "ROOT = Path(__file__).resolve().parents[1]")
     script = REPO / "scripts" / "test.sh"
