@@ -2,8 +2,8 @@
 
 Runs the same small `mapf-gpt ddg` loop (the shipped weights, a small BC dataset made first,
 --iterations N) with `--backend ray` twice per repetition, synchronous and with
---async-collect, alternating (sync, async, sync, ...) so that a changing load hits both alike, after an
-untimed one-iteration run that warms the Ray workers up.
+--async-collect, in ABBA order (sync, async, async, sync, ...) so that a load drifting over the
+run favours neither, after an untimed one-iteration run that warms the Ray workers up.
 Iteration 0 is the same in both (nothing to overlap yet); from iteration 1 on the asynchronous
 loop has collected the iteration's data while the previous one fine-tuned. The table gives,
 per mode, the median over repetitions of the mean wall time of iterations 1..N-1 and of the
@@ -81,11 +81,14 @@ def main() -> int:
         warm = argparse.Namespace(**{**vars(a), "iterations": 1, "steps": 1})
         run_once(warm, data, Path(tmp) / "warm-up", asynchronous=False)
         for rep in range(a.reps):
-            for name in results:
+            # ABBA: the order flips every repetition, so a load that drifts over the run does
+            # not favour the mode that always runs second
+            for name in (list(results) if rep % 2 == 0 else list(results)[::-1]):
+                load = os.getloadavg()[0]
                 out = Path(tmp) / f"{name}_{rep}"
                 seconds, total = run_once(a, data, out, name == "asynchronous")
                 results[name].append((seconds, total))
-                print(f"  {name} run {rep}: iterations " + ", ".join(f"{s:.0f}" for s in seconds)
+                print(f"  {name} run {rep} (load {load:.1f}): iterations " + ", ".join(f"{s:.0f}" for s in seconds)
                       + f" s; whole run {total:.0f} s", flush=True)
                 shutil.rmtree(out)
     print()
