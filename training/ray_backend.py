@@ -14,7 +14,6 @@ it is shut down when the command ends. With --ray-address the tasks go to that c
 from __future__ import annotations
 
 import os
-import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,16 +64,31 @@ class CollectionBackend:
 
 
 def import_ray():
-    """The ray module, imported so that a Ray this process starts stays on the loopback."""
-    os.environ[_LOCAL_ONLY_ENV] = "0"
+    """The ray module (RayUnavailable without the package)."""
     try:
         import ray
     except ImportError:
         raise RayUnavailable(f"--backend ray needs the ray package: pip install '{REQUIREMENT}'") from None
-    # ray read the switch when first imported; a process that imported it earlier is set here
-    import ray._private.ray_constants as constants
-    constants.ENABLE_RAY_CLUSTER = False
     return ray
+
+
+def _init_local(ray, **kwargs):
+    """ray.init of a new local Ray whose processes all take the loopback address. The switch is
+    on only while the processes start (they inherit it; the workers start from the raylet), so
+    a later connection to a real cluster from this process advertises a reachable address."""
+    import ray._private.ray_constants as constants
+
+    saved_env, saved_flag = os.environ.get(_LOCAL_ONLY_ENV), constants.ENABLE_RAY_CLUSTER
+    os.environ[_LOCAL_ONLY_ENV] = "0"
+    constants.ENABLE_RAY_CLUSTER = False  # ray read the variable when it was imported
+    try:
+        return ray.init(address="local", _node_ip_address=LOOPBACK, **kwargs)
+    finally:
+        constants.ENABLE_RAY_CLUSTER = saved_flag
+        if saved_env is None:
+            os.environ.pop(_LOCAL_ONLY_ENV, None)
+        else:
+            os.environ[_LOCAL_ONLY_ENV] = saved_env
 
 
 class RaySession:
@@ -99,7 +113,7 @@ class RaySession:
         common = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
         try:
             if self.address is None:
-                context = ray.init(address="local", num_cpus=self.num_cpus, _node_ip_address=LOOPBACK, **common)
+                context = _init_local(ray, num_cpus=self.num_cpus, **common)
                 node_ip = context.address_info.get("node_ip_address")
                 if node_ip != LOOPBACK:  # a Ray version that ignores the switch: never run exposed
                     ray.shutdown()

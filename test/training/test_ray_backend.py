@@ -8,16 +8,14 @@ import subprocess
 from pathlib import Path
 
 import pytest
+import ray  # a requirement (requirements.txt): a venv without it fails here, never skips
 
-ray = pytest.importorskip("ray", reason="the Ray backend needs the ray package (requirements.txt)")
-
-from mapf_gpt_core.checkpoint import save_checkpoint  # noqa: E402
-from mapf_gpt_core.config import ConfigError  # noqa: E402
-from mapf_gpt_core.model import random_model  # noqa: E402
-from training import ddg  # noqa: E402
-from training import generate as gen  # noqa: E402
-from training import shards  # noqa: E402
-from training import ray_backend  # noqa: E402
+from mapf_gpt_core.checkpoint import save_checkpoint
+from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.model import random_model
+from training import ddg
+from training import generate as gen
+from training import ray_backend, shards
 
 pytestmark = pytest.mark.slow  # a local Ray takes 10-30 s to start on the shared 2-core machine
 
