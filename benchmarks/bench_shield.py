@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mapf_gpt_core.constants import (DDG_SEEDS, EVALUATE_SEEDS, GENERATE_TRAIN_SEEDS,  # noqa: E402
                                      GENERATE_VAL_SEEDS)
-from mapf_gpt_core.shield import DEFAULT_WEIGHT, ShieldConfig  # noqa: E402
+from mapf_gpt_core.shield import DEFAULT_ORDER, DEFAULT_WEIGHT, ShieldConfig  # noqa: E402
 
 # our own draw for choosing the ranking: past every range the project's jobs use
 SELECTION_SEEDS = range(2**62, 2**62 + 1_000_000)
@@ -71,12 +71,14 @@ def mean_metrics(metrics: list[dict]) -> dict:
 
 # ------------------------------------------------------------------------------ instances
 
-def selection_instances(count: int, agents: int = 32, spec: str = "maze:21x21") -> list:
+def selection_instances(count: int, agents: int = 32, spec: str = "maze:21x21",
+                        skip: int = 0) -> list:
+    """Instances skip .. skip + count - 1 of the selection draw."""
     from mapf_gpt_core.instances import generate_instance
     from mapf_gpt_core.maps import load_map
 
     out, k = [], 0
-    while len(out) < count:
+    while len(out) < skip + count:
         seed = SELECTION_SEEDS.start + k
         k += 1
         md = load_map(spec, seed=seed)
@@ -84,7 +86,7 @@ def selection_instances(count: int, agents: int = 32, spec: str = "maze:21x21") 
             out.append(generate_instance(md, agents, seed=seed, name=f"{spec}#{seed}"))
         except ValueError:
             continue
-    return out
+    return out[skip:]
 
 
 def benchmark_instances(suite: str, agents: int, count: int) -> list:
@@ -137,33 +139,36 @@ def expert_rows(instances, algorithm: str, max_steps: int, time_limit: float):
 
 # ------------------------------------------------------------------------------ select
 
-def selection_candidates(weights: list[float]) -> list[tuple[str, ShieldConfig | None]]:
+def selection_candidates(weights: list[float], sampled_weights: list[float]
+                         ) -> list[tuple[str, ShieldConfig | None]]:
     rows = [("policy alone", None), ("naive", ShieldConfig("naive")),
             ("cs-pibt distance", ShieldConfig("cs-pibt", "distance"))]
     rows += [(f"cs-pibt blend {w:g} greedy", ShieldConfig("cs-pibt", "blend", w, "greedy"))
              for w in weights]
     rows += [(f"cs-pibt blend {w:g} sampled", ShieldConfig("cs-pibt", "blend", w, "sampled"))
-             for w in weights if w in (0.5, 1.0, 1.5)]
+             for w in sampled_weights]
     rows += [("cs-pibt policy greedy", ShieldConfig("cs-pibt", "policy", 1.0, "greedy")),
              ("cs-pibt policy sampled", ShieldConfig("cs-pibt", "policy", 1.0, "sampled"))]
     return rows
 
 
 def run_select(args) -> list[dict]:
-    instances = selection_instances(args.instances)
+    instances = selection_instances(args.instances, skip=args.skip)
     policy = make_policy(args.weights)
     weights = [float(x) for x in args.weights_grid.split(",")]
+    sampled = [float(x) for x in args.sampled_weights.split(",")]
     log = Path(args.log) if args.log else None
     done = load_log(log)
     rows = []
     print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}); "
-          f"maze:21x21, 32 agents, {args.instances} instances of the selection draw "
-          f"(seeds {SELECTION_SEEDS.start}+), {args.max_steps} steps")
+          f"maze:21x21, 32 agents, instances {args.skip}..{args.skip + args.instances - 1} of "
+          f"the selection draw (seeds {SELECTION_SEEDS.start}+), {args.max_steps} steps")
     print("| ranking | CSR | ISR | SoC | seconds |\n| --- | --- | --- | --- | --- |", flush=True)
-    for name, config in selection_candidates(weights):
+    for name, config in selection_candidates(weights, sampled):
         if args.only and name not in args.only.split(";"):
             continue
-        key = f"select|{name}|{args.instances}|{args.max_steps}|{policy.checkpoint_id}"
+        key = (f"select|{name}|{args.instances}|{args.skip}|{args.max_steps}|"
+               f"{policy.checkpoint_id}")
         if key in done:
             row = done[key]
         else:
@@ -281,9 +286,9 @@ def run_scaling(args) -> list[dict]:
 DEFAULT_ROWS = "mazes:32,random:16,random:64,warehouse:64,warehouse:128"
 
 
-def table_algorithms(weight: float) -> list[tuple[str, str, ShieldConfig | None]]:
+def table_algorithms(weight: float, order: str) -> list[tuple[str, str, ShieldConfig | None]]:
     """(name, kind, shield) of the table's columns; kind policy or an expert algorithm."""
-    cs = ShieldConfig("cs-pibt", "blend", weight, "greedy")
+    cs = ShieldConfig("cs-pibt", "blend", weight, order)
     return [("policy alone", "policy", None), ("policy + naive", "policy", ShieldConfig("naive")),
             (f"policy + {cs.describe()}", "policy", cs), ("PIBT alone", "pibt", None),
             ("LaCAM*", "lacam*", None)]
@@ -300,7 +305,7 @@ def run_table(args) -> list[dict]:
     log = Path(args.log) if args.log else None
     done = load_log(log)
     policy = make_policy(args.weights)
-    algorithms = table_algorithms(args.weight)
+    algorithms = table_algorithms(args.weight, args.order)
     print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}), sampled "
           f"actions (seeded once per row); POGEMA benchmark maps, first {args.instances} "
           f"instances of each suite, 128 steps; LaCAM* {args.time_limit:g} s")
@@ -318,6 +323,8 @@ def run_table(args) -> list[dict]:
                    f"{args.time_limit}")
             if key in done:
                 row = done[key]
+            elif args.only_unshielded_baselines and shield is not None:
+                continue
             else:
                 if kind == "policy":
                     metrics, seconds = policy_rows(instances, policy, 128, shield)
@@ -332,6 +339,8 @@ def run_table(args) -> list[dict]:
             rows.append(row)
         lacam = per_algorithm["LaCAM*"]["per_instance"]
         for name, _, _ in algorithms:
+            if name not in per_algorithm:
+                continue
             row = per_algorithm[name]
             mine = row["per_instance"]
             both = [i for i in range(len(mine)) if mine[i]["CSR"] == 1 and lacam[i]["CSR"] == 1]
@@ -353,7 +362,7 @@ def run_lacam(args) -> list[dict]:
     log = Path(args.log) if args.log else None
     done = load_log(log)
     policy = make_policy(args.weights)
-    ranking = ShieldConfig("cs-pibt", "blend", args.weight, "greedy")
+    ranking = ShieldConfig("cs-pibt", "blend", args.weight, args.order)
     solve_with_policy(benchmark_instances("mazes", 8, 1)[0], policy, time_limit=30)  # compile
     print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}); first "
           f"{args.instances} instances of each suite; time limit {args.time_limit:g} s; "
@@ -415,6 +424,8 @@ def main(argv=None) -> int:
     s.add_argument("--instances", type=int, default=64)
     s.add_argument("--max-steps", type=int, default=128)
     s.add_argument("--weights-grid", default="0.25,0.5,0.75,1.0,1.25,1.5,2.0")
+    s.add_argument("--sampled-weights", default="0.5,1.0,1.5")
+    s.add_argument("--skip", type=int, default=0, help="start this many instances into the draw")
     s.add_argument("--only", default=None, help="';'-separated row names to run")
     c = sub.add_parser("scaling", help="shield step time from 2^10 to 2^17 agents")
     c.add_argument("--min-exponent", type=int, default=10)
@@ -425,11 +436,15 @@ def main(argv=None) -> int:
     t.add_argument("--rows", default=DEFAULT_ROWS, help="suite:agents,...")
     t.add_argument("--instances", type=int, default=64)
     t.add_argument("--weight", type=float, default=DEFAULT_WEIGHT, help="blend weight")
+    t.add_argument("--order", default=DEFAULT_ORDER, help="greedy or sampled")
     t.add_argument("--time-limit", type=float, default=2.0, help="LaCAM* seconds")
+    t.add_argument("--only-unshielded-baselines", action="store_true",
+                   help="run only the columns without a shield (the others can follow later)")
     m = sub.add_parser("lacam", help="lacam-policy against LaCAM and LaCAM*")
     m.add_argument("--rows", default="mazes:32", help="suite:agents,...")
     m.add_argument("--instances", type=int, default=64)
     m.add_argument("--weight", type=float, default=DEFAULT_WEIGHT, help="blend weight")
+    m.add_argument("--order", default=DEFAULT_ORDER, help="greedy or sampled")
     m.add_argument("--time-limit", type=float, default=10.0)
     for q in (s, c, t, m):
         q.add_argument("--weights", type=Path, default=WEIGHTS)

@@ -54,8 +54,9 @@ SHIELDS = ("none", "naive", "cs-pibt")
 RANKINGS = ("blend", "policy", "distance")
 ORDERS = ("greedy", "sampled")
 DISTANCES = ("auto", "table", "window")
-# lambda of the blend, chosen on the selection draw (benchmarks/bench_shield.py --select)
+# the blend's weight and order, chosen on our own selection draw (bench_shield.py select)
 DEFAULT_WEIGHT = 1.0
+DEFAULT_ORDER = "greedy"
 TABLE_BUDGET_BYTES = 256 * 2**20
 PROBABILITY_TOLERANCE = 1e-3  # |sum - 1| a row may have (float32 softmax, ROS float32 fields)
 
@@ -81,8 +82,8 @@ class ShieldConfig:
     shield_ranking: str = option("blend", "how cs-pibt ranks an agent's moves: blend (distance "
                                           "- weight * p), policy (p alone) or distance (PIBT's)")
     shield_weight: float = option(DEFAULT_WEIGHT, "weight of p(move) in the blend ranking")
-    shield_order: str = option("greedy", "greedy (rank by p) or sampled (the policy's own "
-                                         "choice first, the rest sampled from p)")
+    shield_order: str = option(DEFAULT_ORDER, "greedy (rank by p) or sampled (the policy's "
+                                              "own choice first, the rest sampled from p)")
     shield_distances: str = option("auto", "distances cs-pibt ranks and swaps by: table (full "
                                            "goal-distance fields), window (the policy's 11x11 "
                                            "window) or auto (table while it fits 256 MiB)")
@@ -381,6 +382,7 @@ def make_shield(config, instance):
     return CSPIBTShield(instance.grid, instance.starts, instance.goals, config)
 
 
-__all__ = ["SHIELDS", "RANKINGS", "ORDERS", "DISTANCES", "DEFAULT_WEIGHT", "ShieldConfig",
+__all__ = ["SHIELDS", "RANKINGS", "ORDERS", "DISTANCES", "DEFAULT_WEIGHT", "DEFAULT_ORDER",
+           "ShieldConfig",
            "shield_config", "check_probabilities", "one_hot", "windows_from_tokens", "ranking_bias",
            "NaiveShield", "CSPIBTShield", "make_shield"]

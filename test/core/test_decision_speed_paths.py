@@ -102,13 +102,20 @@ def test_importing_the_policy_keeps_freed_memory():
     assert keep_freed_memory() is (os.environ.get(OPT_OUT_VARIABLE, "1") != "0")
 
 
-def _faults_per_row(policy: Policy, tokens: np.ndarray) -> float:
+def _faults_per_row(policy: Policy, tokens: np.ndarray, windows: int = 4) -> float:
+    """Fewest minor faults per row over `windows` windows of three calls each. With several
+    threads each one's arena reaches its working size at its own pace, so an early window may
+    still grow the heap a little; the old allocator faults every window alike."""
     policy.act(tokens)
-    policy.act(tokens)   # the heap reaches its working size
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(3):
-        policy.act(tokens)
-    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / (3 * len(tokens))
+    policy.act(tokens)
+    fewest = float("inf")
+    for _ in range(windows):
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(3):
+            policy.act(tokens)
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+        fewest = min(fewest, faults / (3 * len(tokens)))
+    return fewest
 
 
 _FAULTS_CHILD = """
