@@ -17,9 +17,12 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>mapf_gpt_msgs</exec_depend>
-  <!-- Python libraries with rosdep keys. torch, numba, rerun-sdk and pyarrow have none that
-       this project could check; they come from requirements.txt (scripts/setup.sh). -->
+  <!-- Python libraries by their rosdep keys (rosdep/python.yaml of ros/rosdistro, 2026-08).
+       rerun-sdk, pyarrow and ray have no key there; they, and pinned versions of the rest,
+       come from requirements.txt (scripts/setup.sh). -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
 

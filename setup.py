@@ -1,7 +1,8 @@
 """Installs the three Python packages of the suite and its console scripts.
 
-The ROS interface package (msg_schemas/) is built separately with CMake by
-scripts/setup.sh, because rosidl code generation is not a setuptools job.
+The ROS interface package (msg_schemas/, mapf_gpt_msgs) is a package of its own: scripts/setup.sh
+builds it with CMake into the venv, and a colcon workspace builds both (README "ROS 2
+workspace"), because rosidl code generation is not a setuptools job.
 """
 from setuptools import find_packages, setup
 
@@ -27,11 +28,14 @@ setup(
             "training = training.commands:COMMANDS",
             "ros = mapf_gpt_ros.commands:COMMANDS",
         ],
+        # The command line, and the nodes under ROS's snake_case executable names
+        # (`ros2 run mapf_gpt_ros simulator_node`; setup.cfg puts them in lib/mapf_gpt_ros).
         "console_scripts": [
             "mapf-gpt = mapf_gpt_core.cli:main",
-            "mapf-gpt-simulator-node = mapf_gpt_ros.simulator_node:main",
-            "mapf-gpt-policy-node = mapf_gpt_ros.policy_node:main",
-            "mapf-gpt-recorder-node = mapf_gpt_ros.recorder_node:main",
+            "simulator_node = mapf_gpt_ros.simulator_node:main",
+            "policy_node = mapf_gpt_ros.policy_node:main",
+            "recorder_node = mapf_gpt_ros.recorder_node:main",
+            "marker_node = mapf_gpt_ros.marker_node:main",
         ]
     },
 )

@@ -20,7 +20,7 @@ from mapf_gpt_ros.nodecli import NodeCommand
 from nav_msgs.msg import OccupancyGrid
 from visualization_msgs.msg import MarkerArray
 
-COMMAND = NodeCommand(prog="mapf-gpt-marker-node", description=__doc__.split("\n\n")[0])
+COMMAND = NodeCommand(prog="marker_node", description=__doc__.split("\n\n")[0])
 
 
 class MarkerNode(Node):
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=["mapf-gpt-marker-node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=["marker_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     stop = {"flag": False}
 
     def on_signal(signum, _frame):

@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError
     from mapf_gpt_ros.step_wait import StepWaiter
 
-    rclpy.init(args=["mapf-gpt-policy-node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=["policy_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     stop = {"flag": False}
 
@@ -71,10 +71,10 @@ def main(argv: list[str] | None = None) -> int:
             serving = read_serving(flags)
             nodes = build_nodes(serving, flags)
         except (ParameterError, CheckpointError, OptionError) as exc:
-            print(f"mapf-gpt-policy-node: {type(exc).__name__}: {exc}", file=sys.stderr)
+            print(f"policy_node: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 2
         except NameTakenError as exc:
-            print(f"mapf-gpt-policy-node: {exc}", file=sys.stderr)
+            print(f"policy_node: {exc}", file=sys.stderr)
             return NAME_TAKEN
         executor = SingleThreadedExecutor()
         for node in nodes:

@@ -51,7 +51,7 @@ class ServingOptions:
 LIVE = ("weights",)  # setting it reloads, exactly as ~/reload_weights does
 
 COMMAND = NodeCommand(
-    prog="mapf-gpt-policy-node",
+    prog="policy_node",
     description="The policy node: decides actions from agents' local observations with the "
     "MAPF-GPT policy. Serves one agent (agent_id), several agents with one node each "
     "(agent_ids) or one shard (shard_id).",

@@ -36,7 +36,7 @@ class RecorderOptions:
     result_timeout: float = option(3.0, "seconds to wait for /fleet/result after the final state")
 
 
-COMMAND = NodeCommand(prog="mapf-gpt-recorder-node", description=__doc__.split("\n\n")[0],
+COMMAND = NodeCommand(prog="recorder_node", description=__doc__.split("\n\n")[0],
                       params=params_of(RecorderOptions))
 
 ROS_COUNTERS = ("missed_actions", "rejected_messages", "late_messages", "step_latency_ms")
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=["mapf-gpt-recorder-node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=["recorder_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     stop = {"flag": False}
 
     def on_signal(signum, _frame):
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             node = RecorderNode(flags)
         except ParameterError as exc:
-            print(f"mapf-gpt-recorder-node: {exc}", file=sys.stderr)
+            print(f"recorder_node: {exc}", file=sys.stderr)
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             return node.run(executor, stop)
         except OSError as exc:  # the recording cannot be written (folder, disk, permissions)
             why = exc if isinstance(exc, OutputError) else f"cannot write {node.options.output}: {exc}"
-            print(f"mapf-gpt-recorder-node: {why}", file=sys.stderr)
+            print(f"recorder_node: {why}", file=sys.stderr)
             return 2
     finally:
         if node is not None:

@@ -54,7 +54,7 @@ class SimulatorNodeOptions:
 LIVE = ("step_period",)
 
 COMMAND = NodeCommand(
-    prog="mapf-gpt-simulator-node",
+    prog="simulator_node",
     description=__doc__.split("\n\n")[0] + " Publishes /map (nav_msgs/OccupancyGrid, transient "
     "local), the agents' observations, /fleet/state and /fleet/result.",
     params=(params_of(InstanceOptions) + params_of(SimulatorOptions, live=LIVE)
@@ -405,22 +405,22 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=["mapf-gpt-simulator-node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=["simulator_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
             node = SimulatorNode(flags)
         except (ParameterError, InstanceError) as exc:
-            print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
+            print(f"simulator_node: {exc}", file=sys.stderr)
             return 2
         except NameTakenError as exc:
-            print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
+            print(f"simulator_node: {exc}", file=sys.stderr)
             return NAME_TAKEN
         try:  # before the episode: a summary that cannot be written is refused now
             if node.node_options.output:
                 check_writable(node.node_options.output, "output")
         except OutputError as exc:
-            print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
+            print(f"simulator_node: {exc}", file=sys.stderr)
             return 2
 
         def stop(signum, _frame):
@@ -433,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             node.wait_for_peers(executor)
         except NameTakenError as exc:  # nothing published yet: the other fleet saw nothing
-            print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
+            print(f"simulator_node: {exc}", file=sys.stderr)
             return NAME_TAKEN
         node.publish_map()
         summary = node.run_episode(executor)
@@ -442,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 write_json(node.node_options.output, summary)
             except OutputError as exc:
-                print(f"mapf-gpt-simulator-node: {exc}", file=sys.stderr)
+                print(f"simulator_node: {exc}", file=sys.stderr)
                 return 2
         m = summary["metrics"]
         node.get_logger().info(
