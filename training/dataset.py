@@ -62,6 +62,7 @@ def _import_arrow(src: str, out: Path, split: str, manifest: dict, rows_per_shar
 
 
 def main(args: argparse.Namespace) -> int:
+    from mapf_gpt_core.fileio import OutputError
     try:
         if args.tool == "info":
             root = Path(args.dataset)
@@ -97,9 +98,9 @@ def main(args: argparse.Namespace) -> int:
         elif args.tool == "rebalance":
             rebalance(Path(args.dataset), Path(args.out), args.max_wait_fraction)
             print(f"wrote {args.out}: {json.dumps(read_manifest(Path(args.out))['counts'])}")
-    except (DatasetError, ConfigError) as e:
+    except (DatasetError, ConfigError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2
     return 0
 
 

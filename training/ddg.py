@@ -460,6 +460,7 @@ def _run(args, backend, ahead) -> dict:
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.commands.outputs import check_outputs
+    from mapf_gpt_core.fileio import OutputError
 
     from training.generate import Stopped
     from training.shards import DatasetError
@@ -468,9 +469,9 @@ def main(args: argparse.Namespace) -> int:
         return status
     try:
         run(args)
-    except (DatasetError, CheckpointError, ConfigError, RunStateError) as e:
+    except (DatasetError, CheckpointError, ConfigError, RunStateError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2
     except Stopped:
         print(f"ddg: stopped by SIGTERM while collecting; the same command resumes {args.out}", file=sys.stderr)
         return 128 + signal.SIGTERM

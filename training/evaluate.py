@@ -228,9 +228,9 @@ def main(args: argparse.Namespace) -> int:
         print(table_header(expert is not None), flush=True)
         rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
                                expert, progress=True, shield=shield)
-    except (CheckpointError, ConfigError) as e:
+    except (CheckpointError, ConfigError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2
     if args.json:
         try:
             atomic_write_json(args.json, {"weights": args.weights, "greedy": args.greedy,

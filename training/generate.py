@@ -382,6 +382,7 @@ def remove_temporaries(root: Path) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.commands.outputs import check_outputs
+    from mapf_gpt_core.fileio import OutputError
 
     from training.shards import DatasetError
 
@@ -398,9 +399,9 @@ def main(args: argparse.Namespace) -> int:
         with RaySession(args.workers, backend.ray_address) if backend.uses_ray else contextlib.nullcontext():
             manifest = generate(Path(args.out), settings, args.shards, args.val_shards, args.workers,
                                 progress=not args.no_progress, pool=RayShardPool() if backend.uses_ray else None)
-    except (DatasetError, ConfigError) as e:
+    except (DatasetError, ConfigError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2
     except Stopped:
         print(f"generate: stopped by SIGTERM; the shards completed so far are in {Path(args.out) / 'manifest.json'}, "
               "the same command resumes", file=sys.stderr)

@@ -46,11 +46,12 @@ def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
+    from mapf_gpt_core.fileio import OutputError
 
     try:
         path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)
-    except (CheckpointError, ConfigError) as e:
+    except (CheckpointError, ConfigError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2
     print(f"wrote {path}: {args.n_layer} layers, same actions as {args.weights}")
     return 0

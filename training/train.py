@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from mapf_gpt_core.config import ConfigError
-from mapf_gpt_core.fileio import atomic_write
+from mapf_gpt_core.fileio import OutputError, atomic_write
 from training.train_config import TrainConfig
 
 DESCRIPTION = __doc__.split("\n\n")[0] + (
@@ -120,8 +120,11 @@ class _Logger:
         if text:
             print(text, flush=True)
         if self.file:
-            self.file.write(json.dumps(record) + "\n")
-            self.file.flush()
+            try:
+                self.file.write(json.dumps(record) + "\n")
+                self.file.flush()
+            except OSError as e:   # a full disk mid-run: one line at the CLI, not a traceback
+                raise OutputError(f"cannot write {self.path}: {e.strerror or e}", e.errno) from e
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -402,9 +405,9 @@ def main(args: argparse.Namespace) -> int:
             print(f"wrote weights of {cfg.export[0]} to {cfg.export[1]}")
             return 0
         summary = train(cfg)
-    except (DatasetError, CheckpointError, ConfigError) as e:
+    except (DatasetError, CheckpointError, ConfigError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2
     return 128 + signal.SIGTERM if summary["stopped_by_signal"] else 0
 
 

@@ -480,3 +480,30 @@ def test_the_launcher_says_how_a_node_ended(rc, text):
     from mapf_gpt_ros.launcher import node_exit_failure
 
     assert node_exit_failure("policy_agent_1", rc) == text
+
+
+# ------------------------------------------------------------------------------ training on a full disk
+
+def _tiny_dataset(root: Path) -> None:
+    from training import shards
+
+    rng = np.random.default_rng(0)
+    manifest = shards.empty_manifest({"test": "full disk"})
+    for split, count in (("train", 64), ("val", 16)):
+        tokens = rng.integers(0, shards.VOCAB_SIZE, (count, shards.NUM_TOKENS), dtype=np.uint8)
+        actions = rng.integers(0, shards.NUM_ACTIONS, count, dtype=np.uint8)
+        manifest["splits"][split]["shards"].append(shards.write_shard(root, split, 0, tokens, actions))
+    fileio.atomic_write_json(root / shards.MANIFEST, shards.update_counts(manifest))
+
+
+def test_train_on_a_full_disk_is_one_line_and_exit_2(tmp_path):
+    """The run folder fills up while training writes its log and checkpoint: one line naming
+    the file and the reason, exit 2, no traceback."""
+    _tiny_dataset(tmp_path / "data")
+    argv = ("train --data data --out disk/run --preset tiny --n-layer 1 --n-embd 32 --n-head 2 "
+            "--max-steps 2 --batch-size 8 --eval-interval 1 --threads 1")
+    got = in_private_mounts(tmp_path, FULL_DISK, f"{CLI} {argv}")
+    assert got["rc"] == 2, got["err"][-2000:]
+    line = _one_error_line(got["err"])
+    assert line.startswith("error: cannot write disk/run/") and "No space left on device" in line
+    assert "Traceback" not in got["err"]

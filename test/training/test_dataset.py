@@ -238,7 +238,7 @@ def test_a_corrupt_npy_header_is_one_line(tmp_path, garbage, capsys):
     folder.mkdir()
     for name in ("shard_000000.tokens.npy", "shard_000000.actions.npy"):
         (folder / name).write_bytes((root / "train" / name).read_bytes())
-    assert dataset.main(_ns(tool="info", dataset=str(folder), split="train")) == 1
+    assert dataset.main(_ns(tool="info", dataset=str(folder), split="train")) == 2
     err = capsys.readouterr().err.strip()
     assert "shard_000000.tokens.npy" in err and len(err.splitlines()) == 1
 
@@ -251,12 +251,12 @@ def test_train_and_to_arrow_refuse_a_corrupt_shard(tmp_path, capsys):
     root = tmp_path / "d"
     _dataset(root)
     _flip_a_data_byte(root / "train" / "shard_000002.tokens.npy")
-    assert dataset.main(_ns(tool="to-arrow", dataset=str(root), out=str(tmp_path / "x.arrow"), split="train")) == 1
+    assert dataset.main(_ns(tool="to-arrow", dataset=str(root), out=str(tmp_path / "x.arrow"), split="train")) == 2
     assert "shard_000002.tokens.npy" in capsys.readouterr().err and not (tmp_path / "x.arrow").exists()
     p = argparse.ArgumentParser()
     train.add_arguments(p)
     args = p.parse_args(["--data", str(root), "--out", str(tmp_path / "run"), "--preset", "tiny", "--max-steps", "1"])
-    assert train.main(args) == 1
+    assert train.main(args) == 2
     err = capsys.readouterr().err
     assert "shard_000002.tokens.npy" in err and "corrupt" in err
 
@@ -300,7 +300,7 @@ def test_arrow_values_outside_the_ranges_are_refused_at_open_and_import(tmp_path
     with pytest.raises(shards.DatasetError, match="bad.arrow"):
         loader.open_sources(path)
     assert dataset.main(_ns(tool="from-arrow", arrow=str(path), out=str(tmp_path / "imp"),
-                            val_arrow=None, rows_per_shard=64)) == 1
+                            val_arrow=None, rows_per_shard=64)) == 2
     assert not (tmp_path / "imp" / shards.MANIFEST).exists()
 
 

@@ -197,9 +197,9 @@ def test_loop_fine_tunes_resumes_and_extends(tmp_path, weights):
 
 
 def test_bad_inputs_give_clear_errors(tmp_path, weights, capsys):
-    assert ddg.main(_args("--weights", str(weights), "--out", str(tmp_path / "r"))) == 1
+    assert ddg.main(_args("--weights", str(weights), "--out", str(tmp_path / "r"))) == 2
     assert "--data" in capsys.readouterr().err
-    assert ddg.main(_args("--weights", str(tmp_path / "missing.pt"), "--collect-only", "--out", str(tmp_path / "r"))) == 1
+    assert ddg.main(_args("--weights", str(tmp_path / "missing.pt"), "--collect-only", "--out", str(tmp_path / "r"))) == 2
     assert "missing.pt" in capsys.readouterr().err
 
 

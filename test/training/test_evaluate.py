@@ -78,16 +78,16 @@ def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
 def test_missing_weights_is_a_clear_error(tmp_path, capsys):
     p = argparse.ArgumentParser()
     ev.add_arguments(p)
-    assert ev.main(p.parse_args(["--weights", str(tmp_path / "none.pt"), "--instances", "1"])) == 1
+    assert ev.main(p.parse_args(["--weights", str(tmp_path / "none.pt"), "--instances", "1"])) == 2
     assert "none.pt" in capsys.readouterr().err
 
 
 def test_bad_options_are_one_line_and_bugs_surface(tmp_path, capsys, monkeypatch):
     p = argparse.ArgumentParser()
     ev.add_arguments(p)
-    assert ev.main(p.parse_args(["--maps", "nonsense:3", "--instances", "1"])) == 1
+    assert ev.main(p.parse_args(["--maps", "nonsense:3", "--instances", "1"])) == 2
     assert "nonsense:3" in capsys.readouterr().err
-    assert ev.main(p.parse_args(["--seed", "100", "--instances", "1"])) == 1
+    assert ev.main(p.parse_args(["--seed", "100", "--instances", "1"])) == 2
     assert "--seed must be in 0..99" in capsys.readouterr().err
 
     def broken(*a, **k):

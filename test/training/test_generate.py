@@ -129,7 +129,7 @@ def test_cli_help_and_bad_options(capsys):
         assert opt in text
     p = argparse.ArgumentParser()
     gen.add_arguments(p)
-    assert gen.main(p.parse_args(["--densities", "0.5,0.1", "--out", "/nonexistent/x"])) == 1
+    assert gen.main(p.parse_args(["--densities", "0.5,0.1", "--out", "/nonexistent/x"])) == 2
     assert "--densities" in capsys.readouterr().err
 
 

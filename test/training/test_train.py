@@ -102,11 +102,11 @@ def test_export_keeps_weights_only(data, tmp_path):
 
 
 def test_bad_inputs_give_clear_errors(data, tmp_path, capsys):
-    assert tr.main(_args("--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r"))) == 1
+    assert tr.main(_args("--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r"))) == 2
     assert "does not exist" in capsys.readouterr().err
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"definitely not a checkpoint")
-    assert tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--resume", str(bad))) == 1
+    assert tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--resume", str(bad))) == 2
     assert "bad.pt" in capsys.readouterr().err
 
 
@@ -161,10 +161,10 @@ def test_a_bug_is_not_reported_as_a_user_error(data, tmp_path, monkeypatch, caps
     with pytest.raises(ValueError, match="a bug"):
         tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r")))
     monkeypatch.undo()
-    assert tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--log-interval", "0")) == 1
+    assert tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--log-interval", "0")) == 2
     assert "--log-interval must be at least 1" in capsys.readouterr().err
     assert tr.main(_args("--data", str(data), "--out", str(tmp_path / "r"), "--preset", "tiny",
-                         "--n-head", "3")) == 1
+                         "--n-head", "3")) == 2
     assert "divisible" in capsys.readouterr().err
 
 
