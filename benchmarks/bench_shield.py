@@ -196,12 +196,15 @@ def scaling_instance(agents: int, seed: int = 0):
 def time_shield(config, instance, steps: int, repeats: int) -> tuple[float, float]:
     """(seconds of one shield step, best of `repeats` averages over `steps` steps; seconds of
     the shield's construction). Each step: this step's tokens (not timed: the policy needs
-    them anyway), random distributions, the shield's joint move, executed."""
+    them anyway; made only for window distances, the one mode that reads them), random
+    distributions, the shield's joint move, executed."""
+    from mapf_gpt_core.costtogo import PATCH_SLACK, WINDOW_SIDE
     from mapf_gpt_core.shield import make_shield
     from mapf_gpt_core.simulator import Simulator
     from mapf_gpt_core.tokenizer import Tokenizer
 
     n = instance.num_agents
+    patch_bytes = (WINDOW_SIDE + 2 * PATCH_SLACK) ** 2 * 4
     rng = np.random.default_rng(0)
     best, setup = np.inf, np.inf
     for _ in range(repeats):
@@ -210,12 +213,15 @@ def time_shield(config, instance, steps: int, repeats: int) -> tuple[float, floa
         setup = min(setup, time.perf_counter() - t0)
         sim = Simulator(instance.grid, instance.starts, instance.goals, steps + 1,
                         keep_history=False)
-        tok = Tokenizer(instance.grid)
+        needs_tokens = config.shield_distances == "window"
+        # a patch pool for every agent: past 2^15 agents the default pool would recompute
+        # patches every step (tokens never depend on the pool; it only speeds up this set-up)
+        tok = Tokenizer(instance.grid, memory_budget_bytes=max(512 * 2**20, n * patch_bytes))
         tok.reset(instance.starts, instance.goals)
         last = np.full(n, -1, dtype=np.int64)
         spent = 0.0
         for _ in range(steps):
-            tokens = tok.update(sim.positions, sim.goals, last)
+            tokens = tok.update(sim.positions, sim.goals, last) if needs_tokens else None
             p = rng.dirichlet(np.full(5, 0.3), size=n)
             chosen = p.argmax(axis=1)
             t0 = time.perf_counter()
@@ -256,6 +262,9 @@ def run_scaling(args) -> list[dict]:
     for _, config in configs:  # compile / load every kernel first
         time_shield(config, warm, 2, 1)
     decision = policy_decision_seconds(args.weights, 1024, args.repeats)
+    log = Path(args.log) if args.log else None
+    done = load_log(log)
+    wanted = args.shields.split(",") if args.shields else [name for name, _ in configs]
     print(f"machine: {machine()}; policy {args.weights} decide() on 1,024 agents: "
           f"{decision * 1e3:.1f} ms (best of {args.repeats}); shield step = best of "
           f"{args.repeats} runs of {args.steps} steps; random maps, density 0.2, one agent "
@@ -268,16 +277,26 @@ def run_scaling(args) -> list[dict]:
         inst = scaling_instance(n)
         h, w = inst.grid.shape
         for name, config in configs:
+            if name not in wanted:
+                continue
             if name.endswith("table") and 4 * n * h * w > TABLE_BUDGET_BYTES:
                 print(f"| {n:,} | {h}x{w} | {name} | n/a: the table would take "
                       f"{4 * n * h * w / 2**30:.1f} GiB | | | |", flush=True)
                 continue
-            step, setup = time_shield(config, inst, args.steps, args.repeats)
-            row = {"agents": n, "map": f"{h}x{w}", "shield": name, "step_s": step,
-                   "setup_s": setup, "policy_1024_s": decision}
+            key = f"scaling|{n}|{name}|{args.steps}|{args.repeats}"
+            if key in done:
+                row = done[key]
+            else:
+                step, setup = time_shield(config, inst, args.steps, args.repeats)
+                row = {"key": key, "agents": n, "map": f"{h}x{w}", "shield": name,
+                       "step_s": step, "setup_s": setup, "policy_1024_s": decision,
+                       "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+                       "load_average": os.getloadavg()[0]}
+                append_log(log, row)
             rows.append(row)
+            step, setup, decision_then = row["step_s"], row["setup_s"], row["policy_1024_s"]
             print(f"| {n:,} | {h}x{w} | {name} | {step * 1e3:.2f} | {step / n * 1e6:.2f} | "
-                  f"{step / decision:.1%} | {setup * 1e3:.1f} |", flush=True)
+                  f"{step / decision_then:.1%} | {setup * 1e3:.1f} |", flush=True)
     return rows
 
 
@@ -432,6 +451,8 @@ def main(argv=None) -> int:
     c.add_argument("--max-exponent", type=int, default=17)
     c.add_argument("--steps", type=int, default=8)
     c.add_argument("--repeats", type=int, default=3)
+    c.add_argument("--shields", default=None,
+                   help="comma-separated: naive, cs-pibt window, cs-pibt table (default: all)")
     t = sub.add_parser("table", help="success table on the POGEMA benchmark maps")
     t.add_argument("--rows", default=DEFAULT_ROWS, help="suite:agents,...")
     t.add_argument("--instances", type=int, default=64)
