@@ -1,5 +1,6 @@
 """Gather the ablation's per-iteration files (val.json, eval.json, eval16.json, the expert-call
-logs, state.json) from the snapshot it ran in into one JSON, paths relative to the snapshot:
+logs, state.json; eval32.json, the 32-instance rerun of the maze rows, as "wide")
+from the snapshot it ran in into one JSON, paths relative to the snapshot:
 
     python benchmarks/ablation/collect_results.py SNAPSHOT OUT.json
 
@@ -22,23 +23,31 @@ def read(path):
     return json.loads(p.read_text()) if p.exists() else None
 
 
+def maze_scores(ev: dict) -> dict:
+    """Per-row CSR (with its binomial standard error), ISR and SoC of one evaluation file, and
+    their means over the rows."""
+    rows = {}
+    for r in ev["rows"]:
+        p, n = r["model"]["CSR"], r["instances"]
+        rows[str(r["agents"])] = {"instances": n, "CSR": p, "CSR_se": math.sqrt(p * (1 - p) / n),
+                                  "ISR": r["model"]["ISR"], "SoC": r["model"]["SoC"],
+                                  "seconds": r["model_seconds"]}
+    return {"maze": rows,
+            "CSR_mean": sum(v["CSR"] for v in rows.values()) / len(rows),
+            "CSR_mean_se": math.sqrt(sum(v["CSR_se"] ** 2 for v in rows.values())) / len(rows),
+            "ISR_mean": sum(v["ISR"] for v in rows.values()) / len(rows)}
+
+
 def scores(folder):
     ev, val = read(f"{folder}/eval.json"), read(f"{folder}/val.json")
     out = {}
     if val:
         out.update(val_loss=val["val_loss"], val_acc=val["val_acc"], val_samples=val["val_samples"])
     if ev:
-        rows = {}
-        for r in ev["rows"]:
-            p, n = r["model"]["CSR"], r["instances"]
-            rows[str(r["agents"])] = {"instances": n, "CSR": p, "CSR_se": math.sqrt(p * (1 - p) / n),
-                                      "ISR": r["model"]["ISR"], "SoC": r["model"]["SoC"],
-                                      "seconds": r["model_seconds"]}
-        out["maze"] = rows
-        csr = [v["CSR"] for v in rows.values()]
-        out["CSR_mean"] = sum(csr) / len(csr)
-        out["CSR_mean_se"] = math.sqrt(sum(v["CSR_se"] ** 2 for v in rows.values())) / len(rows)
-        out["ISR_mean"] = sum(v["ISR"] for v in rows.values()) / len(rows)
+        out.update(maze_scores(ev))
+    ev32 = read(f"{folder}/eval32.json")  # the same rows on 32 instances (start and last iterations)
+    if ev32:
+        out["wide"] = maze_scores(ev32)
     ev16 = read(f"{folder}/eval16.json")
     if ev16:
         r = ev16["rows"][0]

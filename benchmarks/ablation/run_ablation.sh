@@ -56,11 +56,16 @@ for k in $(seq 1 "$ROUNDS"); do
 done
 
 # 3. Rollouts on the selection draw (seed 1), 21x21 mazes, 128 steps, sampled actions: "main"
-#    is 32/48/64 agents on 8 instances each, "m16" 16 agents on 32 instances. The most
-#    informative first (the start, the last iteration), so a cut-off run still has comparable points.
-evaluate() {  # main|m16 folder weights
+#    is 32/48/64 agents on 8 instances each, "m16" 16 agents on 32 instances, "wide" 32/48/64
+#    agents on 32 instances (the start and the last iterations only). The most informative
+#    first (the start, the last iteration), so a cut-off run still has comparable points.
+evaluate() {  # main|m16|wide folder weights
   local outf args
-  if [ "$1" = main ]; then outf=eval.json; args="--agents 32,48,64 --instances 8"; else outf=eval16.json; args="--agents 16 --instances 32"; fi
+  case $1 in
+    main) outf=eval.json; args="--agents 32,48,64 --instances 8" ;;
+    m16) outf=eval16.json; args="--agents 16 --instances 32" ;;
+    wide) outf=eval32.json; args="--agents 32,48,64 --instances 32" ;;
+  esac
   [ -f "$2/$outf" ] && return 0
   log "evaluate $1 $3"
   $RUN /dev/null training.evaluate --weights "$3" --maps maze:21x21 $args --seed 1 --threads 1 \
@@ -74,6 +79,11 @@ for item in main:$last m16:$last $(for kind in main m16; do seq -f "$kind:%02g" 
     d=runs/ablation/$mode/iter_${item#*:}
     evaluate ${item%%:*} $d $d/weights.pt
   done
+done
+
+# The main rows again on 32 instances for each mode's last iteration and the start ("wide").
+for d in runs/ablation/ddg/iter_$last runs/ablation/dagger/iter_$last runs/ablation/plain/iter_$last runs/bc; do
+  evaluate wide $d $d/weights.pt
 done
 
 # 4. The results file, its table and the plot.

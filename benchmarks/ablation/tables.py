@@ -1,4 +1,5 @@
-"""Markdown table of the ablation's results.json, one row per mode and iteration:
+"""Markdown tables of the ablation's results.json: one row per mode and iteration, then the
+32-instance rerun of the start and the last iterations where it exists:
 
     python benchmarks/ablation/tables.py benchmarks/results/ablation/results.json
 """
@@ -38,3 +39,15 @@ for mode, rows in d["modes"].items():
                  fmt(r.get("collect_seconds"), "{:.0f}"), fmt(r.get("finetune_seconds"), "{:.0f}"),
                  fmt(r.get("val_loss"), "{:.4f}")] + score_cells(r)
         print("| " + " | ".join(cells) + " |")
+
+# The start and the last iterations rerun on 32 instances a row (eval32.json), where present.
+wide = [("BC start", "", s["wide"])] if "wide" in s else []
+wide += [(mode, str(r["iteration"]), r["wide"]) for mode, rows in d["modes"].items() for r in rows if "wide" in r]
+if wide:
+    print()
+    print("| mode | iteration | maze 32 CSR ± SE / ISR | maze 48 | maze 64 | CSR mean ± SE | ISR mean |")
+    print("| --- | ---: | --- | --- | --- | --- | ---: |")
+    for mode, it, w in wide:
+        cells = [f"{w['maze'][n]['CSR']:.3f} ± {w['maze'][n]['CSR_se']:.3f} / {w['maze'][n]['ISR']:.3f}"
+                 for n in ("32", "48", "64")]
+        print(f"| {mode} | {it} | " + " | ".join(cells) + f" | {w['CSR_mean']:.3f} ± {w['CSR_mean_se']:.3f} | {w['ISR_mean']:.3f} |")
