@@ -62,7 +62,7 @@ def plot(results: dict, out: Path) -> None:
         if err:
             ax.text(0.02, 0.97, "band: ±1 standard error", transform=ax.transAxes, va="top", fontsize=8)
         ax.set_title(title, fontsize=10)
-        ax.set_xlabel("iteration (0 = BC start)")
+        ax.set_xlabel("iterations done (0 = BC start)")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
