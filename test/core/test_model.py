@@ -237,7 +237,7 @@ def test_grow_command_names_a_bad_checkpoint(tmp_path, capsys):
 
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert cli.main(["grow", "--weights", str(tmp_path / "junk.pt"), "--n-layer", "4",
-                     "--out", str(tmp_path / "out.pt")]) == 1
+                     "--out", str(tmp_path / "out.pt")]) == 2
     assert "junk.pt" in capsys.readouterr().err and not (tmp_path / "out.pt").exists()
 
 
