@@ -1,8 +1,9 @@
 """Installs the three Python packages of the suite and its console scripts.
 
-The ROS interface package (msg_schemas/, mapf_gpt_msgs) is a package of its own: scripts/setup.sh
-builds it with CMake into the venv, and a colcon workspace builds both (README "ROS 2
-workspace"), because rosidl code generation is not a setuptools job.
+The ROS interface package (msg_schemas/, mapf_gpt_msgs) is a package of its own, because
+rosidl code generation is not a setuptools job: scripts/setup.sh builds it with CMake into the
+venv, and a colcon workspace builds both (docs/ROS.md, "Packages, executables and a colcon
+workspace").
 """
 from setuptools import find_packages, setup
 

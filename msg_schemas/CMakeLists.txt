@@ -1,5 +1,6 @@
 # The mapf_gpt_msgs interface package, built with plain CMake against the ROS 2 Jazzy wheels
-# of a Python venv (no colcon, no /opt/ros). scripts/build_msgs.sh drives it:
+# of a Python venv (no /opt/ros needed); a colcon workspace builds it too (docs/ROS.md).
+# scripts/build_msgs.sh drives the venv build:
 #   cmake -S msg_schemas -B build/msgs -G Ninja -DCMAKE_PREFIX_PATH=<venv> \
 #         -DCMAKE_INSTALL_PREFIX=<venv> -DPython3_EXECUTABLE=<venv>/bin/python
 cmake_minimum_required(VERSION 3.20)

@@ -19,7 +19,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 VENV = Path(sys.prefix)
 NODE_EXECUTABLES = {"simulator_node", "policy_node", "recorder_node", "marker_node"}
-# README "ROS 2 workspace": colcon does not descend into a package's folder, so the interface
+# docs/ROS.md, "Packages, executables and a colcon workspace": colcon does not descend into a package's folder, so the interface
 # package inside this one is named as a second base path.
 COLCON_BUILD = "colcon build --base-paths src/mapf_gpt_ros src/mapf_gpt_ros/msg_schemas"
 
