@@ -134,8 +134,9 @@ print(t._faults_per_row(policy, tokens))
 @pytest.mark.skipif(not GLIBC, reason="the allocator setting exists only for glibc")
 def test_repeated_calls_fault_in_no_fresh_memory_and_the_old_allocator_did():
     """Each row of a tiny-model batch allocates ~0.8 MB of activations: with glibc's default
-    (the opt-out) they are faulted in again every call (~100+ faults a row), with the fix the
-    heap is reused."""
+    (the opt-out) they are faulted in again every call (43-115 faults a row measured here and in
+    CI, depending on the threads' arenas), with the fix the heap is reused. The old path's bound
+    is 5x the new path's: it checks the measurement can tell the two apart."""
     code = _FAULTS_CHILD.format(repo=str(REPO), test_dir=str(Path(__file__).parent))
     faults = {}
     for setting in ("1", "0"):
@@ -144,7 +145,7 @@ def test_repeated_calls_fault_in_no_fresh_memory_and_the_old_allocator_did():
                              capture_output=True, text=True).stdout
         faults[setting] = float(out.strip().splitlines()[-1])
     assert faults["1"] < 2.0, faults
-    assert faults["0"] > 50.0, faults
+    assert faults["0"] > 10.0, faults
 
 
 if __name__ == "__main__":
