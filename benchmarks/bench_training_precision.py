@@ -2,13 +2,16 @@
 
 One training step as `mapf-gpt train` runs it (forward under the precision's autocast,
 cross-entropy on float32 logits, backward, gradient clipping, AdamW) on a fixed random batch,
-for each preset and batch size, in three modes:
+for each preset and batch size, in four modes:
 
     float32   `--dtype float32`: no autocast
     autocast  bf16 autocast with PyTorch's own attention everywhere (the old `--dtype bfloat16`,
               whose bf16 flash-attention backward is slower than float32's)
+    kernel    bf16 autocast with mapf_gpt_core.attention's float32 flash-kernel backward (the
+              default until the compiled backward; what the default falls back to without a
+              C++ compiler)
     default   `--dtype auto` on a CPU with native bf16: bf16 autocast with mapf_gpt_core.attention's
-              float32 attention backward
+              compiled bf16 backward (compiled during the warm-up step)
 
 The modes run interleaved (float32, autocast, default, float32, ...) so that a load that
 changes during the run hits all of them alike; the table gives medians over the repetitions
@@ -33,12 +36,13 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mapf_gpt_core import attention as attention_module  # noqa: E402
 from mapf_gpt_core import model as model_module  # noqa: E402
 from mapf_gpt_core.allocator import keep_freed_memory  # noqa: E402
 from mapf_gpt_core.model import GPT, preset  # noqa: E402
 from mapf_gpt_core.policy import native_bf16  # noqa: E402
 
-MODES = ("float32", "autocast", "default")
+MODES = ("float32", "autocast", "kernel", "default")
 
 
 def _plain_sdpa(q, k, v, dropout_p=0.0):
@@ -47,7 +51,16 @@ def _plain_sdpa(q, k, v, dropout_p=0.0):
 
 @contextlib.contextmanager
 def _attention_of(mode: str):
-    """The old model called SDPA directly; 'autocast' puts that call back for its steps."""
+    """The old model called SDPA directly: 'autocast' puts that call back for its steps;
+    'kernel' turns the compiled backward off for its steps."""
+    if mode == "kernel":
+        compiled = attention_module._compiled_rows
+        attention_module._compiled_rows = False
+        try:
+            yield
+        finally:
+            attention_module._compiled_rows = compiled
+        return
     if mode != "autocast":
         yield
         return
@@ -119,17 +132,18 @@ def main() -> int:
           + " ".join(f"{x:.1f}" for x in os.getloadavg()), flush=True)
     print(f"medians of {a.reps} interleaved steps per mode")
     print()
-    print("| preset | batch | float32 samples/s | autocast samples/s | default samples/s | default / float32 "
-          "| float32 CPU s/step | autocast CPU s/step | default CPU s/step | default / float32 (CPU) |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| preset | batch | float32 samples/s | autocast samples/s | kernel samples/s | default samples/s "
+          "| default / float32 | float32 CPU s/step | kernel CPU s/step | default CPU s/step | default / float32 (CPU) |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name in a.presets.split(","):
         for batch in (int(b) for b in a.batches.split(",")):
             trainers = measure(name, batch, a.reps)
             rate = {m: batch / statistics.median(t.wall) for m, t in trainers.items()}
             cpu = {m: statistics.median(t.cpu) for m, t in trainers.items()}
-            print(f"| {name} | {batch} | {rate['float32']:,.1f} | {rate['autocast']:,.1f} | {rate['default']:,.1f} "
-                  f"| **{rate['default'] / rate['float32']:.2f}x** | {cpu['float32']:.2f} | {cpu['autocast']:.2f} "
-                  f"| {cpu['default']:.2f} | {cpu['float32'] / cpu['default']:.2f}x |", flush=True)
+            print(f"| {name} | {batch} | {rate['float32']:,.1f} | {rate['autocast']:,.1f} | {rate['kernel']:,.1f} "
+                  f"| {rate['default']:,.1f} | **{rate['default'] / rate['float32']:.2f}x** | {cpu['float32']:.2f} "
+                  f"| {cpu['kernel']:.2f} | {cpu['default']:.2f} | {cpu['float32'] / cpu['default']:.2f}x |",
+                  flush=True)
     print()
     print("load average after: " + " ".join(f"{x:.1f}" for x in os.getloadavg()))
     return 0

@@ -1,5 +1,6 @@
-"""mapf_gpt_core.attention: the bf16 training path computes SDPA's forward and a gradient at
-least as close to float32's as the bf16 kernel's; every other call is SDPA itself."""
+"""mapf_gpt_core.attention: the bf16 training path computes SDPA's forward and a gradient
+within 1 % of float32's (compiled, or the float32 kernel's where it cannot compile); every
+other call is SDPA itself."""
 import pytest
 import torch
 import torch.nn.functional as F
@@ -16,7 +17,7 @@ def _qkv(dtype, batch=3, heads=2, length=64, width=16, seed=0):
 
 
 def _took_the_bf16_path(out) -> bool:
-    return type(out.grad_fn).__name__ == attn._Bf16ForwardFloat32Backward.__name__ + "Backward"
+    return type(out.grad_fn).__name__ == attn._Bf16FlashAttention.__name__ + "Backward"
 
 
 def _grads(fn, q, k, v, grad):
@@ -26,8 +27,9 @@ def _grads(fn, q, k, v, grad):
     return [t.grad.float() for t in (q, k, v)]
 
 
-def test_bf16_training_forward_is_sdpas_and_its_gradient_is_float32s_rounded():
-    q, k, v = _qkv(torch.bfloat16)
+def _gradient_errors(q, k, v):
+    """Relative errors of the bf16 path's and of the bf16 kernel's gradients against float32's
+    on the same bf16 inputs; also checks the forward is SDPA's."""
     out = attn.attention(q, k, v)
     assert _took_the_bf16_path(out)
     assert torch.equal(out, F.scaled_dot_product_attention(q, k, v))
@@ -36,10 +38,35 @@ def test_bf16_training_forward_is_sdpas_and_its_gradient_is_float32s_rounded():
     kernel = _grads(F.scaled_dot_product_attention, q, k, v, grad)
     ref_inputs = [t.detach().float().requires_grad_() for t in (q, k, v)]
     reference = _grads(F.scaled_dot_product_attention, *ref_inputs, grad.float())
-    for mine, theirs, exact in zip(ours, kernel, reference):
-        error = float((mine - exact).norm() / exact.norm())
-        assert error < 0.01
-        assert error <= float((theirs - exact).norm() / exact.norm()) * 1.05
+    rel = lambda a, b: float((a - b).norm() / b.norm())
+    return [rel(m, e) for m, e in zip(ours, reference)], [rel(t, e) for t, e in zip(kernel, reference)]
+
+
+@pytest.mark.parametrize("length,rows", [(64, 5), (256, 40)])  # 5 rows: one partial call
+def test_bf16_training_compiles_its_backward_within_1_percent_of_float32s(length, rows, monkeypatch):
+    """The compiled backward (bf16 matmuls, float32 softmax terms) is the default here; its
+    scores are rounded to bf16 once, so its error is about twice the bf16 kernel's (0.5 % at
+    256 tokens), well inside what bf16 training tolerates (test_training_precision)."""
+    monkeypatch.setattr(attn, "ROWS_PER_CALL", rows)
+    q, k, v = _qkv(torch.bfloat16, batch=4, heads=3, length=length, width=32)
+    ours, _ = _gradient_errors(q, k, v)
+    assert attn._compiled_rows not in (None, False)  # compiled on first use, and it worked
+    assert max(ours) < 0.01, ours
+
+
+def test_without_a_compiler_the_backward_is_the_float32_kernels_rounded(monkeypatch):
+    def no_toolchain(*args):
+        raise RuntimeError("InvalidCxxCompiler: No working C++ compiler found")
+
+    monkeypatch.setattr(attn, "_compiled_rows", None)
+    monkeypatch.setattr(torch, "compile", lambda fn, **options: no_toolchain)
+    q, k, v = _qkv(torch.bfloat16)
+    with pytest.warns(UserWarning, match="torch.compile failed .*using the float32 kernel"):
+        ours, kernel = _gradient_errors(q, k, v)
+    assert attn._compiled_rows is False  # tried once, not again every step
+    for mine, theirs in zip(ours, kernel):
+        assert mine < 0.01
+        assert mine <= theirs * 1.05  # no worse than the bf16 kernel's own backward
 
 
 @pytest.mark.parametrize("dtype,grad", [(torch.float32, True), (torch.float32, False), (torch.bfloat16, False)])
