@@ -11,7 +11,7 @@ for each preset and batch size, in four modes:
               default until the compiled backward; what the default falls back to without a
               C++ compiler)
     default   `--dtype auto` on a CPU with native bf16: bf16 autocast with mapf_gpt_core.attention's
-              compiled bf16 backward (compiled during the warm-up step)
+              compiled bf16 backward of the packed projection (compiled in the warm-up step)
 
 The modes run interleaved (float32, autocast, default, float32, ...) so that a load that
 changes during the run hits all of them alike; the table gives medians over the repetitions
@@ -49,27 +49,32 @@ def _plain_sdpa(q, k, v, dropout_p=0.0):
     return F.scaled_dot_product_attention(q, k, v, attn_mask=None, dropout_p=dropout_p, is_causal=False)
 
 
+def _plain_packed_sdpa(qkv, n_head, dropout_p=0.0):
+    q, k, v = (attention_module.split_heads(t, n_head) for t in qkv.split(qkv.shape[2] // 3, dim=2))
+    return attention_module.merge_heads(_plain_sdpa(q, k, v, dropout_p))
+
+
 @contextlib.contextmanager
 def _attention_of(mode: str):
     """The old model called SDPA directly: 'autocast' puts that call back for its steps;
     'kernel' turns the compiled backward off for its steps."""
     if mode == "kernel":
-        compiled = attention_module._compiled_rows
-        attention_module._compiled_rows = False
+        compiled = attention_module._compiled_packed_backward
+        attention_module._compiled_packed_backward = False
         try:
             yield
         finally:
-            attention_module._compiled_rows = compiled
+            attention_module._compiled_packed_backward = compiled
         return
     if mode != "autocast":
         yield
         return
-    own = model_module.attention
-    model_module.attention = _plain_sdpa
+    own = model_module.attention, model_module.packed_attention
+    model_module.attention, model_module.packed_attention = _plain_sdpa, _plain_packed_sdpa
     try:
         yield
     finally:
-        model_module.attention = own
+        model_module.attention, model_module.packed_attention = own
 
 
 class Trainer:

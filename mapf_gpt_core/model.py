@@ -20,7 +20,7 @@ import torch
 import torch.nn as nn
 from torch.nn import functional as F
 
-from mapf_gpt_core.attention import attention
+from mapf_gpt_core.attention import attention, packed_attention, split_heads
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
 
 
@@ -89,16 +89,8 @@ class SelfAttention(nn.Module):
         self.n_embd = config.n_embd
         self.dropout = config.dropout
 
-    def _heads(self, t: torch.Tensor) -> torch.Tensor:
-        b, n, _ = t.shape
-        return t.view(b, n, self.n_head, self.n_embd // self.n_head).transpose(1, 2)
-
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b, t, c = x.shape
-        q, k, v = self.c_attn(x).split(c, dim=2)
-        y = attention(self._heads(q), self._heads(k), self._heads(v),
-                      dropout_p=self.dropout if self.training else 0.0)
-        y = y.transpose(1, 2).reshape(b, t, c)
+        y = packed_attention(self.c_attn(x), self.n_head, dropout_p=self.dropout if self.training else 0.0)
         return self.resid_dropout(self.c_proj(y))
 
     def forward_last_query(self, x: torch.Tensor) -> torch.Tensor:
@@ -108,7 +100,7 @@ class SelfAttention(nn.Module):
         q = F.linear(x[:, -1:], w[:c], None if bias is None else bias[:c])
         kv = F.linear(x, w[c:], None if bias is None else bias[c:])
         k, v = kv.split(c, dim=2)
-        y = attention(self._heads(q), self._heads(k), self._heads(v),
+        y = attention(split_heads(q, self.n_head), split_heads(k, self.n_head), split_heads(v, self.n_head),
                       dropout_p=self.dropout if self.training else 0.0)
         return self.resid_dropout(self.c_proj(y.transpose(1, 2).reshape(b, 1, c)))
 

@@ -1,6 +1,6 @@
-"""mapf_gpt_core.attention: the bf16 training path computes SDPA's forward and a gradient
-within 1 % of float32's (compiled, or the float32 kernel's where it cannot compile); every
-other call is SDPA itself."""
+"""mapf_gpt_core.attention: the bf16 training paths compute SDPA's forward and a gradient within
+1 % of float32's (full self-attention: compiled, or the float32 kernel's where it cannot
+compile; the last block's one query: the float32 kernel's); every other call is SDPA itself."""
 import pytest
 import torch
 import torch.nn.functional as F
@@ -9,77 +9,99 @@ from mapf_gpt_core import attention as attn
 from mapf_gpt_core.model import random_model
 
 
-def _qkv(dtype, batch=3, heads=2, length=64, width=16, seed=0):
+def _packed(dtype, batch=3, heads=2, length=64, width=16, seed=0):
+    """A (B, T, 3C) projection as the model makes it, and its head count."""
     g = torch.Generator().manual_seed(seed)
-    # the model's layout: (B, T, H, d) transposed to (B, H, T, d)
-    return [torch.randn(batch, length, heads, width, generator=g).to(dtype).transpose(1, 2).requires_grad_()
-            for _ in range(3)]
+    return torch.randn(batch, length, 3 * heads * width, generator=g).to(dtype).requires_grad_(), heads
 
 
-def _took_the_bf16_path(out) -> bool:
-    return type(out.grad_fn).__name__ == attn._Bf16FlashAttention.__name__ + "Backward"
+def _sdpa_packed(qkv, n_head):
+    """The model's attention as it was written before this module: split, SDPA, merge."""
+    b, t, c3 = qkv.shape
+    q, k, v = (x.view(b, t, n_head, c3 // 3 // n_head).transpose(1, 2) for x in qkv.split(c3 // 3, dim=2))
+    return F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, t, c3 // 3)
 
 
-def _grads(fn, q, k, v, grad):
-    for t in (q, k, v):
-        t.grad = None
-    fn(q, k, v).backward(grad)
-    return [t.grad.float() for t in (q, k, v)]
+def _backward_of(out) -> str:
+    return type(out.grad_fn).__name__
 
 
-def _gradient_errors(q, k, v):
-    """Relative errors of the bf16 path's and of the bf16 kernel's gradients against float32's
-    on the same bf16 inputs; also checks the forward is SDPA's."""
-    out = attn.attention(q, k, v)
-    assert _took_the_bf16_path(out)
-    assert torch.equal(out, F.scaled_dot_product_attention(q, k, v))
+def _grad(fn, qkv, n_head, grad):
+    qkv.grad = None
+    fn(qkv, n_head).backward(grad)
+    return qkv.grad.float()
+
+
+def _packed_errors(qkv, n_head):
+    """Relative gradient errors against float32 on the same bf16 inputs: the packed bf16 path's
+    and the bf16 kernel's. Also checks that the path was taken and its forward is SDPA's."""
+    out = attn.packed_attention(qkv, n_head)
+    assert _backward_of(out) == attn._PackedBf16Attention.__name__ + "Backward"
+    assert torch.equal(out, _sdpa_packed(qkv, n_head))
     grad = torch.randn(out.shape, generator=torch.Generator().manual_seed(1)).to(torch.bfloat16)
-    ours = _grads(attn.attention, q, k, v, grad)
-    kernel = _grads(F.scaled_dot_product_attention, q, k, v, grad)
-    ref_inputs = [t.detach().float().requires_grad_() for t in (q, k, v)]
-    reference = _grads(F.scaled_dot_product_attention, *ref_inputs, grad.float())
-    rel = lambda a, b: float((a - b).norm() / b.norm())
-    return [rel(m, e) for m, e in zip(ours, reference)], [rel(t, e) for t, e in zip(kernel, reference)]
+    ours = _grad(attn.packed_attention, qkv, n_head, grad)
+    kernel = _grad(_sdpa_packed, qkv, n_head, grad)
+    exact = _grad(_sdpa_packed, qkv.detach().float().requires_grad_(), n_head, grad.float())
+    return float((ours - exact).norm() / exact.norm()), float((kernel - exact).norm() / exact.norm()), ours
 
 
-@pytest.mark.parametrize("length,rows", [(64, 5), (256, 40)])  # 5 rows: one partial call
+@pytest.mark.parametrize("length,rows", [(64, 4), (256, 64)])  # 3 batch rows of 2 heads, 4 a call: a partial call
 def test_bf16_training_compiles_its_backward_within_1_percent_of_float32s(length, rows, monkeypatch):
-    """The compiled backward (bf16 matmuls, float32 softmax terms) is the default here; its
-    scores are rounded to bf16 once, so its error is about twice the bf16 kernel's (0.5 % at
+    """The compiled backward (bf16 matmuls, float32 softmax terms) is the default here. It rounds
+    the recomputed scores to bf16 once, so its error is about twice the bf16 kernel's (0.5 % at
     256 tokens), well inside what bf16 training tolerates (test_training_precision)."""
     monkeypatch.setattr(attn, "ROWS_PER_CALL", rows)
-    q, k, v = _qkv(torch.bfloat16, batch=4, heads=3, length=length, width=32)
-    ours, _ = _gradient_errors(q, k, v)
-    assert attn._compiled_rows not in (None, False)  # compiled on first use, and it worked
-    assert max(ours) < 0.01, ours
+    qkv, n_head = _packed(torch.bfloat16, length=length, width=32)
+    ours, _, _ = _packed_errors(qkv, n_head)
+    assert attn._compiled_packed_backward not in (None, False)  # compiled on first use, and it worked
+    assert ours < 0.01
 
 
-def test_without_a_compiler_the_backward_is_the_float32_kernels_rounded(monkeypatch):
+def test_without_a_compiler_the_backward_is_the_float32_kernels(monkeypatch):
     def no_toolchain(*args):
         raise RuntimeError("InvalidCxxCompiler: No working C++ compiler found")
 
-    monkeypatch.setattr(attn, "_compiled_rows", None)
+    qkv, n_head = _packed(torch.bfloat16)
+    monkeypatch.setattr(attn, "_compiled_packed_backward", None)
     monkeypatch.setattr(torch, "compile", lambda fn, **options: no_toolchain)
-    q, k, v = _qkv(torch.bfloat16)
     with pytest.warns(UserWarning, match="torch.compile failed .*using the float32 kernel"):
-        ours, kernel = _gradient_errors(q, k, v)
-    assert attn._compiled_rows is False  # tried once, not again every step
-    for mine, theirs in zip(ours, kernel):
-        assert mine < 0.01
-        assert mine <= theirs * 1.05  # no worse than the bf16 kernel's own backward
+        ours, kernel, grad = _packed_errors(qkv, n_head)
+    assert attn._compiled_packed_backward is False  # tried once, not again every step
+    assert ours < 0.01 and ours <= kernel * 1.05  # no worse than the bf16 kernel's own backward
+    # and it is exactly the last-query path's float32-kernel gradient
+    q, k, v = (x.detach().requires_grad_() for x in attn._split_qkv(qkv.detach(), n_head))
+    out = attn.attention(q, k, v)
+    assert _backward_of(out) == attn._Bf16ForwardFloat32Backward.__name__ + "Backward"
+    out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(1)).to(torch.bfloat16)
+                 .view(3, 64, 2, 16).transpose(1, 2))
+    assert torch.equal(grad, torch.cat([attn.merge_heads(x.grad) for x in (q, k, v)], dim=2).float())
+
+
+def test_the_last_querys_bf16_gradient_is_float32s_rounded():
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(3, 2, 1, 16, generator=g).bfloat16().requires_grad_()
+    k, v = (torch.randn(3, 2, 64, 16, generator=g).bfloat16().requires_grad_() for _ in range(2))
+    out = attn.attention(q, k, v)
+    assert torch.equal(out, F.scaled_dot_product_attention(q, k, v))
+    grad = torch.randn(out.shape, generator=g).bfloat16()
+    out.backward(grad)
+    exact = [x.detach().float().requires_grad_() for x in (q, k, v)]
+    F.scaled_dot_product_attention(*exact).backward(grad.float())
+    for ours, reference in zip((q, k, v), exact):
+        assert float((ours.grad.float() - reference.grad).norm() / reference.grad.norm()) < 0.01
 
 
 @pytest.mark.parametrize("dtype,grad", [(torch.float32, True), (torch.float32, False), (torch.bfloat16, False)])
 def test_other_calls_are_plain_sdpa(dtype, grad):
-    q, k, v = _qkv(dtype)
+    qkv, n_head = _packed(dtype)
     with torch.set_grad_enabled(grad):
-        out = attn.attention(q, k, v)
-        assert torch.equal(out, F.scaled_dot_product_attention(q, k, v))
-    assert not _took_the_bf16_path(out)
+        out = attn.packed_attention(qkv, n_head)
+        assert torch.equal(out, _sdpa_packed(qkv, n_head))
+    assert "Bf16" not in _backward_of(out)
 
 
-def test_model_float32_training_gradients_unchanged_by_the_bf16_path(monkeypatch):
-    """The model's float32 step never takes the bf16 path: its gradients equal, bit for bit,
+def test_model_float32_training_gradients_unchanged_by_the_bf16_paths(monkeypatch):
+    """The model's float32 step never takes a bf16 path: its gradients equal, bit for bit,
     those of the same model calling SDPA directly (as it did before this module)."""
     from mapf_gpt_core import model as model_module
 
@@ -95,5 +117,6 @@ def test_model_float32_training_gradients_unchanged_by_the_bf16_path(monkeypatch
     ours = gradients()
     monkeypatch.setattr(model_module, "attention", lambda q, k, v, dropout_p=0.0: F.scaled_dot_product_attention(
         q, k, v, attn_mask=None, dropout_p=dropout_p, is_causal=False))
+    monkeypatch.setattr(model_module, "packed_attention", lambda qkv, n_head, dropout_p=0.0: _sdpa_packed(qkv, n_head))
     for a, b in zip(ours, gradients()):
         assert torch.equal(a, b)
