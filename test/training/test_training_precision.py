@@ -1,12 +1,12 @@
 """bf16 training (the default on a CPU with native bf16) follows float32's loss curve.
 
 A small fixed dataset whose action is written in the last token, with 20 % of the labels
-redrawn at random (so the loss falls over the run to a floor near 0.66 instead of to 0); the
-same model, data order and schedule trained in float32 and in bf16 autocast give the same
-validation loss at every evaluation within TOLERANCE. Measured when this was written: bf16 and
-float32 differed by at most 1.5e-4 at the four evaluations, while two float32 runs that differ
-only in their seed differed by 0.054, 0.034, 0.013 and 0.008 (the noise the tolerance sits
-well inside).
+redrawn at random (so the loss falls over the run to a floor near 0.64 instead of to 0); the
+same model, data order and schedule trained in float32 and in bf16 autocast (with the compiled
+attention backward) give the same validation loss at every evaluation within TOLERANCE.
+Measured with 300 steps (session 9): bf16 and float32 differed by at most 2e-4 at the five
+evaluations, for seed 0 and for seed 1, while the float32 runs of the two seeds differed by
+0.030, 0.0008, 0.011, 0.007 and 0.0002 (0.010 on average: the tolerance is a fifth of that).
 """
 import json
 from pathlib import Path
@@ -20,8 +20,9 @@ from training import shards
 from training import train as tr
 from training.train_config import TrainConfig
 
-TOLERANCE = 0.005
-STEPS = 120
+TOLERANCE = 0.002
+STEPS = 300
+EVAL_INTERVAL = 60
 
 
 def _noisy_dataset(root: Path) -> None:
@@ -38,12 +39,12 @@ def _noisy_dataset(root: Path) -> None:
     fileio.atomic_write_json(root / shards.MANIFEST, shards.update_counts(manifest))
 
 
-def _val_curve(data: Path, out: Path, dtype: str) -> list[float]:
-    # two layers: the first runs full self-attention (the bf16 path with its float32 backward),
-    # the second the last-position shortcut
+def _val_curve(data: Path, out: Path, dtype: str, seed: int = 0) -> list[float]:
+    # two layers: the first runs full self-attention (the bf16 path with its compiled backward),
+    # the second the last-position shortcut (its float32-kernel backward)
     cfg = TrainConfig(data=str(data), out=str(out), preset="tiny", n_embd=32, batch_size=32,
-                      max_steps=STEPS, lr=1e-3, min_lr=1e-4, warmup_steps=10, eval_interval=30,
-                      eval_batches=16, log_interval=30, checkpoint_interval=10**6, dtype=dtype, seed=0,
+                      max_steps=STEPS, lr=1e-3, min_lr=1e-4, warmup_steps=10, eval_interval=EVAL_INTERVAL,
+                      eval_batches=16, log_interval=EVAL_INTERVAL, checkpoint_interval=10**6, dtype=dtype, seed=seed,
                       threads=1)
     tr.train(cfg)
     records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
@@ -61,8 +62,8 @@ def test_bf16_training_reaches_float32s_loss_at_every_evaluation(tmp_path):
     _noisy_dataset(tmp_path / "data")
     fp32 = _val_curve(tmp_path / "data", tmp_path / "fp32", "float32")
     bf16 = _val_curve(tmp_path / "data", tmp_path / "bf16", "bfloat16")
-    assert len(fp32) == len(bf16) == STEPS // 30
+    assert len(fp32) == len(bf16) == STEPS // EVAL_INTERVAL
     assert fp32[0] < 0.9 * np.log(shards.NUM_ACTIONS)  # it learns: the curve is not flat at ln 5
     assert fp32[-1] < fp32[0]
     for step, (a, b) in enumerate(zip(fp32, bf16), 1):
-        assert abs(a - b) <= TOLERANCE, f"step {30 * step}: float32 {a:.4f}, bf16 {b:.4f}"
+        assert abs(a - b) <= TOLERANCE, f"step {EVAL_INTERVAL * step}: float32 {a:.4f}, bf16 {b:.4f}"
