@@ -50,8 +50,7 @@ def _plain_sdpa(q, k, v, dropout_p=0.0):
 
 
 def _plain_packed_sdpa(qkv, n_head, dropout_p=0.0):
-    q, k, v = (attention_module.split_heads(t, n_head) for t in qkv.split(qkv.shape[2] // 3, dim=2))
-    return attention_module.merge_heads(_plain_sdpa(q, k, v, dropout_p))
+    return attention_module.merge_heads(_plain_sdpa(*attention_module._split_qkv(qkv, n_head), dropout_p))
 
 
 @contextlib.contextmanager
