@@ -29,7 +29,8 @@ _flash_forward = torch.ops.aten._scaled_dot_product_flash_attention_for_cpu
 _flash_backward = torch.ops.aten._scaled_dot_product_flash_attention_for_cpu_backward
 
 # (batch x head) rows per compiled call: the float32 score block (ROWS x T x T) is the largest
-# temporary; 30-80 rows measured alike on the 2M preset, the whole batch at once 2x slower
+# temporary. On the 2M preset 32 and 64 rows measured alike (62-68 ms a layer); one eager call
+# over the whole batch of 128 was 2.4x slower than 16-row chunks (memory traffic)
 ROWS_PER_CALL = 64
 
 
@@ -48,6 +49,11 @@ def merge_heads(t: torch.Tensor) -> torch.Tensor:
 def _split_qkv(qkv: torch.Tensor, n_head: int):
     """(B, T, 3C) [q | k | v] -> q, k, v as (B, heads, T, d) views."""
     return tuple(split_heads(t, n_head) for t in qkv.split(qkv.shape[2] // 3, dim=2))
+
+
+def _merge_qkv(q, k, v) -> torch.Tensor:
+    """The inverse of _split_qkv: three (B, heads, T, d) -> one (B, T, 3C)."""
+    return torch.cat([merge_heads(t) for t in (q, k, v)], dim=2)
 
 
 def _kernel_backward(grad_out, q, k, v, out, logsumexp):
@@ -72,7 +78,7 @@ def _packed_backward(qkv, out, grad_y, logsumexp):
     dp = torch.matmul(grad_out, v.transpose(-1, -2)).float()
     ds = (p * (dp - delta) * scale).to(q.dtype)
     dq, dk = torch.matmul(ds, k), torch.matmul(ds.transpose(-1, -2), q)
-    return torch.cat([merge_heads(g) for g in (dq, dk, dv)], dim=2)
+    return _merge_qkv(dq, dk, dv)
 
 
 _compiled_packed_backward = None  # torch.compile(_packed_backward) on first use; False once it failed
@@ -120,9 +126,8 @@ class _PackedBf16Attention(torch.autograd.Function):
             grad = _compiled_backward(qkv, out, grad_y, logsumexp)
             if grad is None:
                 n_head = out.shape[1]
-                q, k, v = _split_qkv(qkv, n_head)
-                grads = _kernel_backward(split_heads(grad_y, n_head), q, k, v, out, logsumexp)
-                grad = torch.cat([merge_heads(g) for g in grads], dim=2)
+                grad = _merge_qkv(*_kernel_backward(split_heads(grad_y, n_head), *_split_qkv(qkv, n_head),
+                                                    out, logsumexp))
         return grad, None
 
 

@@ -20,7 +20,7 @@ import torch
 import torch.nn as nn
 from torch.nn import functional as F
 
-from mapf_gpt_core.attention import attention, packed_attention, split_heads
+from mapf_gpt_core.attention import attention, merge_heads, packed_attention, split_heads
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
 
 
@@ -95,14 +95,14 @@ class SelfAttention(nn.Module):
 
     def forward_last_query(self, x: torch.Tensor) -> torch.Tensor:
         """Attention output of the last position only: keys/values for all, one query."""
-        b, t, c = x.shape
+        c = x.shape[2]
         w, bias = self.c_attn.weight, self.c_attn.bias
         q = F.linear(x[:, -1:], w[:c], None if bias is None else bias[:c])
         kv = F.linear(x, w[c:], None if bias is None else bias[c:])
         k, v = kv.split(c, dim=2)
         y = attention(split_heads(q, self.n_head), split_heads(k, self.n_head), split_heads(v, self.n_head),
                       dropout_p=self.dropout if self.training else 0.0)
-        return self.resid_dropout(self.c_proj(y.transpose(1, 2).reshape(b, 1, c)))
+        return self.resid_dropout(self.c_proj(merge_heads(y)))
 
 
 class MLP(nn.Module):
