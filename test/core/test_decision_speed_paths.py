@@ -134,8 +134,8 @@ print(t._faults_per_row(policy, tokens))
 @pytest.mark.skipif(not GLIBC, reason="the allocator setting exists only for glibc")
 def test_repeated_calls_fault_in_no_fresh_memory_and_the_old_allocator_did():
     """Each row of a tiny-model batch allocates ~0.8 MB of activations: with glibc's default
-    (the opt-out) they are faulted in again every call (43-115 faults a row measured here and in
-    CI, depending on the threads' arenas), with the fix the heap is reused. The old path's bound
+    (the opt-out) they are faulted in again every call (77-84 faults a row measured here, 42.7
+    in CI, depending on the threads' arenas), with the fix the heap is reused. The old path's bound
     is 5x the new path's: it checks the measurement can tell the two apart."""
     code = _FAULTS_CHILD.format(repo=str(REPO), test_dir=str(Path(__file__).parent))
     faults = {}
