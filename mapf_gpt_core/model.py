@@ -90,7 +90,11 @@ class SelfAttention(nn.Module):
         self.dropout = config.dropout
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = packed_attention(self.c_attn(x), self.n_head, dropout_p=self.dropout if self.training else 0.0)
+        return self.attend(self.c_attn(x))
+
+    def attend(self, qkv: torch.Tensor) -> torch.Tensor:
+        """The attention output from the packed q/k/v projection (B, T, 3C)."""
+        y = packed_attention(qkv, self.n_head, dropout_p=self.dropout if self.training else 0.0)
         return self.resid_dropout(self.c_proj(y))
 
     def forward_last_query(self, x: torch.Tensor) -> torch.Tensor:
@@ -125,14 +129,38 @@ class Block(nn.Module):
         self.ln_2 = nn.LayerNorm(config.n_embd, eps=1e-5, bias=config.bias)
         self.mlp = MLP(config)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + self.attn(self.ln_1(x))
+    def forward(self, x: torch.Tensor, qkv: torch.Tensor | None = None) -> torch.Tensor:
+        """qkv: `attn.c_attn(ln_1(x))` when the caller has it already (a FirstBlockTable)."""
+        if qkv is None:
+            qkv = self.attn.c_attn(self.ln_1(x))
+        x = x + self.attn.attend(qkv)
         return x + self.mlp(self.ln_2(x))
 
     def forward_last(self, x: torch.Tensor) -> torch.Tensor:
         """The block's output at the last position only, (B, 1, C)."""
         x_last = x[:, -1:] + self.attn.forward_last_query(self.ln_1(x))
         return x_last + self.mlp(self.ln_2(x_last))
+
+
+@dataclass(frozen=True)
+class FirstBlockTable:
+    """Block 0's embedding x0 = wte[token] + wpe[position] and its q/k/v projection
+    c_attn(ln_1(x0)) depend on (token, position) only: vocab_size x block_size rows (67 x 256),
+    computed once per weights. Looking rows up replaces the embedding, a LayerNorm and a matmul
+    over every row of every batch (about a tenth of the tiny policy's decision on this CPU).
+    The LayerNorm works row by row and the matmul, on this CPU, gives each row the same bits at
+    any row count, so the logits are unchanged (tested in test_model / test_decision_speed_paths)."""
+    embedding: torch.Tensor  # (vocab_size * block_size, C): row token * block_size + position
+    qkv: torch.Tensor        # (vocab_size * block_size, 3C)
+    block_size: int
+
+    def lookup(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, T) int64 tokens -> x0 (B, T, C) and qkv (B, T, 3C)."""
+        b, t = idx.shape
+        positions = torch.arange(t, dtype=torch.long, device=idx.device)
+        rows = (idx * self.block_size + positions).view(-1)
+        return (self.embedding.index_select(0, rows).view(b, t, -1),
+                self.qkv.index_select(0, rows).view(b, t, -1))
 
 
 class GPT(nn.Module):
@@ -178,30 +206,59 @@ class GPT(nn.Module):
             n -= self.transformer.wpe.weight.numel()
         return n
 
-    def _embed(self, idx: torch.Tensor) -> torch.Tensor:
+    def _check_tokens(self, idx: torch.Tensor) -> torch.Tensor:
+        """(B, T) int tokens as int64, T in 1..block_size."""
         if idx.dim() != 2:
             raise ValueError(f"tokens must be a (batch, {self.config.block_size}) tensor, "
                              f"got shape {tuple(idx.shape)}")
         t = idx.shape[1]
         if not 0 < t <= self.config.block_size:
             raise ValueError(f"sequence length {t} is not in 1..{self.config.block_size}")
-        if idx.dtype != torch.long:
-            idx = idx.long()
-        pos = torch.arange(t, dtype=torch.long, device=idx.device)
+        return idx if idx.dtype == torch.long else idx.long()
+
+    def _embed(self, idx: torch.Tensor) -> torch.Tensor:
+        idx = self._check_tokens(idx)
+        pos = torch.arange(idx.shape[1], dtype=torch.long, device=idx.device)
         return self.transformer.drop(self.transformer.wte(idx) + self.transformer.wpe(pos))
 
-    def hidden_last(self, idx: torch.Tensor) -> torch.Tensor:
-        """Final-LayerNorm output at the last position, (B, C), via the last-query shortcut."""
-        x = self._embed(idx)
+    def hidden_last(self, idx: torch.Tensor, table: FirstBlockTable | None = None) -> torch.Tensor:
+        """Final-LayerNorm output at the last position, (B, C), via the last-query shortcut.
+        `table` (from `first_block_table`, same weights and precision) skips block 0's
+        embedding, ln_1 and q/k/v projection."""
         blocks = self.transformer.h
-        for block in blocks[:-1]:
-            x = block(x)
+        if table is None:
+            x = self._embed(idx)
+            for block in blocks[:-1]:
+                x = block(x)
+        else:
+            if self.training:
+                raise ValueError("a FirstBlockTable is for inference: it carries no gradient "
+                                 "and skips the embedding dropout (call model.eval())")
+            x, qkv = table.lookup(self._check_tokens(idx))
+            x = blocks[0](x, qkv)
+            for block in blocks[1:-1]:
+                x = block(x)
         x = blocks[-1].forward_last(x)
         return self.transformer.ln_f(x[:, 0])
 
-    def forward(self, idx: torch.Tensor) -> torch.Tensor:
+    def forward(self, idx: torch.Tensor, table: FirstBlockTable | None = None) -> torch.Tensor:
         """(B, T) tokens -> (B, 5) logits of the 5 actions at the last position."""
-        return F.linear(self.hidden_last(idx), self.lm_head.weight[:NUM_ACTIONS])
+        return F.linear(self.hidden_last(idx, table), self.lm_head.weight[:NUM_ACTIONS])
+
+    @torch.no_grad()
+    def first_block_table(self) -> FirstBlockTable:
+        """Block 0's input side for every (token, position) pair, in the dtype the model runs
+        now (call it under the same autocast as inference). Inference only: no gradients."""
+        if self.config.n_layer < 2:
+            raise ValueError("a FirstBlockTable needs at least 2 layers (with 1, block 0 is "
+                             "the last block, which projects only the last query)")
+        v, t = self.config.vocab_size, self.config.block_size
+        device = self.lm_head.weight.device
+        tokens = torch.arange(v, device=device).repeat_interleave(t)
+        positions = torch.arange(t, device=device).repeat(v)
+        embedding = self.transformer.wte(tokens) + self.transformer.wpe(positions)
+        block = self.transformer.h[0]
+        return FirstBlockTable(embedding, block.attn.c_attn(block.ln_1(embedding)), t)
 
     def last_logits(self, idx: torch.Tensor) -> torch.Tensor:
         """(B, T) -> (B, vocab_size) logits of the last position (the reference trains its

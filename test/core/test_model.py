@@ -1,4 +1,5 @@
 """The MAPF-GPT network and its checkpoint files (reference layout, refusal of bad files)."""
+import contextlib
 import dataclasses
 import os
 import pickle
@@ -74,6 +75,46 @@ def test_last_position_shortcut_equals_full_forward(config):
         torch.testing.assert_close(model.last_logits(x), full, rtol=1e-5, atol=1e-5)
         # uint8 input (what the tokenizer gives) is the same
         torch.testing.assert_close(model(x.to(torch.uint8)), fast)
+
+
+@pytest.mark.parametrize("config", [PRESETS["tiny"], PRESETS["2M"],
+                                    dataclasses.replace(PRESETS["tiny"], bias=True)],
+                         ids=["tiny", "2M", "tiny-bias"])
+@pytest.mark.parametrize("precision", ["float32", "autocast", "bfloat16-full"])
+def test_first_block_table_gives_the_plain_forwards_logits_bit_for_bit(config, precision):
+    """The table's rows come from a matmul over 67 x 256 rows, the plain forward's from one
+    over batch x 256 rows: on this CPU every row gets the same bits either way (batch sizes
+    below, above and not a multiple of the table's; a shorter sequence too)."""
+    torch.manual_seed(2)
+    model = GPT(config).eval()
+    for name, p in model.named_parameters():
+        if name.endswith("bias"):  # make the biases matter
+            torch.nn.init.normal_(p, std=0.1)
+    if precision == "bfloat16-full":
+        model = model.to(torch.bfloat16)
+    autocast = (torch.autocast("cpu", dtype=torch.bfloat16) if precision == "autocast"
+                else contextlib.nullcontext())
+    with torch.inference_mode(), autocast:
+        table = model.first_block_table()
+        for rows, length, seed in ((1, 256, 0), (37, 256, 1), (300, 256, 2), (70, 100, 3)):
+            x = tokens(rows, seed)[:, :length]
+            plain = model(x)
+            assert torch.equal(model(x, table), plain), (rows, length)
+        skewed = torch.randint(0, 5, (64, 256), generator=torch.Generator().manual_seed(4))
+        assert torch.equal(model(skewed, table), model(skewed))
+
+
+def test_first_block_table_is_for_inference_with_two_or_more_layers():
+    model = random_model("tiny")
+    table = model.first_block_table()
+    assert table.embedding.shape == (67 * 256, model.config.n_embd)
+    assert table.qkv.shape == (67 * 256, 3 * model.config.n_embd)
+    assert not table.qkv.requires_grad
+    with pytest.raises(ValueError, match="inference"):
+        model.train()(tokens(2), table)
+    one_layer = GPT(dataclasses.replace(PRESETS["tiny"], n_layer=1))
+    with pytest.raises(ValueError, match="at least 2 layers"):
+        one_layer.first_block_table()
 
 
 def test_forward_rejects_wrong_shapes():
