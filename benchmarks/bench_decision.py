@@ -1,5 +1,5 @@
-"""Decision speed before and after the allocator fix and the first-block table (issue 17 item 4);
-prints markdown tables.
+"""Decision speed before and after the allocator fix and the inference shortcuts (issue 17
+item 4); prints markdown tables.
 
     .venv/bin/python benchmarks/bench_decision.py [--agents 16384] [--steps 3] [--rows 512]
         [--repeats 1] [--write benchmarks/results/decision.md]
@@ -14,9 +14,9 @@ prints markdown tables.
    values) per decision: `Policy.act` on `--rows` random token rows, best of 5 calls.
 
 "before" runs with MAPF_GPT_KEEP_FREED_MEMORY=0, i.e. glibc's default malloc as before the
-fix, and the plain forward; "allocator" adds the fix (session 8's state); "now" also looks block
-0's token-and-position-only work up (Policy(first_block_table=True), the default since session
-10). Every configuration runs in its own process (the allocator setting is process-wide), the
+fix, and the plain forward; "allocator" adds the fix (session 8's state); "now" also runs the
+inference shortcuts (Policy(shortcuts=True), the default since session 10: block 0's
+token-and-position-only work looked up, the MLPs in row slices). Every configuration runs in its own process (the allocator setting is process-wide), the
 configurations interleaved over `--repeats`. Each child first times a 2048x2048 bf16 matmul:
 its GFLOP/s says how much of the CPU the benchmark had (an idle core pair: ~1100-1450).
 Page faults and system time do not depend on other jobs; wall time does, CPU time less so.
@@ -40,7 +40,7 @@ WEIGHTS = REPO / "weights" / "default.pt"
 SCALE_MAP = "empty:2048x2048"
 GOAL_DISTANCE = 64
 
-# (label, allocator fix on, first-block table on, precision, batch size); "before" = the
+# (label, allocator fix on, inference shortcuts on, precision, batch size); "before" = the
 # state of issue 17.
 END_TO_END = [
     ("before: auto, batch 256 (old default)", False, False, "auto", 256),
@@ -121,7 +121,7 @@ def scale_instance(agents: int, seed: int = 0):
     return generate_instance(load_map(SCALE_MAP), agents, seed=seed, max_distance=GOAL_DISTANCE)
 
 
-def child_end_to_end(precision: str, batch: int, table: bool, agents: int, steps: int) -> dict:
+def child_end_to_end(precision: str, batch: int, shortcuts: bool, agents: int, steps: int) -> dict:
     import numpy as np
     from mapf_gpt_core.allocator import keep_freed_memory
     from mapf_gpt_core.episode import Episode, warm_up
@@ -131,7 +131,7 @@ def child_end_to_end(precision: str, batch: int, table: bool, agents: int, steps
     gflops = matmul_gflops()
     instance = scale_instance(agents)
     warm_up(instance)
-    policy = Policy(WEIGHTS, precision=precision, batch_size=batch, first_block_table=table)
+    policy = Policy(WEIGHTS, precision=precision, batch_size=batch, shortcuts=shortcuts)
     episode = Episode(instance, max_steps=steps + 1, keep_trajectory=False)
     buffer = np.empty((agents, NUM_TOKENS), np.uint8)
 
@@ -161,7 +161,7 @@ def child_end_to_end(precision: str, batch: int, table: bool, agents: int, steps
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-def child_preset(precision: str, batch: int, table: bool, rows: int) -> dict:
+def child_preset(precision: str, batch: int, shortcuts: bool, rows: int) -> dict:
     import numpy as np
     from mapf_gpt_core.allocator import keep_freed_memory
     from mapf_gpt_core.model import random_model
@@ -169,7 +169,7 @@ def child_preset(precision: str, batch: int, table: bool, rows: int) -> dict:
 
     gflops = matmul_gflops()
     policy = Policy(random_model("2M", seed=0), precision=precision, batch_size=batch,
-                    first_block_table=table)
+                    shortcuts=shortcuts)
     tokens = np.random.default_rng(0).integers(0, 67, size=(rows, 256), dtype=np.uint8)
     policy.act(tokens)
     runs = []
@@ -188,12 +188,13 @@ def child_preset(precision: str, batch: int, table: bool, rows: int) -> dict:
 
 # ------------------------------------------------------------------------------ parent
 
-def run_child(kind: str, fixed: bool, table: bool, precision: str, batch: int, args) -> dict:
+def run_child(kind: str, fixed: bool, shortcuts: bool, precision: str, batch: int,
+              args) -> dict:
     env = dict(os.environ)
     env["MAPF_GPT_KEEP_FREED_MEMORY"] = "1" if fixed else "0"
     cmd = [sys.executable, __file__, "--child", kind, "--precision", precision,
            "--batch", str(batch), "--agents", str(args.agents), "--steps", str(args.steps),
-           "--rows", str(args.rows)] + ([] if table else ["--no-table"])
+           "--rows", str(args.rows)] + ([] if shortcuts else ["--no-shortcuts"])
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
     result = json.loads(out.strip().splitlines()[-1])
     if result["allocator"] != fixed:
@@ -247,16 +248,16 @@ def main(argv=None) -> int:
     ap.add_argument("--child", choices=("end-to-end", "2m"), help=argparse.SUPPRESS)
     ap.add_argument("--precision", default="auto", help=argparse.SUPPRESS)
     ap.add_argument("--batch", type=int, default=256, help=argparse.SUPPRESS)
-    ap.add_argument("--no-table", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--no-shortcuts", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.agents < 1 or args.steps < 1 or args.rows < 1 or args.repeats < 1:
         ap.error("--agents, --steps, --rows and --repeats must be positive")
     if args.child == "end-to-end":
-        print(json.dumps(child_end_to_end(args.precision, args.batch, not args.no_table,
+        print(json.dumps(child_end_to_end(args.precision, args.batch, not args.no_shortcuts,
                                           args.agents, args.steps)))
         return 0
     if args.child == "2m":
-        print(json.dumps(child_preset(args.precision, args.batch, not args.no_table, args.rows)))
+        print(json.dumps(child_preset(args.precision, args.batch, not args.no_shortcuts, args.rows)))
         return 0
 
     started = load_average()
@@ -270,10 +271,10 @@ def main(argv=None) -> int:
     for kind, configs, table in suites:
         results = {label: [] for label, *_ in configs}
         for repeat in range(args.repeats):
-            for label, fixed, lookup, precision, batch in configs:
+            for label, fixed, shortcuts, precision, batch in configs:
                 print(f"{kind} {repeat + 1}/{args.repeats}: {label} ...", file=sys.stderr,
                       flush=True)
-                results[label].append(run_child(kind, fixed, lookup, precision, batch, args))
+                results[label].append(run_child(kind, fixed, shortcuts, precision, batch, args))
         text = table({k: median_row(v) for k, v in results.items()}, args)
         print(text, flush=True)
         report += ["", text]

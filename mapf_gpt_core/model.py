@@ -129,12 +129,21 @@ class Block(nn.Module):
         self.ln_2 = nn.LayerNorm(config.n_embd, eps=1e-5, bias=config.bias)
         self.mlp = MLP(config)
 
-    def forward(self, x: torch.Tensor, qkv: torch.Tensor | None = None) -> torch.Tensor:
-        """qkv: `attn.c_attn(ln_1(x))` when the caller has it already (a FirstBlockTable)."""
+    def forward(self, x: torch.Tensor, qkv: torch.Tensor | None = None,
+                mlp_rows: int | None = None) -> torch.Tensor:
+        """qkv: `attn.c_attn(ln_1(x))` when the caller has it already (an InferencePlan);
+        mlp_rows: run the MLP in slices of that many rows (inference only)."""
         if qkv is None:
             qkv = self.attn.c_attn(self.ln_1(x))
         x = x + self.attn.attend(qkv)
-        return x + self.mlp(self.ln_2(x))
+        if mlp_rows is None:
+            return x + self.mlp(self.ln_2(x))
+        rows = x.reshape(-1, x.shape[-1])
+        out = torch.empty_like(rows)
+        for start in range(0, rows.shape[0], mlp_rows):
+            part = rows[start:start + mlp_rows]
+            torch.add(part, self.mlp(self.ln_2(part)), out=out[start:start + mlp_rows])
+        return out.view(x.shape)
 
     def forward_last(self, x: torch.Tensor) -> torch.Tensor:
         """The block's output at the last position only, (B, 1, C)."""
@@ -142,17 +151,27 @@ class Block(nn.Module):
         return x_last + self.mlp(self.ln_2(x_last))
 
 
+# Rows per MLP slice in CPU inference: the 4x wide hidden layer of a slice is read back while
+# still in cache (measured best of 2048, 8192 and 32768 rows).
+MLP_ROWS = 8192
+
+
 @dataclass(frozen=True)
-class FirstBlockTable:
-    """Block 0's embedding x0 = wte[token] + wpe[position] and its q/k/v projection
-    c_attn(ln_1(x0)) depend on (token, position) only: vocab_size x block_size rows (67 x 256),
-    computed once per weights. Looking rows up replaces the embedding, a LayerNorm and a matmul
-    over every row of every batch (about a tenth of the tiny policy's decision on this CPU).
-    The LayerNorm works row by row and the matmul, on this CPU, gives each row the same bits at
-    any row count, so the logits are unchanged (tested in test_model / test_decision_speed_paths)."""
+class InferencePlan:
+    """Two shortcuts for inference that give the plain forward's logits bit for bit on CPU
+    (LayerNorm, GELU and the CPU matmuls compute each row alike at any row count; tested in
+    test_model and test_decision_speed_paths):
+
+    - Block 0's embedding x0 = wte[token] + wpe[position] and its q/k/v projection
+      c_attn(ln_1(x0)) depend on (token, position) only: vocab_size x block_size rows (67 x 256)
+      computed once per weights, looked up instead of an embedding, a LayerNorm and a matmul
+      over every row of every batch (about a tenth of the tiny policy's decision here).
+    - The MLPs run in slices of `mlp_rows` rows (about 5 % of the 2M preset's decision).
+    """
     embedding: torch.Tensor  # (vocab_size * block_size, C): row token * block_size + position
     qkv: torch.Tensor        # (vocab_size * block_size, 3C)
     block_size: int
+    mlp_rows: int = MLP_ROWS
 
     def lookup(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, T) int64 tokens -> x0 (B, T, C) and qkv (B, T, 3C)."""
@@ -221,44 +240,47 @@ class GPT(nn.Module):
         pos = torch.arange(idx.shape[1], dtype=torch.long, device=idx.device)
         return self.transformer.drop(self.transformer.wte(idx) + self.transformer.wpe(pos))
 
-    def hidden_last(self, idx: torch.Tensor, table: FirstBlockTable | None = None) -> torch.Tensor:
+    def hidden_last(self, idx: torch.Tensor, plan: InferencePlan | None = None) -> torch.Tensor:
         """Final-LayerNorm output at the last position, (B, C), via the last-query shortcut.
-        `table` (from `first_block_table`, same weights and precision) skips block 0's
-        embedding, ln_1 and q/k/v projection."""
+        `plan` (from `inference_plan`, same weights and precision) adds the inference
+        shortcuts."""
         blocks = self.transformer.h
-        if table is None:
+        if plan is None:
             x = self._embed(idx)
             for block in blocks[:-1]:
                 x = block(x)
         else:
-            if self.training:
-                raise ValueError("a FirstBlockTable is for inference: it carries no gradient "
-                                 "and skips the embedding dropout (call model.eval())")
-            x, qkv = table.lookup(self._check_tokens(idx))
-            x = blocks[0](x, qkv)
+            if self.training or torch.is_grad_enabled():
+                raise ValueError("an InferencePlan is for inference: it carries no gradient and "
+                                 "skips the embedding dropout (eval mode, under "
+                                 "torch.inference_mode() or torch.no_grad())")
+            x, qkv = plan.lookup(self._check_tokens(idx))
+            x = blocks[0](x, qkv, plan.mlp_rows)
             for block in blocks[1:-1]:
-                x = block(x)
+                x = block(x, mlp_rows=plan.mlp_rows)
         x = blocks[-1].forward_last(x)
         return self.transformer.ln_f(x[:, 0])
 
-    def forward(self, idx: torch.Tensor, table: FirstBlockTable | None = None) -> torch.Tensor:
+    def forward(self, idx: torch.Tensor, plan: InferencePlan | None = None) -> torch.Tensor:
         """(B, T) tokens -> (B, 5) logits of the 5 actions at the last position."""
-        return F.linear(self.hidden_last(idx, table), self.lm_head.weight[:NUM_ACTIONS])
+        return F.linear(self.hidden_last(idx, plan), self.lm_head.weight[:NUM_ACTIONS])
 
     @torch.no_grad()
-    def first_block_table(self) -> FirstBlockTable:
-        """Block 0's input side for every (token, position) pair, in the dtype the model runs
-        now (call it under the same autocast as inference). Inference only: no gradients."""
+    def inference_plan(self, mlp_rows: int = MLP_ROWS) -> InferencePlan:
+        """The shortcuts for these weights in the dtype the model runs now (call it under the
+        same autocast as inference). Block 0's table is computed here, once."""
         if self.config.n_layer < 2:
-            raise ValueError("a FirstBlockTable needs at least 2 layers (with 1, block 0 is "
+            raise ValueError("an InferencePlan needs at least 2 layers (with 1, block 0 is "
                              "the last block, which projects only the last query)")
+        if mlp_rows <= 0:
+            raise ValueError(f"mlp_rows must be positive, got {mlp_rows}")
         v, t = self.config.vocab_size, self.config.block_size
         device = self.lm_head.weight.device
         tokens = torch.arange(v, device=device).repeat_interleave(t)
         positions = torch.arange(t, device=device).repeat(v)
         embedding = self.transformer.wte(tokens) + self.transformer.wpe(positions)
         block = self.transformer.h[0]
-        return FirstBlockTable(embedding, block.attn.c_attn(block.ln_1(embedding)), t)
+        return InferencePlan(embedding, block.attn.c_attn(block.ln_1(embedding)), t, mlp_rows)
 
     def last_logits(self, idx: torch.Tensor) -> torch.Tensor:
         """(B, T) -> (B, vocab_size) logits of the last position (the reference trains its

@@ -105,9 +105,9 @@ class Policy:
     precision: "auto" (bf16 autocast where native, else fp32), "float32", "bfloat16"
     (autocast) or "bfloat16-full" (bf16 weights and activations: fastest on CPU).
     compile: wrap the model with torch.compile (slow first call; worth it for long runs).
-    first_block_table: on CPU, look block 0's token-and-position-only work up in a table built
-    per weights (model.FirstBlockTable: same logits, about 10 % faster); False runs the plain
-    forward (the yardstick in tests and benchmarks).
+    shortcuts: on CPU, run with the model's InferencePlan, built per weights (block 0 looked up
+    in a table, the MLPs in row slices: the same logits bit for bit, 10-15 % faster); False
+    runs the plain forward (the yardstick in tests and benchmarks).
     num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
     """
 
@@ -115,14 +115,14 @@ class Policy:
                  device: Union[str, torch.device, None] = None, greedy: bool = False,
                  seed: int = 0, batch_size: int | None = None, precision: str = "auto",
                  compile: bool = False, num_threads: int | None = None,
-                 first_block_table: bool = True):
+                 shortcuts: bool = True):
         self.device = resolve_device(device)
         self.greedy = bool(greedy)
         self.seed = int(seed)
         self.precision = resolve_precision(precision, self.device)
         self.full_bf16 = precision == "bfloat16-full"
         self.compile = bool(compile)
-        self.first_block_table = bool(first_block_table)
+        self.shortcuts = bool(shortcuts)
         if batch_size is None:
             batch_size = DEFAULT_BATCH_SIZE.get(self.device.type, 1024)
         if int(batch_size) <= 0:
@@ -147,24 +147,24 @@ class Policy:
         else:
             raise TypeError("Policy needs a GPT model or a checkpoint path, got "
                             f"{type(model_or_checkpoint_path).__name__}")
-        self._model, self._runner, self._table = self._prepare(model)
+        self._model, self._runner, self._plan = self._prepare(model)
         self._checkpoint_id = ident
 
     # ------------------------------------------------------------------ model handling
     def _prepare(self, model: GPT):
         """Move to the device in eval mode; returns (model, callable used for inference, its
-        FirstBlockTable or None)."""
+        InferencePlan or None)."""
         model = model.to(self.device).eval()
         if self.full_bf16:
             model = model.to(torch.bfloat16)
         runner = torch.compile(model) if self.compile else model
-        table = None
-        # CPU only: that is where the table's unchanged logits are tested (a GPU's matmul may
-        # round a row differently at another row count).
-        if self.first_block_table and self.device.type == "cpu" and model.config.n_layer > 1:
+        plan = None
+        # CPU only: that is where the unchanged logits are tested (a GPU's matmul may round a
+        # row differently at another row count).
+        if self.shortcuts and self.device.type == "cpu" and model.config.n_layer > 1:
             with torch.inference_mode(), self._autocast():
-                table = model.first_block_table()
-        return model, runner, table
+                plan = model.inference_plan()
+        return model, runner, plan
 
     @property
     def model(self) -> GPT:
@@ -185,7 +185,7 @@ class Policy:
         ckpt = read_checkpoint(path, map_location="cpu")
         prepared = self._prepare(ckpt.model)
         with self._lock:
-            self._model, self._runner, self._table = prepared
+            self._model, self._runner, self._plan = prepared
             self._checkpoint_id = ckpt.sha256[:ID_LENGTH]
             self.weights_path = os.fspath(path)
         return self._checkpoint_id
@@ -197,7 +197,7 @@ class Policy:
         ident = state_dict_digest(model.state_dict())[:ID_LENGTH]
         prepared = self._prepare(model)
         with self._lock:
-            (self._model, self._runner, self._table), self._checkpoint_id = prepared, ident
+            (self._model, self._runner, self._plan), self._checkpoint_id = prepared, ident
             self.weights_path = None
         return ident
 
@@ -239,7 +239,7 @@ class Policy:
         for start in range(0, tokens.shape[0], self.batch_size):
             chunk = tokens[start:start + self.batch_size].to(self.device, non_blocking=True)
             with self._autocast():
-                logits = self._runner(chunk.long(), self._table)
+                logits = self._runner(chunk.long(), self._plan)
             yield logits.float()
 
     def logits(self, tokens) -> np.ndarray:

@@ -1,9 +1,10 @@
 """The decision-speed changes change no decision: the allocator fix (mapf_gpt_core.allocator,
 applied on importing mapf_gpt_core.policy) removes the page faults of repeated policy calls,
-and the first-block table (model.FirstBlockTable) skips block 0's token-and-position-only work.
+and the inference shortcuts (model.InferencePlan: block 0's token-and-position-only work looked
+up, the MLPs in row slices) do less work.
 
 "Old path": a separate process with MAPF_GPT_KEEP_FREED_MEMORY=0 (glibc's default malloc, as
-before the fix), the old CPU batch size of 256 and the plain forward (no table); it writes its
+before the fix), the old CPU batch size of 256 and the plain forward (no shortcuts); it writes its
 logits and seeded sampled actions for the same token rows, which this process compares bit for
 bit with the new path (the default Policy).
 """
@@ -70,7 +71,7 @@ def _old_path(tokens_file: str, out_file: str) -> None:
     for name, precisions in CASES.items():
         for precision in precisions:
             logits, actions = _decisions(name, precision, tokens[:ROWS[name]],
-                                         batch_size=OLD_BATCH_SIZE, first_block_table=False)
+                                         batch_size=OLD_BATCH_SIZE, shortcuts=False)
             out[f"{name}|{precision}|logits"] = logits
             out[f"{name}|{precision}|actions"] = actions
     np.savez(out_file, **out)

@@ -81,10 +81,11 @@ def test_last_position_shortcut_equals_full_forward(config):
                                     dataclasses.replace(PRESETS["tiny"], bias=True)],
                          ids=["tiny", "2M", "tiny-bias"])
 @pytest.mark.parametrize("precision", ["float32", "autocast", "bfloat16-full"])
-def test_first_block_table_gives_the_plain_forwards_logits_bit_for_bit(config, precision):
+def test_inference_plan_gives_the_plain_forwards_logits_bit_for_bit(config, precision):
     """The table's rows come from a matmul over 67 x 256 rows, the plain forward's from one
-    over batch x 256 rows: on this CPU every row gets the same bits either way (batch sizes
-    below, above and not a multiple of the table's; a shorter sequence too)."""
+    over batch x 256 rows, and the plan's MLPs run in slices: on this CPU every row gets the
+    same bits either way (batch sizes below, above and not a multiple of the table's or the
+    slice's, a slice smaller than a batch, a shorter sequence too)."""
     torch.manual_seed(2)
     model = GPT(config).eval()
     for name, p in model.named_parameters():
@@ -95,26 +96,31 @@ def test_first_block_table_gives_the_plain_forwards_logits_bit_for_bit(config, p
     autocast = (torch.autocast("cpu", dtype=torch.bfloat16) if precision == "autocast"
                 else contextlib.nullcontext())
     with torch.inference_mode(), autocast:
-        table = model.first_block_table()
+        plans = [model.inference_plan(), model.inference_plan(mlp_rows=1000)]
         for rows, length, seed in ((1, 256, 0), (37, 256, 1), (300, 256, 2), (70, 100, 3)):
             x = tokens(rows, seed)[:, :length]
             plain = model(x)
-            assert torch.equal(model(x, table), plain), (rows, length)
+            for plan in plans:
+                assert torch.equal(model(x, plan), plain), (rows, length, plan.mlp_rows)
         skewed = torch.randint(0, 5, (64, 256), generator=torch.Generator().manual_seed(4))
-        assert torch.equal(model(skewed, table), model(skewed))
+        assert torch.equal(model(skewed, plans[1]), model(skewed))
 
 
-def test_first_block_table_is_for_inference_with_two_or_more_layers():
+def test_inference_plan_is_for_inference_with_two_or_more_layers():
     model = random_model("tiny")
-    table = model.first_block_table()
-    assert table.embedding.shape == (67 * 256, model.config.n_embd)
-    assert table.qkv.shape == (67 * 256, 3 * model.config.n_embd)
-    assert not table.qkv.requires_grad
+    plan = model.inference_plan()
+    assert plan.embedding.shape == (67 * 256, model.config.n_embd)
+    assert plan.qkv.shape == (67 * 256, 3 * model.config.n_embd)
+    assert not plan.qkv.requires_grad
     with pytest.raises(ValueError, match="inference"):
-        model.train()(tokens(2), table)
+        model(tokens(2), plan)  # eval mode, but gradients on
+    with torch.no_grad(), pytest.raises(ValueError, match="inference"):
+        model.train()(tokens(2), plan)
+    with pytest.raises(ValueError, match="mlp_rows"):
+        model.inference_plan(mlp_rows=0)
     one_layer = GPT(dataclasses.replace(PRESETS["tiny"], n_layer=1))
     with pytest.raises(ValueError, match="at least 2 layers"):
-        one_layer.first_block_table()
+        one_layer.inference_plan()
 
 
 def test_forward_rejects_wrong_shapes():

@@ -138,18 +138,18 @@ def test_load_weights_swaps_and_a_bad_file_keeps_the_old_model(tmp_path):
     np.testing.assert_array_equal(policy.act(x), after)
 
 
-def test_a_swap_rebuilds_the_first_block_table(tmp_path):
-    """The table is the weights' own: after load_weights / set_model the logits are the new
-    model's plain forward, bit for bit (a stale table would mix the two models)."""
+def test_a_swap_rebuilds_the_inference_plan(tmp_path):
+    """The plan's table is the weights' own: after load_weights / set_model the logits are the
+    new model's plain forward, bit for bit (a stale table would mix the two models)."""
     a, b = random_model("tiny", 1), random_model("tiny", 2)
     path = save_checkpoint(tmp_path / "b.pt", b)
     x = tokens(60, 6)
     for precision in ("float32", "bfloat16-full"):
         policy = Policy(a, device="cpu", precision=precision)
-        assert policy._table is not None
+        assert policy._plan is not None
         policy.load_weights(path)
-        plain = Policy(path, device="cpu", precision=precision, first_block_table=False)
-        assert plain._table is None
+        plain = Policy(path, device="cpu", precision=precision, shortcuts=False)
+        assert plain._plan is None
         np.testing.assert_array_equal(policy.logits(x), plain.logits(x))
         policy.set_model(a)
         plain.set_model(a)
