@@ -152,8 +152,9 @@ class Block(nn.Module):
 
 
 # Rows per MLP slice in CPU inference: the 4x wide hidden layer of a slice is read back while
-# still in cache (measured best of 2048, 8192 and 32768 rows).
-MLP_ROWS = 8192
+# still in cache. Measured for the tiny and 2M presets against 4096, 8192, 32768 rows and no
+# slicing: 16384 was best for both (8192 made the tiny policy slower than no slicing).
+MLP_ROWS = 16384
 
 
 @dataclass(frozen=True)
@@ -166,7 +167,7 @@ class InferencePlan:
       c_attn(ln_1(x0)) depend on (token, position) only: vocab_size x block_size rows (67 x 256)
       computed once per weights, looked up instead of an embedding, a LayerNorm and a matmul
       over every row of every batch (about a tenth of the tiny policy's decision here).
-    - The MLPs run in slices of `mlp_rows` rows (about 5 % of the 2M preset's decision).
+    - The MLPs run in slices of `mlp_rows` rows (a few per cent of a decision).
     """
     embedding: torch.Tensor  # (vocab_size * block_size, C): row token * block_size + position
     qkv: torch.Tensor        # (vocab_size * block_size, 3C)
