@@ -12,6 +12,11 @@ item 4); prints markdown tables.
    page faults per agent-step.
 2. The 2M preset (random-init: the project ships no 2M weights; speed does not depend on the
    values) per decision: `Policy.act` on `--rows` random token rows, best of 5 calls.
+3. Shortcuts side by side: in one process, `Policy(shortcuts=False)` and the default
+   `Policy(shortcuts=True)` take turns (`--rounds` each, the order alternating) on the same
+   rows: the first step's tokens of `--ab-agents` agents of the end-to-end run for the shipped
+   weights, `--rows` random rows for the 2M preset. Medians and their ratio: one process and
+   interleaving make the ratio robust to the VM's drift, which separate children are not.
 
 "before" runs with MAPF_GPT_KEEP_FREED_MEMORY=0, i.e. glibc's default malloc as before the
 fix, and the plain forward; "allocator" adds the fix (session 8's state); "now" also runs the
@@ -186,6 +191,44 @@ def child_preset(precision: str, batch: int, shortcuts: bool, rows: int) -> dict
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
+def child_shortcuts(agents: int, rows: int, rounds: int) -> dict:
+    """Policy.act µs per decision with and without the shortcuts, interleaved."""
+    import statistics
+    import numpy as np
+    from mapf_gpt_core.episode import Episode, warm_up
+    from mapf_gpt_core.model import random_model
+    from mapf_gpt_core.policy import Policy
+
+    instance = scale_instance(agents)
+    warm_up(instance)
+    shipped_tokens = Episode(instance, max_steps=1, keep_trajectory=False).observe().copy()
+    random_tokens = np.random.default_rng(0).integers(0, 67, size=(rows, 256), dtype=np.uint8)
+    cases = [("shipped weights, bfloat16-full, batch 256", WEIGHTS, "bfloat16-full", 256,
+              shipped_tokens),
+             ("shipped weights, auto, batch 256 (default)", WEIGHTS, "auto", 256, shipped_tokens),
+             ("2M preset, bfloat16-full, batch 1024", random_model("2M", seed=0),
+              "bfloat16-full", 1024, random_tokens),
+             ("2M preset, auto, batch 256 (default)", random_model("2M", seed=0), "auto", 256,
+              random_tokens)]
+    out = {}
+    for label, model, precision, batch, tokens in cases:
+        policies = {on: Policy(model, precision=precision, batch_size=batch, greedy=True,
+                               shortcuts=on) for on in (False, True)}
+        if not np.array_equal(policies[False].logits(tokens[:512]),
+                              policies[True].logits(tokens[:512])):
+            raise RuntimeError(f"{label}: the shortcuts changed the logits")
+        times = {False: [], True: []}
+        for r in range(rounds):
+            for on in ((False, True) if r % 2 == 0 else (True, False)):
+                t0 = time.perf_counter()
+                policies[on].act(tokens)
+                times[on].append((time.perf_counter() - t0) * 1e6 / len(tokens))
+        out[label] = {"plain_us": statistics.median(times[False]),
+                      "shortcuts_us": statistics.median(times[True]), "rows": len(tokens)}
+    out["gflops"] = matmul_gflops()
+    return out
+
+
 # ------------------------------------------------------------------------------ parent
 
 def run_child(kind: str, fixed: bool, shortcuts: bool, precision: str, batch: int,
@@ -235,6 +278,20 @@ def preset_table(rows: dict, args) -> str:
     return "\n".join(lines)
 
 
+def shortcuts_table(result: dict, args) -> str:
+    lines = [f"Inference shortcuts side by side in one process, {args.rounds} interleaved rounds; "
+             "µs per decision of `Policy.act`, median (same logits checked first).", "",
+             "| model and precision | rows | plain forward | shortcuts | speed-up |",
+             "|---|---:|---:|---:|---:|"]
+    for label, r in result.items():
+        if label == "gflops":
+            continue
+        lines.append(f"| {label} | {r['rows']:,} | {r['plain_us']:.0f} | {r['shortcuts_us']:.0f} "
+                     f"| {r['plain_us'] / r['shortcuts_us']:.3f}x |")
+    lines += ["", f"Matmul GFLOP/s at the end: {result['gflops']:.0f}."]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -244,20 +301,28 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="runs of each configuration (1)")
     ap.add_argument("--skip-end-to-end", action="store_true")
     ap.add_argument("--skip-2m", action="store_true")
+    ap.add_argument("--skip-shortcuts", action="store_true", help="skip the side-by-side table")
+    ap.add_argument("--ab-agents", type=int, default=8192,
+                    help="shipped-weights rows in the side-by-side table (8192)")
+    ap.add_argument("--rounds", type=int, default=10,
+                    help="interleaved rounds in the side-by-side table (10)")
     ap.add_argument("--write", default=None, help="also write the tables to this .md file")
-    ap.add_argument("--child", choices=("end-to-end", "2m"), help=argparse.SUPPRESS)
+    ap.add_argument("--child", choices=("end-to-end", "2m", "shortcuts"), help=argparse.SUPPRESS)
     ap.add_argument("--precision", default="auto", help=argparse.SUPPRESS)
     ap.add_argument("--batch", type=int, default=256, help=argparse.SUPPRESS)
     ap.add_argument("--no-shortcuts", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.agents < 1 or args.steps < 1 or args.rows < 1 or args.repeats < 1:
-        ap.error("--agents, --steps, --rows and --repeats must be positive")
+    if min(args.agents, args.steps, args.rows, args.repeats, args.ab_agents, args.rounds) < 1:
+        ap.error("--agents, --steps, --rows, --repeats, --ab-agents and --rounds must be positive")
     if args.child == "end-to-end":
         print(json.dumps(child_end_to_end(args.precision, args.batch, not args.no_shortcuts,
                                           args.agents, args.steps)))
         return 0
     if args.child == "2m":
         print(json.dumps(child_preset(args.precision, args.batch, not args.no_shortcuts, args.rows)))
+        return 0
+    if args.child == "shortcuts":
+        print(json.dumps(child_shortcuts(args.ab_agents, args.rows, args.rounds)))
         return 0
 
     started = load_average()
@@ -276,6 +341,14 @@ def main(argv=None) -> int:
                       flush=True)
                 results[label].append(run_child(kind, fixed, shortcuts, precision, batch, args))
         text = table({k: median_row(v) for k, v in results.items()}, args)
+        print(text, flush=True)
+        report += ["", text]
+    if not args.skip_shortcuts:
+        print("shortcuts side by side ...", file=sys.stderr, flush=True)
+        cmd = [sys.executable, __file__, "--child", "shortcuts", "--ab-agents",
+               str(args.ab_agents), "--rows", str(args.rows), "--rounds", str(args.rounds)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        text = shortcuts_table(json.loads(out.strip().splitlines()[-1]), args)
         print(text, flush=True)
         report += ["", text]
     report += ["", f"Load average at the end: {load_average()}."]

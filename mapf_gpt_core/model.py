@@ -157,7 +157,7 @@ class Block(nn.Module):
 MLP_ROWS = 16384
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class InferencePlan:
     """Two shortcuts for inference that give the plain forward's logits bit for bit on CPU
     (LayerNorm, GELU and the CPU matmuls compute each row alike at any row count; tested in
