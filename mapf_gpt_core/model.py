@@ -152,8 +152,8 @@ class Block(nn.Module):
 
 
 # Rows per MLP slice in CPU inference: the 4x wide hidden layer of a slice is read back while
-# still in cache. Measured for the tiny and 2M presets against 4096, 8192, 32768 rows and no
-# slicing: 16384 was best for both (8192 made the tiny policy slower than no slicing).
+# still in cache. In a side-by-side probe against 4096, 8192, 32768 rows and no slicing, 16384
+# was best for the tiny and 2M presets (8192 made the tiny policy slower than no slicing).
 MLP_ROWS = 16384
 
 

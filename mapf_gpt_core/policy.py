@@ -106,8 +106,9 @@ class Policy:
     (autocast) or "bfloat16-full" (bf16 weights and activations: fastest on CPU).
     compile: wrap the model with torch.compile (slow first call; worth it for long runs).
     shortcuts: on CPU, run with the model's InferencePlan, built per weights (block 0 looked up
-    in a table, the MLPs in row slices: the same logits bit for bit, 10-15 % faster); False
-    runs the plain forward (the yardstick in tests and benchmarks).
+    in a table, the MLPs in row slices): the same logits bit for bit, 1.14-1.19x faster for
+    the shipped weights (benchmarks/results/decision.md). False runs the plain forward (the
+    yardstick in tests and benchmarks).
     num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
     """
 
