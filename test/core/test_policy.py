@@ -1,4 +1,5 @@
 """Policy: seeded sampling as the reference does it, greedy, batching, hot swap of weights."""
+import dataclasses
 import threading
 
 import numpy as np
@@ -6,7 +7,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from mapf_gpt_core.model import CheckpointError, file_digest, random_model, save_checkpoint
+from mapf_gpt_core.model import (GPT, PRESETS, CheckpointError, file_digest, random_model,
+                                 save_checkpoint)
 from mapf_gpt_core.policy import Policy, resolve_device, resolve_precision
 
 
@@ -154,6 +156,16 @@ def test_a_swap_rebuilds_the_inference_plan(tmp_path):
         policy.set_model(a)
         plain.set_model(a)
         np.testing.assert_array_equal(policy.logits(x), plain.logits(x))
+
+
+def test_a_one_layer_model_runs_without_the_plan():
+    """With one block, block 0 is the last block (last query only): no table to look up."""
+    one_layer = GPT(dataclasses.replace(PRESETS["tiny"], n_layer=1)).eval()
+    policy = Policy(one_layer, device="cpu")
+    assert policy._plan is None
+    x = tokens(20, 7)
+    np.testing.assert_array_equal(policy.logits(x),
+                                  Policy(one_layer, device="cpu", shortcuts=False).logits(x))
 
 
 def test_swap_during_concurrent_act_gives_whole_answers_of_one_model():
