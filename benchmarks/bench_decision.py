@@ -15,7 +15,8 @@ item 4); prints markdown tables.
 3. Shortcuts side by side: in one process, `Policy(shortcuts=False)` and the default
    `Policy(shortcuts=True)` take turns (`--rounds` each, the order alternating) on the same
    rows: the first step's tokens of `--ab-agents` agents of the end-to-end run for the shipped
-   weights, `--rows` random rows for the 2M preset. Medians and their ratio: one process and
+   weights (and, to time the InferencePlan alone, only the distinct ones of them: the
+   shortcuts compute each distinct row once), `--rows` random rows for the 2M preset. Medians and their ratio: one process and
    interleaving make the ratio robust to the VM's drift, which separate children are not.
 
 "before" runs with MAPF_GPT_KEEP_FREED_MEMORY=0, i.e. glibc's default malloc as before the
@@ -202,9 +203,12 @@ def child_shortcuts(agents: int, rows: int, rounds: int) -> dict:
     instance = scale_instance(agents)
     warm_up(instance)
     shipped_tokens = Episode(instance, max_steps=1, keep_trajectory=False).observe().copy()
+    distinct_tokens = np.unique(shipped_tokens, axis=0)
     random_tokens = np.random.default_rng(0).integers(0, 67, size=(rows, 256), dtype=np.uint8)
     cases = [("shipped weights, bfloat16-full, batch 256", WEIGHTS, "bfloat16-full", 256,
               shipped_tokens),
+             ("shipped weights, bfloat16-full, batch 256, distinct rows only", WEIGHTS,
+              "bfloat16-full", 256, distinct_tokens),
              ("shipped weights, auto, batch 256 (default)", WEIGHTS, "auto", 256, shipped_tokens),
              ("2M preset, bfloat16-full, batch 1024", random_model("2M", seed=0),
               "bfloat16-full", 1024, random_tokens),
@@ -224,7 +228,8 @@ def child_shortcuts(agents: int, rows: int, rounds: int) -> dict:
                 policies[on].act(tokens)
                 times[on].append((time.perf_counter() - t0) * 1e6 / len(tokens))
         out[label] = {"plain_us": statistics.median(times[False]),
-                      "shortcuts_us": statistics.median(times[True]), "rows": len(tokens)}
+                      "shortcuts_us": statistics.median(times[True]), "rows": len(tokens),
+                      "distinct": len(np.unique(tokens, axis=0))}
     out["gflops"] = matmul_gflops()
     return out
 
@@ -281,13 +286,13 @@ def preset_table(rows: dict, args) -> str:
 def shortcuts_table(result: dict, args) -> str:
     lines = [f"Inference shortcuts side by side in one process, {args.rounds} interleaved rounds; "
              "µs per decision of `Policy.act`, median (same logits checked first).", "",
-             "| model and precision | rows | plain forward | shortcuts | speed-up |",
-             "|---|---:|---:|---:|---:|"]
+             "| model and precision | rows | distinct rows | plain forward | shortcuts | speed-up |",
+             "|---|---:|---:|---:|---:|---:|"]
     for label, r in result.items():
         if label == "gflops":
             continue
-        lines.append(f"| {label} | {r['rows']:,} | {r['plain_us']:.0f} | {r['shortcuts_us']:.0f} "
-                     f"| {r['plain_us'] / r['shortcuts_us']:.3f}x |")
+        lines.append(f"| {label} | {r['rows']:,} | {r['distinct']:,} | {r['plain_us']:.0f} | "
+                     f"{r['shortcuts_us']:.0f} | {r['plain_us'] / r['shortcuts_us']:.3f}x |")
     lines += ["", f"Matmul GFLOP/s at the end: {result['gflops']:.0f}."]
     return "\n".join(lines)
 

@@ -93,6 +93,30 @@ def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
     return torch.bfloat16 if native_bf16(device) else torch.float32
 
 
+# Odd 64-bit multipliers of the row hash in distinct_rows (fixed: the result never depends on
+# them, only how often a collision sends a call down the plain path).
+_ROW_HASH = np.random.default_rng(20261216).integers(1, 2**63, size=4096, dtype=np.uint64) | np.uint64(1)
+
+
+def distinct_rows(tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """For (N, T) integer tokens on the CPU: (index of one row per distinct row, inverse) with
+    tokens[index][inverse] == tokens, or None when every row is distinct. Rows are hashed as
+    64-bit words (about 1 ms for 16,384 rows, where sorting whole rows takes over 100) and the
+    grouping is checked against the rows themselves, so a hash collision only costs the
+    shortcut, never a wrong answer."""
+    rows = tokens.contiguous().numpy()
+    if rows.shape[0] < 2 or rows.shape[1] * rows.itemsize % 8:
+        return None
+    words = rows.view(np.uint64)
+    if words.shape[1] > _ROW_HASH.size:
+        return None
+    hashes = (words * _ROW_HASH[:words.shape[1]]).sum(axis=1, dtype=np.uint64)
+    _, index, inverse = np.unique(hashes, return_index=True, return_inverse=True)
+    if len(index) == len(rows) or not np.array_equal(words[index][inverse], words):
+        return None
+    return torch.from_numpy(index), torch.from_numpy(inverse.reshape(-1))
+
+
 class Policy:
     """`Policy(model_or_checkpoint_path, device=None, greedy=False, seed=0)`.
 
@@ -105,9 +129,10 @@ class Policy:
     precision: "auto" (bf16 autocast where native, else fp32), "float32", "bfloat16"
     (autocast) or "bfloat16-full" (bf16 weights and activations: fastest on CPU).
     compile: wrap the model with torch.compile (slow first call; worth it for long runs).
-    shortcuts: on CPU, run with the model's InferencePlan, built per weights (block 0 looked up
-    in a table, the MLPs in row slices): the same logits bit for bit, 1.14-1.19x faster for
-    the shipped weights (benchmarks/results/decision.md). False runs the plain forward (the
+    shortcuts: on CPU, compute each distinct token row once and run the model with its
+    InferencePlan, built per weights (block 0 looked up in a table, the MLPs in row slices):
+    the same logits bit for bit; the plan alone is 1.14-1.19x faster for the shipped weights
+    (benchmarks/results/decision.md). False runs every row through the plain forward (the
     yardstick in tests and benchmarks).
     num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
     """
@@ -124,6 +149,9 @@ class Policy:
         self.full_bf16 = precision == "bfloat16-full"
         self.compile = bool(compile)
         self.shortcuts = bool(shortcuts)
+        # CPU only: that is where unchanged logits are tested (a GPU's matmul may round a row
+        # differently at another row count or in other company).
+        self._cpu_shortcuts = self.shortcuts and self.device.type == "cpu"
         if batch_size is None:
             batch_size = DEFAULT_BATCH_SIZE.get(self.device.type, 1024)
         if int(batch_size) <= 0:
@@ -160,9 +188,7 @@ class Policy:
             model = model.to(torch.bfloat16)
         runner = torch.compile(model) if self.compile else model
         plan = None
-        # CPU only: that is where the unchanged logits are tested (a GPU's matmul may round a
-        # row differently at another row count).
-        if self.shortcuts and self.device.type == "cpu" and model.config.n_layer > 1:
+        if self._cpu_shortcuts and model.config.n_layer > 1:
             with torch.inference_mode(), self._autocast():
                 plan = model.inference_plan()
         return model, runner, plan
@@ -243,14 +269,25 @@ class Policy:
                 logits = self._runner(chunk.long(), self._plan)
             yield logits.float()
 
+    def _all_logits(self, tokens: torch.Tensor) -> torch.Tensor:
+        """(N, 5) float32 logits. With the shortcuts on CPU each distinct row is computed once:
+        a row's logits do not depend on the rows batched with it there (tested), and a large
+        fleet in open space sees many identical observations."""
+        distinct = None
+        if self._cpu_shortcuts:  # tokens are checked to be < vocab_size: bytes when that fits
+            small = self._model.config.vocab_size <= 256 and tokens.dtype != torch.uint8
+            distinct = distinct_rows(tokens.to(torch.uint8) if small else tokens)
+        rows = tokens if distinct is None else tokens[distinct[0]]
+        logits = torch.cat(list(self._logits_batches(rows)))
+        return logits if distinct is None else logits[distinct[1]]
+
     def logits(self, tokens) -> np.ndarray:
         """(N, 256) tokens -> (N, 5) float32 action logits (no sampling)."""
         tokens = self._check_tokens(tokens)
-        with self._lock, torch.inference_mode():
-            out = [b.cpu() for b in self._logits_batches(tokens)]
-        if not out:
+        if tokens.shape[0] == 0:
             return np.zeros((0, NUM_ACTIONS), dtype=np.float32)
-        return torch.cat(out).numpy()
+        with self._lock, torch.inference_mode():
+            return self._all_logits(tokens).cpu().numpy()
 
     def act(self, tokens) -> np.ndarray:
         """(N, 256) tokens -> (N,) int64 actions in 0..4."""
@@ -270,7 +307,8 @@ class Policy:
         vocab = self._model.config.vocab_size
         actions, probabilities = [], []
         with self._lock, torch.inference_mode():
-            for logits in self._logits_batches(tokens):
+            # sampled in the same chunks as the batches, so the generator is drawn alike
+            for logits in self._all_logits(tokens).split(self.batch_size):
                 softmax = torch.softmax(logits, dim=1)
                 if want_probabilities:
                     probabilities.append(softmax)
@@ -291,4 +329,5 @@ class Policy:
                 f"checkpoint_id={self._checkpoint_id})")
 
 
-__all__ = ["Policy", "CheckpointError", "resolve_device", "native_bf16", "resolve_precision"]
+__all__ = ["Policy", "CheckpointError", "distinct_rows", "resolve_device", "native_bf16",
+           "resolve_precision"]

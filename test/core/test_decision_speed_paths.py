@@ -61,7 +61,9 @@ def _observations() -> np.ndarray:
         rows.append(episode.observe().copy())
         episode.step(rng.integers(0, 5, instance.num_agents))
     rows.append(rng.integers(0, 67, size=(400, 256), dtype=np.uint8))
-    return np.concatenate(rows)
+    rows = np.concatenate(rows)
+    # 100 duplicates among the first 300 rows (every case's share): computed once on the new path
+    return np.concatenate([rows[:200], rows[rng.integers(0, 200, size=100)], rows[200:]])
 
 
 def _old_path(tokens_file: str, out_file: str) -> None:

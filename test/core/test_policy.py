@@ -9,6 +9,7 @@ import torch.nn.functional as F
 
 from mapf_gpt_core.model import (GPT, PRESETS, CheckpointError, file_digest, random_model,
                                  save_checkpoint)
+from mapf_gpt_core import policy as policy_module
 from mapf_gpt_core.policy import Policy, resolve_device, resolve_precision
 
 
@@ -156,6 +157,35 @@ def test_a_swap_rebuilds_the_inference_plan(tmp_path):
         policy.set_model(a)
         plain.set_model(a)
         np.testing.assert_array_equal(policy.logits(x), plain.logits(x))
+
+
+def test_distinct_rows_groups_equal_rows_and_survives_a_hash_collision(monkeypatch):
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 67, size=(50, 256), dtype=np.uint8)
+    rows = torch.from_numpy(base[rng.integers(0, 50, size=400)])
+    index, inverse = policy_module.distinct_rows(rows)
+    assert len(index) == len(torch.unique(rows, dim=0)) < 400
+    assert torch.equal(rows[index][inverse], rows)
+    assert policy_module.distinct_rows(torch.from_numpy(base)) is None  # all distinct
+    # every row hashes alike: the check against the rows refuses the grouping
+    monkeypatch.setattr(policy_module, "_ROW_HASH", np.zeros(4096, dtype=np.uint64))
+    assert policy_module.distinct_rows(rows) is None
+
+
+def test_duplicate_rows_get_the_plain_logits_and_their_own_draws():
+    """Each distinct row is computed once, and every agent still draws its own action: the
+    same logits and seeded actions as the plain path, row for row."""
+    rng = np.random.default_rng(1)
+    base = rng.integers(0, 67, size=(30, 256), dtype=np.uint8)
+    x = base[rng.integers(0, 30, size=600)]
+    x[:200] = base[0]  # one observation shared by 200 agents
+    fast = Policy(random_model("tiny", 1), device="cpu", seed=3, batch_size=64)
+    plain = Policy(random_model("tiny", 1), device="cpu", seed=3, batch_size=64,
+                   shortcuts=False)
+    np.testing.assert_array_equal(fast.logits(x), plain.logits(x))
+    actions = fast.act(x)
+    np.testing.assert_array_equal(actions, plain.act(x))
+    assert len(np.unique(actions[:200])) > 1  # not one draw copied to every duplicate
 
 
 def test_a_one_layer_model_runs_without_the_plan():
