@@ -52,7 +52,11 @@ def main():
     rclpy.init(args=["follow_actions", "--ros-args", "-r", f"__ns:={namespace}"])
     node = Follower(args.agents, args.agent)
     try:
-        rclpy.spin(node)
+        # Bounded waits rather than rclpy.spin(node): SIGTERM shuts the context down, and the
+        # timeout notices that even when the wake-up is lost (seen under heavy load, where
+        # rclpy.spin then waited forever).
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

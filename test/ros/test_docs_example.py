@@ -28,7 +28,8 @@ def test_follower_keeps_the_first_batch_and_stops_cleanly(ros, helpers, tmp_path
     weights = helpers["biased_checkpoint"](tmp_path / "right.pt", action=4)
     follower = subprocess.Popen([sys.executable, str(EXAMPLE), "--agents", "3", "--agent", "2",
                                  "--namespace", "docs", "--domain-id", str(ros["domain"])],
-                                env=ros["env"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                env=dict(ros["env"], PYTHONFAULTHANDLER="1"),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(3.0)  # subscribed long before the fleet's policy nodes have loaded torch
         rc, out, result = helpers["run_fleet"](
@@ -38,7 +39,12 @@ def test_follower_keeps_the_first_batch_and_stops_cleanly(ros, helpers, tmp_path
         assert rc == 0, out
         time.sleep(1.0)
         follower.send_signal(sig)
-        stdout, stderr = follower.communicate(timeout=30)
+        try:
+            stdout, stderr = follower.communicate(timeout=30)
+        except subprocess.TimeoutExpired:  # where it hangs: faulthandler prints every thread
+            follower.send_signal(signal.SIGABRT)
+            stdout, stderr = follower.communicate(timeout=30)
+            pytest.fail(f"the follower did not stop within 30 s of {sig.name}:\n{stderr}")
     finally:
         if follower.poll() is None:
             follower.kill()
