@@ -131,8 +131,9 @@ class Policy:
     compile: wrap the model with torch.compile (slow first call; worth it for long runs).
     shortcuts: on CPU, compute each distinct token row once and run the model with its
     InferencePlan, built per weights (block 0 looked up in a table, the MLPs in row slices):
-    the same logits bit for bit; the plan alone is 1.14-1.19x faster for the shipped weights
-    (benchmarks/results/decision.md). False runs every row through the plain forward (the
+    the same logits bit for bit. The plan alone is 1.09-1.19x faster for the shipped weights;
+    distinct rows matter in open space (16,384 agents on an empty 2048x2048 map: about half
+    the rows are distinct, 2x overall), not on mazes (benchmarks/results/decision.md). False runs every row through the plain forward (the
     yardstick in tests and benchmarks).
     num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
     """
