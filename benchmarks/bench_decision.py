@@ -16,13 +16,15 @@ item 4); prints markdown tables.
    `Policy(shortcuts=True)` take turns (`--rounds` each, the order alternating) on the same
    rows: the first step's tokens of `--ab-agents` agents of the end-to-end run for the shipped
    weights (and, to time the InferencePlan alone, only the distinct ones of them: the
-   shortcuts compute each distinct row once), `--rows` random rows for the 2M preset. Medians and their ratio: one process and
-   interleaving make the ratio robust to the VM's drift, which separate children are not.
+   shortcuts compute each distinct row once), `--rows` random rows for the 2M preset.
+   Medians and their ratio: one process and interleaving make the ratio robust to the VM's
+   drift, which separate children are not.
 
 "before" runs with MAPF_GPT_KEEP_FREED_MEMORY=0, i.e. glibc's default malloc as before the
 fix, and the plain forward; "allocator" adds the fix (session 8's state); "now" also runs the
-inference shortcuts (Policy(shortcuts=True), the default since session 10: block 0's
-token-and-position-only work looked up, the MLPs in row slices). Every configuration runs in its own process (the allocator setting is process-wide), the
+shortcuts (Policy(shortcuts=True), the default since session 10: each distinct observation
+computed once, block 0's token-and-position-only work looked up, the MLPs in row slices).
+Every configuration runs in its own process (the allocator setting is process-wide), the
 configurations interleaved over `--repeats`. Each child first times a 2048x2048 bf16 matmul:
 its GFLOP/s says how much of the CPU the benchmark had (an idle core pair: ~1100-1450).
 Page faults and system time do not depend on other jobs; wall time does, CPU time less so.

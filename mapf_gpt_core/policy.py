@@ -95,15 +95,18 @@ def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
 
 # Odd 64-bit multipliers of the row hash in distinct_rows (fixed: the result never depends on
 # them, only how often a collision sends a call down the plain path).
-_ROW_HASH = np.random.default_rng(20261216).integers(1, 2**63, size=4096, dtype=np.uint64) | np.uint64(1)
+_ROW_HASH = (np.random.default_rng(20261216).integers(1, 2**63, size=4096, dtype=np.uint64)
+             | np.uint64(1))
 
 
 def distinct_rows(tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
     """For (N, T) integer tokens on the CPU: (index of one row per distinct row, inverse) with
     tokens[index][inverse] == tokens, or None when every row is distinct. Rows are hashed as
-    64-bit words (about 1 ms for 16,384 rows, where sorting whole rows takes over 100) and the
+    64-bit words (a few ms for 16,384 rows of bytes; sorting whole rows took 0.13-3 s) and the
     grouping is checked against the rows themselves, so a hash collision only costs the
     shortcut, never a wrong answer."""
+    if tokens.device.type != "cpu":
+        return None
     rows = tokens.contiguous().numpy()
     if rows.shape[0] < 2 or rows.shape[1] * rows.itemsize % 8:
         return None
@@ -133,8 +136,8 @@ class Policy:
     InferencePlan, built per weights (block 0 looked up in a table, the MLPs in row slices):
     the same logits bit for bit. The plan alone is 1.09-1.19x faster for the shipped weights;
     distinct rows matter in open space (16,384 agents on an empty 2048x2048 map: about half
-    the rows are distinct, 2x overall), not on mazes (benchmarks/results/decision.md). False runs every row through the plain forward (the
-    yardstick in tests and benchmarks).
+    the rows are distinct, 2x overall), not on mazes (benchmarks/results/decision.md).
+    False runs every row through the plain forward (the yardstick in tests and benchmarks).
     num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
     """
 
