@@ -167,7 +167,8 @@ class InferencePlan:
       c_attn(ln_1(x0)) depend on (token, position) only: vocab_size x block_size rows (67 x 256)
       computed once per weights, looked up instead of an embedding, a LayerNorm and a matmul
       over every row of every batch (about a tenth of the tiny policy's decision here).
-    - The MLPs run in slices of `mlp_rows` rows (a few per cent of a decision).
+    - The MLPs run in slices of `mlp_rows` rows (keeps a slice's hidden layer in cache; the
+      committed benchmark times the plan as a whole, not this part alone).
     """
     embedding: torch.Tensor  # (vocab_size * block_size, C): row token * block_size + position
     qkv: torch.Tensor        # (vocab_size * block_size, 3C)
