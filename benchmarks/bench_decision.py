@@ -19,6 +19,14 @@ item 4); prints markdown tables.
    shortcuts compute each distinct row once), `--rows` random rows for the 2M preset.
    Medians and their ratio: one process and interleaving make the ratio robust to the VM's
    drift, which separate children are not.
+4. Where the time goes (`--profile`): torch.profiler over `Policy.act` (the default shortcuts)
+   for the 2M preset in bfloat16-full at batch 1024 on `--rows` random rows, and the shipped
+   weights in bfloat16-full at batch 256 on the distinct first-step rows of `--ab-agents`
+   agents: self time per aten op in µs per decision and its share. Beside it, torch.exp timed
+   alone on as many float32 values as the attention softmaxes exponentiate (layers x heads x
+   T x T per decision, the last block's one query aside), one head's T x T block at a time so
+   that it stays in cache as in the kernel: how much of the attention kernel is the
+   exponential, which no other kernel reproduces bit for bit.
 
 "before" runs with MAPF_GPT_KEEP_FREED_MEMORY=0, i.e. glibc's default malloc as before the
 fix, and the plain forward; "allocator" adds the fix (session 8's state); "now" also runs the
@@ -236,6 +244,49 @@ def child_shortcuts(agents: int, rows: int, rounds: int) -> dict:
     return out
 
 
+def child_profile(agents: int, rows: int) -> dict:
+    """Self time per aten op (µs per decision) of Policy.act under torch.profiler."""
+    import numpy as np
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+    from mapf_gpt_core.episode import Episode, warm_up
+    from mapf_gpt_core.model import random_model
+    from mapf_gpt_core.policy import Policy
+
+    instance = scale_instance(agents)
+    warm_up(instance)
+    shipped = np.unique(Episode(instance, max_steps=1, keep_trajectory=False).observe(), axis=0)
+    cases = [("2M preset, bfloat16-full, batch 1024", random_model("2M", seed=0), 1024,
+              np.random.default_rng(0).integers(0, 67, size=(rows, 256), dtype=np.uint8)),
+             ("shipped weights, bfloat16-full, batch 256", WEIGHTS, 256, shipped)]
+    out = {"gflops": matmul_gflops(), "cases": {}}
+    for label, model, batch, tokens in cases:
+        policy = Policy(model, precision="bfloat16-full", batch_size=batch, greedy=True)
+        policy.act(tokens)
+        calls = 3
+        t0 = time.perf_counter()
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(calls):
+                policy.act(tokens)
+        wall_us = (time.perf_counter() - t0) * 1e6 / (calls * len(tokens))
+        per = 1.0 / (calls * len(tokens))  # profiler times are µs
+        ops = {e.key: e.self_cpu_time_total * per for e in prof.key_averages()}
+        # one head's T x T scores at a time, in cache as in the kernel; softmax-like range
+        config = policy.model.config
+        scores = torch.randn(config.block_size ** 2).clamp_(max=0)
+        result = torch.empty_like(scores)
+        heads = (config.n_layer - 1) * config.n_head  # per decision
+        best = float("inf")
+        for _ in range(5):
+            t1 = time.perf_counter()
+            for _ in range(heads * 32):
+                torch.exp(scores, out=result)
+            best = min(best, (time.perf_counter() - t1) / 32)
+        out["cases"][label] = {"rows": len(tokens), "wall_us": wall_us, "ops": ops,
+                               "exp_us": best * 1e6}
+    return out
+
+
 # ------------------------------------------------------------------------------ parent
 
 def run_child(kind: str, fixed: bool, shortcuts: bool, precision: str, batch: int,
@@ -285,6 +336,29 @@ def preset_table(rows: dict, args) -> str:
     return "\n".join(lines)
 
 
+def profile_table(result: dict, args) -> str:
+    lines = ["Where the time goes: torch.profiler self time per aten op over 3 calls of "
+             "`Policy.act` (shortcuts on), µs per decision; ops under 1 % are summed.", "",
+             "| model and rows | op | µs per decision | share of profiled time |",
+             "|---|---|---:|---:|"]
+    for label, r in result["cases"].items():
+        total = sum(r["ops"].values())
+        named = f"{label}, {r['rows']:,} rows"
+        rest = 0.0
+        for op, us in sorted(r["ops"].items(), key=lambda kv: -kv[1]):
+            if us < 0.01 * total:
+                rest += us
+                continue
+            lines.append(f"| {named} | `{op}` | {us:.0f} | {100 * us / total:.1f} % |")
+            named = ""
+        lines.append(f"| | other ops | {rest:.0f} | {100 * rest / total:.1f} % |")
+        lines.append(f"| | all (wall under the profiler: {r['wall_us']:.0f}) | {total:.0f} | |")
+        lines.append(f"| | reference: `torch.exp` alone on the attention's exponentials | "
+                     f"{r['exp_us']:.0f} | |")
+    lines += ["", f"Matmul GFLOP/s at the start: {result['gflops']:.0f}."]
+    return "\n".join(lines)
+
+
 def shortcuts_table(result: dict, args) -> str:
     lines = [f"Inference shortcuts side by side in one process, {args.rounds} interleaved rounds; "
              "µs per decision of `Policy.act`, median (same logits checked first).", "",
@@ -313,8 +387,10 @@ def main(argv=None) -> int:
                     help="shipped-weights rows in the side-by-side table (8192)")
     ap.add_argument("--rounds", type=int, default=10,
                     help="interleaved rounds in the side-by-side table (10)")
+    ap.add_argument("--profile", action="store_true",
+                    help="also profile where the time goes, per aten op (item 4 above)")
     ap.add_argument("--write", default=None, help="also write the tables to this .md file")
-    ap.add_argument("--child", choices=("end-to-end", "2m", "shortcuts"), help=argparse.SUPPRESS)
+    ap.add_argument("--child", choices=("end-to-end", "2m", "shortcuts", "profile"), help=argparse.SUPPRESS)
     ap.add_argument("--precision", default="auto", help=argparse.SUPPRESS)
     ap.add_argument("--batch", type=int, default=256, help=argparse.SUPPRESS)
     ap.add_argument("--no-shortcuts", action="store_true", help=argparse.SUPPRESS)
@@ -330,6 +406,9 @@ def main(argv=None) -> int:
         return 0
     if args.child == "shortcuts":
         print(json.dumps(child_shortcuts(args.ab_agents, args.rows, args.rounds)))
+        return 0
+    if args.child == "profile":
+        print(json.dumps(child_profile(args.ab_agents, args.rows)))
         return 0
 
     started = load_average()
@@ -356,6 +435,14 @@ def main(argv=None) -> int:
                str(args.ab_agents), "--rows", str(args.rows), "--rounds", str(args.rounds)]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         text = shortcuts_table(json.loads(out.strip().splitlines()[-1]), args)
+        print(text, flush=True)
+        report += ["", text]
+    if args.profile:
+        print("profile ...", file=sys.stderr, flush=True)
+        cmd = [sys.executable, __file__, "--child", "profile", "--ab-agents", str(args.ab_agents),
+               "--rows", str(args.rows)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        text = profile_table(json.loads(out.strip().splitlines()[-1]), args)
         print(text, flush=True)
         report += ["", text]
     report += ["", f"Load average at the end: {load_average()}."]
