@@ -32,6 +32,7 @@ DESCRIPTION = __doc__.split("\n\n")[0] + (
 
 CHECKPOINT_NAME = "ckpt.pt"
 BEST_NAME = "best.pt"
+CURVES_NAME = "curves.png"  # redrawn at every validation (training.curves)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -98,6 +99,17 @@ def make_optimizer(model, cfg: TrainConfig, fused: bool):
     groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
     kwargs = {"fused": True} if fused else {}
     return torch.optim.AdamW(groups, lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), **kwargs)
+
+
+def draw_curves(log_path: Path) -> None:
+    """Redraw the run's picture beside its log. A picture that cannot be drawn is a warning:
+    it must never stop a run."""
+    from training.curves import plot_curves
+    try:
+        plot_curves(log_path, log_path.with_name(CURVES_NAME))
+    except Exception as error:  # noqa: BLE001 - matplotlib can fail in many ways
+        print(f"warning: {CURVES_NAME} not drawn: {type(error).__name__}: {error}",
+              file=sys.stderr, flush=True)
 
 
 class _Logger:
@@ -348,6 +360,8 @@ def train(cfg: TrainConfig) -> dict:
                         + ("  (best)" if improved else ""))
                     if improved:
                         save(BEST_NAME, {"val": last_val})
+                    if log.path is not None:
+                        draw_curves(log.path)
                 if do_rollout:
                     from training.evaluate import evaluate_model_quick
                     raw_model.eval()

@@ -74,6 +74,8 @@ def test_few_steps_lower_the_validation_loss(data, tmp_path):
     log = [json.loads(line) for line in open(tmp_path / "r1" / "log.jsonl")]
     assert any(r["event"] == "val" for r in log)
     assert all(r["samples_per_s"] > 0 for r in log if r["event"] == "train")
+    # the run's picture is redrawn at every validation
+    assert (tmp_path / "r1" / tr.CURVES_NAME).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_resume_continues_from_the_same_step_exactly(data, tmp_path):
