@@ -289,6 +289,12 @@ def child_profile(agents: int, rows: int) -> dict:
 
 # ------------------------------------------------------------------------------ parent
 
+def child_json(cmd: list[str], env: dict | None = None) -> dict:
+    """Run a child of this script and return the JSON result on its last line."""
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def run_child(kind: str, fixed: bool, shortcuts: bool, precision: str, batch: int,
               args) -> dict:
     env = dict(os.environ)
@@ -296,8 +302,7 @@ def run_child(kind: str, fixed: bool, shortcuts: bool, precision: str, batch: in
     cmd = [sys.executable, __file__, "--child", kind, "--precision", precision,
            "--batch", str(batch), "--agents", str(args.agents), "--steps", str(args.steps),
            "--rows", str(args.rows)] + ([] if shortcuts else ["--no-shortcuts"])
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
-    result = json.loads(out.strip().splitlines()[-1])
+    result = child_json(cmd, env)
     if result["allocator"] != fixed:
         raise RuntimeError(f"allocator setting is {result['allocator']}, expected {fixed}")
     return result
@@ -433,16 +438,14 @@ def main(argv=None) -> int:
         print("shortcuts side by side ...", file=sys.stderr, flush=True)
         cmd = [sys.executable, __file__, "--child", "shortcuts", "--ab-agents",
                str(args.ab_agents), "--rows", str(args.rows), "--rounds", str(args.rounds)]
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-        text = shortcuts_table(json.loads(out.strip().splitlines()[-1]), args)
+        text = shortcuts_table(child_json(cmd), args)
         print(text, flush=True)
         report += ["", text]
     if args.profile:
         print("profile ...", file=sys.stderr, flush=True)
         cmd = [sys.executable, __file__, "--child", "profile", "--ab-agents", str(args.ab_agents),
                "--rows", str(args.rows)]
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-        text = profile_table(json.loads(out.strip().splitlines()[-1]), args)
+        text = profile_table(child_json(cmd), args)
         print(text, flush=True)
         report += ["", text]
     report += ["", f"Load average at the end: {load_average()}."]

@@ -17,6 +17,8 @@ import numpy as np
 
 from mapf_gpt_core.fileio import atomic_write
 
+CURVES_NAME = "curves.png"  # beside the log; `mapf-gpt train` redraws it at every validation
+
 
 def read_log(path) -> dict[str, list[dict]]:
     """The records of a log.jsonl grouped by event, in file order. A last line cut short (a run
@@ -97,6 +99,10 @@ def plot_curves(log_path, out_path, evaluations: list[tuple[int, dict]] = (),
     if evaluations:
         ax = axes[2]
         points = sorted(evaluations, key=lambda e: e[0])
+        labels = {m["label"] for _, m in points}
+        if len(labels) > 1:
+            raise ValueError("the evaluations were run on different settings: "
+                             + "; ".join(sorted(labels)))
         for key, color in (("CSR", "tab:green"), ("ISR", "tab:purple")):
             ax.plot([s for s, _ in points], [m[key] for _, m in points], "o-", ms=4,
                     color=color, label=key)
@@ -120,13 +126,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.curves", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", help="a run's log.jsonl")
-    ap.add_argument("--out", help="PNG to write (default: curves.png beside the log)")
+    ap.add_argument("--out", help=f"PNG to write (default: {CURVES_NAME} beside the log)")
     ap.add_argument("--evaluation", action="append", default=[], metavar="STEP:FILE",
                     help="a selection-draw result at a step (repeatable)")
     args = ap.parse_args(argv)
     try:
         evaluations = [read_evaluation(spec) for spec in args.evaluation]
-        out = plot_curves(args.log, args.out or Path(args.log).with_name("curves.png"),
+        out = plot_curves(args.log, args.out or Path(args.log).with_name(CURVES_NAME),
                           evaluations)
     except (OSError, ValueError) as error:  # OutputError is an OSError
         print(f"curves: {error}", file=sys.stderr)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from mapf_gpt_core.config import ConfigError
 from mapf_gpt_core.fileio import OutputError, atomic_write
+from training.curves import CURVES_NAME, plot_curves
 from training.train_config import TrainConfig
 
 DESCRIPTION = __doc__.split("\n\n")[0] + (
@@ -32,7 +33,6 @@ DESCRIPTION = __doc__.split("\n\n")[0] + (
 
 CHECKPOINT_NAME = "ckpt.pt"
 BEST_NAME = "best.pt"
-CURVES_NAME = "curves.png"  # redrawn at every validation (training.curves)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -102,9 +102,9 @@ def make_optimizer(model, cfg: TrainConfig, fused: bool):
 
 
 def draw_curves(log_path: Path) -> None:
-    """Redraw the run's picture beside its log. A picture that cannot be drawn is a warning:
-    it must never stop a run."""
-    from training.curves import plot_curves
+    """Redraw the run's picture beside its log (0.3-0.8 s for a 7,500-step log here, next to a
+    validation every few minutes). A picture that cannot be drawn is a warning: it must never
+    stop a run."""
     try:
         plot_curves(log_path, log_path.with_name(CURVES_NAME))
     except Exception as error:  # noqa: BLE001 - matplotlib can fail in many ways

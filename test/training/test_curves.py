@@ -63,3 +63,15 @@ def test_a_log_without_losses_is_refused(tmp_path, capsys):
     path.write_text(json.dumps({"event": "start", "step": 0}) + "\n")
     assert curves.main([str(path)]) == 2
     assert "no training or validation records" in capsys.readouterr().err
+
+
+def test_evaluations_on_different_settings_are_refused(tmp_path, capsys):
+    log = _log(tmp_path / "log.jsonl")
+    specs = []
+    for step, agents in ((10, 32), (20, 48)):
+        path = tmp_path / f"eval{step}.json"
+        path.write_text(json.dumps({"rows": [{"map": "maze:21x21", "agents": agents,
+                                              "instances": 8, "model": {"CSR": 0.1, "ISR": 0.5}}]}))
+        specs += ["--evaluation", f"{step}:{path}"]
+    assert curves.main([str(log), *specs]) == 2
+    assert "different settings" in capsys.readouterr().err
