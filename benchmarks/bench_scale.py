@@ -6,7 +6,10 @@
 
 Per size: ISR, CSR, episode length, total time, decision time per agent-step (total time /
 (agents x episode length), the paper's definition) split into tokenizer, model (policy) and
-simulator, process CPU time per agent-step, peak memory (RSS; and CUDA's peak allocation).
+simulator, process CPU time per agent-step, peak memory (RSS; and CUDA's peak allocation), and
+the share of observations the policy computed (on the CPU it computes each distinct observation
+once) with the model's time per computed observation: the work that does not shrink as agents
+arrive and share observations.
 Total time is the episode (every step, the first one's cost-to-go patches included); kernel
 compilation (warm_up) and instance generation are outside it and reported apart.
 
@@ -74,6 +77,7 @@ def run_size(args) -> dict:
     warm_s = time.perf_counter() - t0
     if policy.device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
+    seen0, computed0 = policy.rows_seen, policy.rows_computed
     started = time.perf_counter()
     cpu0 = time.process_time()
     result, isr_curve = run_episode(instance, policy, args.max_steps, args.log_every, started)
@@ -82,6 +86,7 @@ def run_size(args) -> dict:
     steps = int(result.metrics["ep_length"])
     per = 1e6 / (n * steps)
     timings = result.timings
+    computed = policy.rows_computed - computed0
     gpu_mb = (torch.cuda.max_memory_allocated() / 2**20 if policy.device.type == "cuda"
               else None)
     return {
@@ -89,7 +94,10 @@ def run_size(args) -> dict:
         "ep_length": steps, "total_s": total_s,
         "decision_us": total_s * per, "tokenizer_us": timings["tokenizer_s"] * per,
         "model_us": timings["policy_s"] * per, "simulator_us": timings["simulator_s"] * per,
-        "cpu_us": cpu_s * per, "generate_s": generate_s, "warm_up_s": warm_s,
+        "cpu_us": cpu_s * per,
+        "computed_share": computed / (policy.rows_seen - seen0),
+        "model_us_per_computed": timings["policy_s"] * 1e6 / computed,
+        "generate_s": generate_s, "warm_up_s": warm_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "peak_gpu_mb": gpu_mb, "isr_every_log_step": isr_curve,
         "weights_id": policy.checkpoint_id, "precision": args.precision,
@@ -151,10 +159,11 @@ def same_run(row: dict, key: dict) -> bool:
 
 def markdown(rows: list[dict]) -> str:
     lines = ["| agents | ISR | CSR | episode length | total time s | decision µs/agent-step "
-             "| tokenizer | model | simulator | CPU µs/agent-step | vs smallest | peak RSS MB "
+             "| tokenizer | model | simulator | CPU µs/agent-step | vs smallest "
+             "| observations computed | model µs per computed one | peak RSS MB "
              "| peak GPU MB | paper: ISR, length, total s, µs | device, precision, batch "
              "| load avg start / end | matmul GFLOP/s |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|"]
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|"]
     base = {}
     for r in sorted(rows, key=lambda r: (tuple(str(r[k]) for k in RUN_KEYS), r["agents"])):
         key = tuple(str(r[k]) for k in RUN_KEYS)
@@ -162,11 +171,16 @@ def markdown(rows: list[dict]) -> str:
         paper = PAPER.get(r["agents"])
         paper_text = (f"{paper[0]} %, {paper[1]}, {paper[2]:,}, {paper[3]}" if paper else "")
         gpu = f"{r['peak_gpu_mb']:.0f}" if r.get("peak_gpu_mb") is not None else "-"
+        # rows from before these two columns existed render as "-"
+        share = (f"{r['computed_share'] * 100:.1f} %" if "computed_share" in r else "-")
+        per_computed = (f"{r['model_us_per_computed']:.1f}" if "model_us_per_computed" in r
+                        else "-")
         lines.append(
             f"| {r['agents']:,} | {r['ISR'] * 100:.2f} % | {r['CSR']:.0f} | {r['ep_length']} | "
             f"{r['total_s']:,.1f} | {r['decision_us']:.1f} | {r['tokenizer_us']:.1f} | "
             f"{r['model_us']:.1f} | {r['simulator_us']:.2f} | {r['cpu_us']:.1f} | "
-            f"{r['decision_us'] / base[key]:.2f}x | {r['peak_rss_mb']:,.0f} | {gpu} | "
+            f"{r['decision_us'] / base[key]:.2f}x | {share} | {per_computed} | "
+            f"{r['peak_rss_mb']:,.0f} | {gpu} | "
             f"{paper_text} | {r['device']}, {r['precision']}, {r['batch_size']} | "
             f"{r['load_start']} / {r['load_end']} | {r['matmul_gflops']:.0f} |")
     return "\n".join(lines)

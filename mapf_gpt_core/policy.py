@@ -138,6 +138,8 @@ class Policy:
     distinct rows matter in open space (16,384 agents on an empty 2048x2048 map: about half
     the rows are distinct, 2x overall), not on mazes (benchmarks/results/decision.md).
     False runs every row through the plain forward (the yardstick in tests and benchmarks).
+    `rows_seen` / `rows_computed` count the observations asked for and the rows the model
+    ran on, since construction: their ratio is the share the shortcut left to compute.
     num_threads: set torch's intra-op thread count (process-wide), None leaves it alone.
     """
 
@@ -182,6 +184,7 @@ class Policy:
                             f"{type(model_or_checkpoint_path).__name__}")
         self._model, self._runner, self._plan = self._prepare(model)
         self._checkpoint_id = ident
+        self.rows_seen = self.rows_computed = 0
 
     # ------------------------------------------------------------------ model handling
     def _prepare(self, model: GPT):
@@ -282,6 +285,8 @@ class Policy:
             small = self._model.config.vocab_size <= 256 and tokens.dtype != torch.uint8
             distinct = distinct_rows(tokens.to(torch.uint8) if small else tokens)
         rows = tokens if distinct is None else tokens[distinct[0]]
+        self.rows_seen += tokens.shape[0]
+        self.rows_computed += rows.shape[0]
         logits = torch.cat(list(self._logits_batches(rows)))
         return logits if distinct is None else logits[distinct[1]]
 

@@ -183,6 +183,9 @@ def test_duplicate_rows_get_the_plain_logits_and_their_own_draws():
     plain = Policy(random_model("tiny", 1), device="cpu", seed=3, batch_size=64,
                    shortcuts=False)
     np.testing.assert_array_equal(fast.logits(x), plain.logits(x))
+    distinct = len(np.unique(x, axis=0))
+    assert (fast.rows_seen, fast.rows_computed) == (600, distinct)
+    assert (plain.rows_seen, plain.rows_computed) == (600, 600)
     actions = fast.act(x)
     np.testing.assert_array_equal(actions, plain.act(x))
     assert len(np.unique(actions[:200])) > 1  # not one draw copied to every duplicate
