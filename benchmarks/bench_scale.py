@@ -86,7 +86,7 @@ def run_size(args) -> dict:
     steps = int(result.metrics["ep_length"])
     per = 1e6 / (n * steps)
     timings = result.timings
-    computed = policy.rows_computed - computed0
+    seen, computed = policy.rows_seen - seen0, policy.rows_computed - computed0
     gpu_mb = (torch.cuda.max_memory_allocated() / 2**20 if policy.device.type == "cuda"
               else None)
     return {
@@ -95,7 +95,7 @@ def run_size(args) -> dict:
         "decision_us": total_s * per, "tokenizer_us": timings["tokenizer_s"] * per,
         "model_us": timings["policy_s"] * per, "simulator_us": timings["simulator_s"] * per,
         "cpu_us": cpu_s * per,
-        "computed_share": computed / (policy.rows_seen - seen0),
+        "computed_share": computed / seen,
         "model_us_per_computed": timings["policy_s"] * 1e6 / computed,
         "generate_s": generate_s, "warm_up_s": warm_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
