@@ -9,6 +9,11 @@ transport, waiting and timing.
 The tokenizer's history gets the actions passed to `step` (the *intended* ones), not the
 executed ones: MAPF-GPT keeps a copy of what it chose (fixtures README quirk 9).
 
+With a LifelongInstance (mapf_gpt_core.lifelong) the episode is lifelong: POGEMA's
+`on_target="restart"`, every agent on its goal after a step gets its next goal at once (the
+tokenizer and the shield see it from the next observation on), `max_steps` None runs without
+end (without a trajectory), and the metrics add `avg_throughput`.
+
 With a collision shield (`shield="naive"` or `"cs-pibt"`, mapf_gpt_core.shield) `step` first
 turns the policy's choices (and, for cs-pibt, its probabilities) into a conflict-free joint
 move, which the simulator then executes exactly; the recorded `actions` are those executed
@@ -74,16 +79,23 @@ class Episode:
     probabilities: (N, 5) the policy's distributions, which cs-pibt ranks by (None: the
     one-hot of `actions`); ValueError when they are not distributions, shield or not."""
 
-    def __init__(self, instance: Instance, max_steps: int = 256, keep_trajectory: bool = True,
-                 shield: str | ShieldConfig | None = None):
-        if not isinstance(instance, Instance):
+    def __init__(self, instance: Instance, max_steps: int | None = 256,
+                 keep_trajectory: bool = True, shield: str | ShieldConfig | None = None):
+        from mapf_gpt_core.lifelong import LifelongInstance, LifelongSimulator
+
+        self.lifelong = isinstance(instance, LifelongInstance)
+        if not (self.lifelong or isinstance(instance, Instance)):
             raise TypeError(f"expected an Instance, got {type(instance).__name__}")
-        max_steps = check_max_steps(max_steps)
+        if max_steps is not None or not self.lifelong:
+            max_steps = check_max_steps(max_steps)
         self.shield_config = shield_config(shield)
         n = instance.num_agents
         self.instance = instance
-        self.sim = Simulator(instance.grid, instance.starts, instance.goals, max_steps,
-                             keep_history=keep_trajectory)
+        if self.lifelong:
+            self.sim = LifelongSimulator(instance, max_steps, keep_history=keep_trajectory)
+        else:
+            self.sim = Simulator(instance.grid, instance.starts, instance.goals, max_steps,
+                                 keep_history=keep_trajectory)
         self.tokenizer = Tokenizer(instance.grid)
         self.tokenizer.reset(instance.starts, instance.goals)
         self.last_actions = np.full(n, -1, dtype=np.int64)
@@ -147,6 +159,10 @@ class Episode:
         if self.actions is not None:
             self.actions[self.sim.step_count] = executed
         self.sim.step(executed)
+        if self.lifelong and self.sim.arrived.size and self.shield is not None:
+            retarget = getattr(self.shield, "retarget", None)
+            if retarget is not None:
+                retarget(self.sim.arrived, self.sim.goals[self.sim.arrived])
         self.last_actions = actions.copy()  # intended, not sim.executed_actions
         self.timings["simulator_s"] += time.perf_counter() - t0
         return self.sim.executed_actions

@@ -315,6 +315,7 @@ class CSPIBTShield:
         self.config = config
         h, w = grid.shape
         self.width = w
+        self.grid = grid
         self.nbr = build_neighbors(grid)
         self.goals = to_cells(goals, w)
         n = self.goals.shape[0]
@@ -370,6 +371,16 @@ class CSPIBTShield:
                       self._occ_now, self._occ_next, self._cand, self._ncand, self._ci,
                       self._stack, self._swap_with, self.rng, out)
         return out
+
+
+    def retarget(self, agents, goals) -> None:
+        """New goals (k, 2) for `agents` (k,) in a lifelong episode: PIBT's goal cells and,
+        with table distances, those agents' distance rows (one BFS per new goal)."""
+        agents = np.asarray(agents, dtype=np.int64)
+        goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+        self.goals[agents] = to_cells(goals, self.width)
+        if self.distances == "table":
+            self.dist[agents] = goal_distance_table(self.grid, goals)
 
 
 def make_shield(config, instance):
