@@ -31,6 +31,11 @@ modes:
    recomputed when the window moves onto an unknown or outside cell, or the goal changes.
    Slots live in a pool limited by a memory budget; when more agents need patches than fit,
    the least recently used slots are recomputed later (tokens never depend on the budget).
+
+Where the budget holds whole-map fields for twice as many goals as there are agents (small and
+medium maps), mode 2 reads the window from the goal cell's cached full-map BFS field instead
+(mapf_gpt_core.goalfields): it never needs recomputing while the agent walks, and a goal that
+changes (lifelong MAPF) costs one BFS per goal cell not yet cached.
 """
 from __future__ import annotations
 
@@ -391,6 +396,8 @@ class CostToGo:
         self.side = WINDOW_SIDE + 2 * int(patch_slack)
         self.first_margin = int(first_margin)
         budget = DEFAULT_MEMORY_BUDGET if memory_budget_bytes is None else memory_budget_bytes
+        self.budget = int(budget)
+        self.fields = None  # GoalFieldCache, when whole-map fields fit (see reset)
         self.max_slots = max(1, int(budget) // (self.side * self.side * 4))
         self.pool = np.empty((0, self.side, self.side), dtype=np.int32)
         self.slot_origin = np.zeros((0, 2), dtype=np.int64)
@@ -401,6 +408,17 @@ class CostToGo:
         self.reset(0)
 
     def reset(self, num_agents: int) -> None:
+        # Whole-map distance fields per goal cell (mapf_gpt_core.goalfields) when the budget
+        # holds twice as many as there are agents (or one per free cell): then goals that
+        # change cost one BFS per new goal cell; else per-agent patches.
+        h, w = self.grid.shape
+        wanted = min(2 * num_agents, int(self.free.sum()))
+        if num_agents and self.budget // (h * w * 4) >= max(wanted, 1):
+            if self.fields is None:
+                from mapf_gpt_core.goalfields import GoalFieldCache
+                self.fields = GoalFieldCache(self.grid, self.budget)
+        else:
+            self.fields = None
         self.slot_of = np.full(num_agents, -1, dtype=np.int64)
         self.slot_agent[:] = -1
         self.slot_goal[:] = -1
@@ -464,6 +482,9 @@ class CostToGo:
                  self.slot_origin, self.slot_goal, pool, self.mode, self.valid, out, bits,
                  ordered[0], ordered[1])
         todo = order[(self.mode[order] == MODE_PATCH) & ~self.valid[order]]
+        if self.fields is not None:
+            self._fill_from_fields(todo, positions, goals, out, bits)
+            return
         done = order[self.valid[order]]
         self.slot_used[self.slot_of[done]] = self.clock  # windows already written from them
         # patch agents without a usable patch: compute (in chunks when the pool is small)
@@ -475,3 +496,19 @@ class CostToGo:
                     self.slot_origin, self.slot_goal, self.pool, self.first_margin, out, bits)
             self.patches_computed += int(chunk.size)
             self.slot_used[self.slot_of[chunk]] = self.clock
+
+    def _fill_from_fields(self, todo, positions, goals, out, bits) -> None:
+        """Windows of the patch-mode agents `todo` from the cached field of each goal cell."""
+        from mapf_gpt_core.goalfields import fill_windows
+
+        if todo.size == 0:
+            return
+        cache = self.fields
+        cells = goals[todo, 0] * self.grid.shape[1] + goals[todo, 1]
+        unique = np.unique(cells)
+        for begin in range(0, unique.size, cache.capacity):
+            part = unique[begin:begin + cache.capacity]
+            cache.ensure(part)
+            agents = todo if part.size == unique.size else todo[np.isin(cells, part)]
+            fill_windows(out, bits, agents, positions, goals, cache.fields, cache.slot_of_cell,
+                         *self.grid.shape)
