@@ -5,13 +5,15 @@ POGEMA's seeded generator) is driven by the agents' own observations: each takes
 move of its tokens (80 %) or a random action (20 %), under POGEMA's soft collisions. Pass A
 times `Tokenizer.update` along that episode, goals changing on arrival. Pass B replays the
 same positions and actions with every agent's goal frozen at its first one. The difference
-A - B is what the goal changes cost; each pass runs `--repeats` times on a fresh tokenizer
-and the per-step minimum is kept (the machine is shared). The first step (every window
+A - B is what the goal changes cost. The two passes run in lockstep (A then B at each step,
+so load changes on the shared machine hit both), `--repeats` times on fresh tokenizers, and
+the per-step minimum is kept. The first step (every window
 computed from nothing in both passes) is left out of the sums.
 
 Scenarios:
-- 64x64 random map (density 0.2), 256 agents, 256 steps, first goals where POGEMA puts them;
-- 2048x2048 random map (density 0.2), 8,192 agents, 48 steps, first goals within 64 cells of
+- 64x64 random map (density 0.2), 256 agents, 256 steps (15 repeats), first goals where
+  POGEMA puts them;
+- 2048x2048 random map (density 0.2), 8,192 agents, 32 steps (one repeat), first goals within 64 cells of
   the start (so that arrivals, and far next goals, start early: a heavier load of goal changes
   than the steady state).
 
@@ -28,8 +30,8 @@ import time
 import numpy as np
 
 SCENARIOS = {
-    "64x64, 256 agents": dict(side=64, agents=256, steps=256, max_distance=None),
-    "2048x2048, 8192 agents": dict(side=2048, agents=8192, steps=48, max_distance=64),
+    "64x64, 256 agents": dict(side=64, agents=256, steps=256, max_distance=None, repeats=15),
+    "2048x2048, 8192 agents": dict(side=2048, agents=8192, steps=32, max_distance=64, repeats=1),
 }
 QUICK = {
     "64x64, 256 agents": dict(side=64, agents=256, steps=64, max_distance=None),
@@ -86,38 +88,47 @@ def episode(spec):
     return inst, steps
 
 
-def timed_pass(inst, steps, frozen: bool):
+def _stats(tok):
+    ctg = tok._costtogo
+    if ctg.fields is not None:
+        return "fields", ctg.fields.fields_computed, ctg.fields.nbytes
+    return "patches", ctg.patches_computed, ctg.pool.nbytes
+
+
+def timed_passes(inst, steps):
+    """Both passes in lockstep, A then B at every step (a load change on the shared machine
+    then hits both alike)."""
     from mapf_gpt_core.tokenizer import Tokenizer
 
-    tok = Tokenizer(inst.grid)
-    tok.reset(inst.starts, inst.goals)
+    tok_a, tok_b = Tokenizer(inst.grid), Tokenizer(inst.grid)
+    for tok in (tok_a, tok_b):
+        tok.reset(inst.starts, inst.goals)
     out = np.empty((inst.num_agents, 256), np.uint8)
-    times = []
+    ta, tb = [], []
     for pos, goals, last, _ in steps:
         t0 = time.perf_counter()
-        tok.update(pos, inst.goals if frozen else goals, last, out=out)
-        times.append(time.perf_counter() - t0)
-    ctg = tok._costtogo
-    mode = "fields" if ctg.fields is not None else "patches"
-    computed = ctg.fields.fields_computed if ctg.fields is not None else ctg.patches_computed
-    memory = ctg.fields.nbytes if ctg.fields is not None else ctg.pool.nbytes
-    return np.array(times), mode, computed, memory
+        tok_a.update(pos, goals, last, out=out)
+        t1 = time.perf_counter()
+        tok_b.update(pos, inst.goals, last, out=out)
+        t2 = time.perf_counter()
+        ta.append(t1 - t0)
+        tb.append(t2 - t1)
+    return np.array(ta), np.array(tb), _stats(tok_a), _stats(tok_b)
 
 
 def run(name, spec, repeats):
     t0 = time.perf_counter()
     inst, steps = episode(spec)
     a = b = None
-    for _ in range(repeats):
-        ta, mode, comp_a, mem = timed_pass(inst, steps, frozen=False)
-        tb, _, comp_b, _ = timed_pass(inst, steps, frozen=True)
+    for _ in range(spec.get("repeats", repeats)):
+        ta, tb, (mode, comp_a, mem), (_, comp_b, _) = timed_passes(inst, steps)
         a = ta if a is None else np.minimum(a, ta)
         b = tb if b is None else np.minimum(b, tb)
     arrivals = np.array([s[3] for s in steps])
     changed = np.concatenate([[0], arrivals[:-1]])   # goals seen changed at step t
     sa, sb = a[1:].sum(), b[1:].sum()
     with_change = changed[1:] > 0
-    row = {
+    return {
         "scenario": name, "steps": len(steps), "mode": mode,
         "arrivals": int(arrivals.sum()), "arrivals/step": arrivals.mean(),
         "B ms/step": 1e3 * sb / (len(steps) - 1), "A ms/step": 1e3 * sa / (len(steps) - 1),
@@ -128,7 +139,6 @@ def run(name, spec, repeats):
         "computed A/B": f"{comp_a}/{comp_b}", "cache MiB": mem / 2**20,
         "wall s": time.perf_counter() - t0,
     }
-    return row
 
 
 def table(rows) -> str:
@@ -151,7 +161,7 @@ def table(rows) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="smaller scenarios (a smoke run)")
-    p.add_argument("--repeats", type=int, default=3, help="passes per variant (minimum kept)")
+    p.add_argument("--repeats", type=int, default=5, help="passes per variant (minimum kept)")
     p.add_argument("--only", default=None, help="run only the scenarios whose name has this text")
     p.add_argument("--out", default=None, help="also write the table to this Markdown file")
     args = p.parse_args(argv)

@@ -35,7 +35,9 @@ modes:
 Where the budget holds whole-map fields for twice as many goals as there are agents (small and
 medium maps), mode 2 reads the window from the goal cell's cached full-map BFS field instead
 (mapf_gpt_core.goalfields): it never needs recomputing while the agent walks, and a goal that
-changes (lifelong MAPF) costs one BFS per goal cell not yet cached.
+changes (lifelong MAPF) costs one BFS per goal cell not yet cached, stopped once it covers the
+window of the agent that needs it, to D(agent) + 20 (completed later if another agent needs
+more).
 """
 from __future__ import annotations
 
@@ -498,17 +500,27 @@ class CostToGo:
             self.slot_used[self.slot_of[chunk]] = self.clock
 
     def _fill_from_fields(self, todo, positions, goals, out, bits) -> None:
-        """Windows of the patch-mode agents `todo` from the cached field of each goal cell."""
+        """Windows of the patch-mode agents `todo` from the cached field of each goal cell
+        (a new field's BFS stops where it covers the first agent needing it; an agent it
+        does not cover gets the field completed)."""
         from mapf_gpt_core.goalfields import fill_windows
 
         if todo.size == 0:
             return
         cache = self.fields
-        cells = goals[todo, 0] * self.grid.shape[1] + goals[todo, 1]
-        unique = np.unique(cells)
+        h, w = self.grid.shape
+        cells = goals[todo, 0] * w + goals[todo, 1]
+        unique, first = np.unique(cells, return_index=True)
+        near = positions[todo[first], 0] * w + positions[todo[first], 1]
+        short = np.empty(todo.size, dtype=np.bool_)
         for begin in range(0, unique.size, cache.capacity):
             part = unique[begin:begin + cache.capacity]
-            cache.ensure(part)
+            cache.ensure(part, near[begin:begin + cache.capacity])
             agents = todo if part.size == unique.size else todo[np.isin(cells, part)]
-            fill_windows(out, bits, agents, positions, goals, cache.fields, cache.slot_of_cell,
-                         *self.grid.shape)
+            mask = short[:agents.size]
+            if fill_windows(out, bits, agents, positions, goals, cache.fields,
+                            cache.slot_of_cell, cache.radius, self.labels, mask):
+                again = agents[mask]
+                cache.complete(np.unique(goals[again, 0] * w + goals[again, 1]))
+                fill_windows(out, bits, again, positions, goals, cache.fields,
+                             cache.slot_of_cell, cache.radius, self.labels, short[:again.size])

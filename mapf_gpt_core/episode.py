@@ -47,6 +47,7 @@ class RolloutResult:
     actions: np.ndarray | None
     timings: dict = field(default_factory=dict)
     policy_actions: np.ndarray | None = None
+    goal_changes: list | None = None   # lifelong: [[step, agent, row, col], ...] (with trajectory)
 
 
 def check_max_steps(max_steps) -> int:
@@ -176,7 +177,9 @@ class Episode:
         actions = None if self.actions is None else self.actions[: sim.step_count].copy()
         chosen = (None if self.policy_actions is None
                   else self.policy_actions[: sim.step_count].copy())
-        return RolloutResult(sim.metrics(), trajectory, actions, dict(self.timings), chosen)
+        changes = sim.goal_changes() if self.lifelong else None
+        return RolloutResult(sim.metrics(), trajectory, actions, dict(self.timings), chosen,
+                             changes)
 
 
 def warm_up(instance: Instance, shield: str | ShieldConfig | None = None) -> None:

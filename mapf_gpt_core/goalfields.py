@@ -16,83 +16,123 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from mapf_gpt_core.costtogo import WINDOW_RADIUS, encode_value, greedy_bits
+from mapf_gpt_core.costtogo import (TOKEN_ABOVE, TOKEN_UNDEFINED, VALUE_LIMIT, WINDOW_RADIUS,
+                                   encode_value, greedy_bits)
 
 PARALLEL_MIN_FIELDS = 8  # fewer BFS than this run serially (waking threads costs more)
+FULL = np.int64(1) << 40  # radius of a field computed over the whole component
+_BLOCKED, _UNSEEN = -2, -1
+REACH = VALUE_LIMIT  # cells farther than D(agent) + this all read +40 (token 43)
 
 
 @njit(cache=True, inline="always")
-def _bfs_framed(free_p, wp, start, field, queue):
-    """BFS over a map framed by one blocked cell on every side (flat, row stride wp): no
-    bounds checks. field (flat, framed) gets the distance, -1 where the start cannot reach."""
-    field[:] = -1
+def _bfs_framed(template, wp, start, target, field, queue):
+    """BFS from `start` over a framed map (flat, row stride wp). `field` starts as `template`
+    (-2 blocked or frame, -1 free) and gets exact distances. With `target` >= 0 the BFS stops
+    once every cell within D(target) + 20 is labelled (farther cells all encode as +40): returns that radius (FULL when it
+    ran to the end). Cells left at -1 are farther than the radius or unreachable."""
+    field[:] = template
     field[start] = 0
     queue[0] = start
     head, tail = 0, 1
+    limit = FULL
     while head < tail:
         cell = queue[head]
         head += 1
-        d = field[cell] + 1
+        d = field[cell]
+        if d > limit:
+            return limit
+        if cell == target:
+            limit = d + REACH
+        d += 1
         nb = cell - wp
-        if free_p[nb] and field[nb] < 0:
+        if field[nb] == _UNSEEN:
             field[nb] = d
             queue[tail] = nb
             tail += 1
         nb = cell + wp
-        if free_p[nb] and field[nb] < 0:
+        if field[nb] == _UNSEEN:
             field[nb] = d
             queue[tail] = nb
             tail += 1
         nb = cell - 1
-        if free_p[nb] and field[nb] < 0:
+        if field[nb] == _UNSEEN:
             field[nb] = d
             queue[tail] = nb
             tail += 1
         nb = cell + 1
-        if free_p[nb] and field[nb] < 0:
+        if field[nb] == _UNSEEN:
             field[nb] = d
             queue[tail] = nb
             tail += 1
-    field[start] = 0
+    return FULL
 
 
 @njit(cache=True)
-def _fields_serial(free_p, w, cells, slots, fields):
+def _fields_serial(template, w, cells, targets, slots, fields, radius):
     wp = w + 2
-    queue = np.empty(free_p.shape[0], dtype=np.int32)
+    queue = np.empty(template.shape[0], dtype=np.int32)
     for k in range(cells.shape[0]):
         r, c = cells[k] // w, cells[k] % w
-        _bfs_framed(free_p, wp, (r + 1) * wp + c + 1, fields[slots[k]], queue)
+        t = targets[k]
+        tp = -1 if t < 0 else (t // w + 1) * wp + t % w + 1
+        radius[slots[k]] = _bfs_framed(template, wp, (r + 1) * wp + c + 1, tp,
+                                       fields[slots[k]], queue)
 
 
 @njit(cache=True, parallel=True)
-def _fields_parallel(free_p, w, cells, slots, fields):
+def _fields_parallel(template, w, cells, targets, slots, fields, radius):
     wp = w + 2
     for k in prange(cells.shape[0]):
-        queue = np.empty(free_p.shape[0], dtype=np.int32)
+        queue = np.empty(template.shape[0], dtype=np.int32)
         r, c = cells[k] // w, cells[k] % w
-        _bfs_framed(free_p, wp, (r + 1) * wp + c + 1, fields[slots[k]], queue)
+        t = targets[k]
+        tp = -1 if t < 0 else (t // w + 1) * wp + t % w + 1
+        radius[slots[k]] = _bfs_framed(template, wp, (r + 1) * wp + c + 1, tp,
+                                       fields[slots[k]], queue)
 
 
 @njit(cache=True)
-def fill_windows(out, bits, agents, positions, goals, fields, slot_of_cell, h, w):
+def fill_windows(out, bits, agents, positions, goals, fields, slot_of_cell, radius, labels,
+                 short):
     """Window tokens out[i, :121] and greedy bits of each agent i of `agents` from the field
-    of its goal cell (which must be cached and reachable from the agent)."""
+    of its goal cell (cached, the agent in the goal's component). A free cell the field did
+    not reach is beyond its radius (>= D(agent) + 20: token 43) when it lies in the goal's
+    component (`labels`), else undefined. An agent standing beyond radius - 20 gets short[k]
+    = True and no window; returns how many."""
+    h, w = labels.shape
     wp = w + 2
+    n_short = 0
     for k in range(agents.shape[0]):
         i = agents[k]
-        f = fields[slot_of_cell[goals[i, 0] * w + goals[i, 1]]]
+        s = slot_of_cell[goals[i, 0] * w + goals[i, 1]]
+        f = fields[s]
         r, c = positions[i, 0], positions[i, 1]
         m = f[(r + 1) * wp + c + 1]
+        goal_label = labels[goals[i, 0], goals[i, 1]]
+        if m < 0 or m + REACH > radius[s]:
+            short[k] = True
+            n_short += 1
+            continue
+        short[k] = False
         t = 0
         for rr in range(r - WINDOW_RADIUS, r + WINDOW_RADIUS + 1):
             inside_r = 0 <= rr < h
             base = (rr + 1) * wp + 1
             for cc in range(c - WINDOW_RADIUS, c + WINDOW_RADIUS + 1):
-                d = f[base + cc] if inside_r and 0 <= cc < w else -1
-                out[i, t] = encode_value(d, m)
+                if inside_r and 0 <= cc < w:
+                    d = f[base + cc]
+                    if d >= 0:
+                        out[i, t] = encode_value(d, m)
+                    elif d == _UNSEEN and labels[rr, cc] == goal_label:
+                        out[i, t] = TOKEN_ABOVE
+                    else:
+                        out[i, t] = TOKEN_UNDEFINED
+                else:
+                    out[i, t] = TOKEN_UNDEFINED
                 t += 1
         bits[i] = greedy_bits(out[i])
+    return n_short
 
 
 class GoalFieldCache:
@@ -100,21 +140,22 @@ class GoalFieldCache:
     flat goal cells (row * W + col, distinct, at most `capacity`) are cached, computing the
     missing ones and evicting the least recently used others; `slot_of_cell[cell]` is then
     the field's row in `fields`: distances on the map framed by one cell, flat
-    ((H + 2) * (W + 2) int32, -1 where the goal cannot be reached)."""
+    ((H + 2) * (W + 2) int32: -2 blocked, -1 unreachable or beyond the field's `radius`)."""
 
     def __init__(self, grid: np.ndarray, budget_bytes: int):
         grid = np.ascontiguousarray(grid, dtype=bool)
         h, w = grid.shape
         self.shape = (h, w)
-        free_p = np.zeros((h + 2, w + 2), dtype=np.bool_)
-        free_p[1:-1, 1:-1] = ~grid
-        self.free_p = free_p.ravel()
+        template = np.full((h + 2, w + 2), _BLOCKED, dtype=np.int32)
+        template[1:-1, 1:-1][~grid] = _UNSEEN
+        self.template = template.ravel()
         self.field_bytes = (h + 2) * (w + 2) * 4
         self.capacity = int(min(int(budget_bytes) // self.field_bytes, int((~grid).sum())))
-        self.fields = np.empty((0, self.free_p.size), dtype=np.int32)
+        self.fields = np.empty((0, self.template.size), dtype=np.int32)
         self.slot_of_cell = np.full(h * w, -1, dtype=np.int64)
         self.cell_of_slot = np.full(0, -1, dtype=np.int64)
         self.used = np.zeros(0, dtype=np.int64)
+        self.radius = np.zeros(0, dtype=np.int64)
         self.assigned = 0   # slots 0..assigned-1 have held a field
         self.clock = 0
         self.fields_computed = 0  # statistics, for benchmarks
@@ -128,13 +169,17 @@ class GoalFieldCache:
         if wanted <= size:
             return
         new = min(self.capacity, max(wanted, 2 * size, 16))
-        fields = np.empty((new, self.free_p.size), dtype=np.int32)
+        fields = np.empty((new, self.template.size), dtype=np.int32)
         fields[:size] = self.fields
         self.fields = fields
         self.cell_of_slot = np.concatenate([self.cell_of_slot, np.full(new - size, -1, np.int64)])
         self.used = np.concatenate([self.used, np.zeros(new - size, np.int64)])
+        self.radius = np.concatenate([self.radius, np.zeros(new - size, np.int64)])
 
-    def ensure(self, cells: np.ndarray) -> None:
+    def ensure(self, cells: np.ndarray, targets: np.ndarray | None = None) -> None:
+        """`targets` (flat cells, one per cell, -1 none): a new field's BFS may stop once it
+        covers the window of an agent standing there (the agent walking towards the goal
+        stays covered); `complete` finishes a field that turns out too short."""
         if cells.size > self.capacity:
             raise ValueError(f"{cells.size} goal fields at once, the cache holds {self.capacity}")
         self.clock += 1
@@ -157,6 +202,15 @@ class GoalFieldCache:
         self.cell_of_slot[cand] = missing
         self.slot_of_cell[missing] = cand
         self.used[cand] = self.clock
-        compute = _fields_parallel if k >= PARALLEL_MIN_FIELDS else _fields_serial
-        compute(self.free_p, self.shape[1], missing, cand, self.fields)
-        self.fields_computed += int(k)
+        far = (np.full(k, -1, np.int64) if targets is None
+               else np.asarray(targets, np.int64)[have < 0])
+        self._compute(missing, far, cand)
+
+    def _compute(self, cells, targets, slots) -> None:
+        compute = _fields_parallel if cells.size >= PARALLEL_MIN_FIELDS else _fields_serial
+        compute(self.template, self.shape[1], cells, targets, slots, self.fields, self.radius)
+        self.fields_computed += int(cells.size)
+
+    def complete(self, cells: np.ndarray) -> None:
+        """Recompute the (cached) fields of `cells` over the whole component."""
+        self._compute(cells, np.full(cells.size, -1, np.int64), self.slot_of_cell[cells])

@@ -366,6 +366,15 @@ class LifelongSimulator(Simulator):
         self.reached = np.zeros(self.num_agents, dtype=np.int64)
         self.goals_reached = 0
         self.arrived = np.zeros(0, dtype=np.int64)
+        self._goal_log = [] if keep_history else None
+
+    def goal_changes(self) -> list | None:
+        """[[step, agent, row, col], ...]: every goal handed out after the first ones (step t:
+        the state after the t-th step), or None without keep_history."""
+        if self._goal_log is None:
+            return None
+        return [[t, int(a), int(g[0]), int(g[1])] for t, agents, goals in self._goal_log
+                for a, g in zip(agents, goals)]
 
     def step(self, actions) -> None:
         super().step(actions)
@@ -381,6 +390,8 @@ class LifelongSimulator(Simulator):
             self._on_goal[arrived] = still
             self._arrival[arrived] = np.where(still, self.step_count - 1, -1)
             self._n_on = int(self._on_goal.sum())
+            if self._goal_log is not None:
+                self._goal_log.append((self.step_count, arrived, new.copy()))
 
     def metrics(self) -> dict:
         m = super().metrics()

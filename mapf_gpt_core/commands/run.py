@@ -20,6 +20,8 @@ from mapf_gpt_core.commands.outputs import check_outputs, report
 from mapf_gpt_core.fileio import OutputError, atomic_path, atomic_write_json
 from mapf_gpt_core.config import add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.lifelong_options import LifelongOptions
+from mapf_gpt_core.planners import PlannerOptions
 from mapf_gpt_core.shield import ShieldConfig
 
 DESCRIPTION = __doc__
@@ -30,6 +32,9 @@ def add_arguments(parser) -> None:
     g = parser.add_argument_group("instance")
     add_instance_arguments(g, seed_help="seed of the map generator, the instance, the random-init "
                                         "model and the policy's sampler")
+    g = parser.add_argument_group("planner")
+    add_options(g, PlannerOptions)
+    add_options(parser, LifelongOptions)
     g = parser.add_argument_group("policy")
     add_options(g, PolicyOptions, skip=("seed",))  # the sampler uses the instance --seed
     g = parser.add_argument_group("collision shield")
@@ -171,8 +176,14 @@ def main(args) -> int:
         return 2
     try:
         shield = from_args(ShieldConfig, args, shield_seed=args.seed)
+        planner = from_args(PlannerOptions, args)
+        lifelong = from_args(LifelongOptions, args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    if not planner.needs_policy and shield.shield != "none":
+        print(f"error: --shield applies to the policy planner, not {planner.planner}",
+              file=sys.stderr)
         return 2
     if status := check_outputs(files={"--output": args.output, "--record": args.record,
                                       "--animation": args.animation}):
@@ -187,54 +198,81 @@ def main(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        policy, weights = _build_policy(args)
-    except (CheckpointError, OptionError) as e:
+        episode_instance = lifelong.make(inst, args.seed) or inst
+    except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    policy, weights = None, None
+    if planner.needs_policy:
+        try:
+            policy, weights = _build_policy(args)
+        except (CheckpointError, OptionError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+
+    from mapf_gpt_core.planners import run_planner
 
     t0 = time.perf_counter()
-    result = rollout(inst, policy, max_steps=args.max_steps, keep_trajectory=True,
-                     progress=not args.quiet, shield=shield)
+    result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
+                         shield=shield, seed=args.seed, keep_trajectory=True,
+                         progress=not args.quiet)
     wall = time.perf_counter() - t0
     metrics = result.metrics
     steps = metrics["ep_length"]
-    terminated = metrics["CSR"] == 1.0
+    terminated = metrics["CSR"] == 1.0 and not lifelong.lifelong
     h, w = inst.grid.shape
     decisions = max(1, steps * inst.num_agents)
+    mode = f"lifelong ({episode_instance.source.describe()}), " if lifelong.lifelong else ""
     print(f"map {map_spec or args.scen} ({h}x{w}), {inst.num_agents} agents, seed {args.seed}, "
-          f"{'terminated' if terminated else 'truncated'} after {steps} steps in {wall:.2f} s")
-    print(f"policy {policy!r} weights {weights}; "
-          f"{result.timings['policy_s'] / decisions * 1e3:.3f} ms per agent decision")
+          f"{mode}{'terminated' if terminated else 'truncated'} after {steps} steps in {wall:.2f} s")
+    if policy is not None:
+        print(f"policy {policy!r} weights {weights}; "
+              f"{result.timings['policy_s'] / decisions * 1e3:.3f} ms per agent decision")
+    else:
+        plan_s = sum(result.timings.values())
+        print(f"planner {planner.planner}: {plan_s / max(steps, 1) * 1e3:.3f} ms per step")
+    if lifelong.lifelong:
+        print(f"throughput {metrics['avg_throughput']:.4f} goals per step "
+              f"({metrics['goals_reached']} goals reached)")
     if shield.shield != "none":
         print(f"shield {shield.describe()}: {result.timings['shield_s'] / decisions * 1e6:.2f} "
               f"us per agent-step, "
               f"{int((result.actions != result.policy_actions).sum())} actions changed")
     print(format_metrics(metrics))
     try:
-        _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield)
+        _write_outputs(args, episode_instance, policy, weights, result, wall, map_spec, shield,
+                       planner.planner)
     except OutputError as e:
         return report(e)
     return 0
 
 
-def _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield) -> None:
+def _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield,
+                   planner: str = "policy") -> None:
     metrics = result.metrics
-    terminated = metrics["CSR"] == 1.0
+    lifelong = "avg_throughput" in metrics
+    terminated = metrics["CSR"] == 1.0 and not lifelong
     h, w = inst.grid.shape
     if args.output is not None:
         record = {
             "map": map_spec, "scen": args.scen, "seed": args.seed,
             "num_agents": inst.num_agents, "max_steps": args.max_steps, "height": h, "width": w,
-            "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
-            "greedy": policy.greedy, "device": str(policy.device),
-            "precision": str(policy.precision).replace("torch.", "")
-            + ("-full" if policy.full_bf16 else ""),
+            "planner": planner,
             "metrics": metrics, "terminated": terminated, "truncated": not terminated,
             "wall_s": wall, "timings": result.timings,
             "starts": inst.starts.tolist(), "goals": inst.goals.tolist(),
             "trajectory": result.trajectory.tolist(), "actions": result.actions.tolist(),
             "shield": shield.describe(),
         }
+        if policy is not None:
+            record.update({
+                "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
+                "greedy": policy.greedy, "device": str(policy.device),
+                "precision": str(policy.precision).replace("torch.", "")
+                + ("-full" if policy.full_bf16 else "")})
+        if lifelong:
+            record["lifelong"] = {"goal_source": inst.source.describe(),
+                                  "goal_changes": result.goal_changes}
         if result.policy_actions is not None:
             record["policy_actions"] = result.policy_actions.tolist()
         _write_json(args.output, record)

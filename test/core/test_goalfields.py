@@ -25,7 +25,8 @@ def test_fields_are_exact_bfs_distances_and_the_cache_stays_bounded():
         for cell in cells:
             f = cache.fields[cache.slot_of_cell[cell]].reshape(h + 2, w + 2)[1:-1, 1:-1]
             ref = bfs_distance(grid, divmod(int(cell), w))
-            assert np.array_equal(np.where(ref == UNREACHABLE, -1, ref), f)
+            assert np.array_equal(np.where(ref == UNREACHABLE, -1, ref)[~grid], f[~grid])
+            assert (f[grid] == -2).all()
     assert np.count_nonzero(cache.slot_of_cell >= 0) == 5
 
 
@@ -68,3 +69,23 @@ def test_lifelong_tokens_are_the_same_with_fields_and_with_patches():
         sim.step(last)
         changes += sim.arrived.size
     assert changes >= 10
+
+
+def test_a_field_stopped_at_an_agent_is_exact_within_its_radius_and_completes():
+    grid = _grid(6, side=30, density=0.2)
+    h, w = grid.shape
+    cache = GoalFieldCache(grid, budget_bytes=1 << 24)
+    free = np.flatnonzero(~grid.ravel())
+    goal, agent = free[0], free[40]
+    ref = bfs_distance(grid, divmod(int(goal), w))
+    cache.ensure(np.array([goal]), np.array([agent]))
+    slot = cache.slot_of_cell[goal]
+    f = cache.fields[slot].reshape(h + 2, w + 2)[1:-1, 1:-1]
+    radius = cache.radius[slot]
+    assert radius == ref.ravel()[agent] + 20
+    near = (ref <= radius) & (ref != UNREACHABLE)
+    assert np.array_equal(f[near], ref[near])
+    assert (f[~near & ~grid] < 0).any()          # it did stop early
+    cache.complete(np.array([goal]))
+    f = cache.fields[slot].reshape(h + 2, w + 2)[1:-1, 1:-1]
+    assert np.array_equal(np.where(ref == UNREACHABLE, -1, ref)[~grid], f[~grid])

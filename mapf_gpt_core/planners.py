@@ -1,0 +1,110 @@
+"""The planners an episode can be driven by, by name (`--planner` of `mapf-gpt run` and
+`fleet`, one-shot or lifelong):
+
+- `policy`: the MAPF-GPT policy from its observations, under the chosen collision shield
+  (none / naive / cs-pibt), mapf_gpt_core.rollout;
+- `pibt`: PIBT alone (Okumura et al.), the project's kernel with its goal-distance ranking and
+  no model: the cs-pibt shield ranking by distance over waits. In lifelong episodes it gets
+  each new goal on arrival (its distance table row is recomputed).
+
+Other layers add planners with `register(name, run)`; a planner is
+`run(instance, max_steps, *, policy, shield, seed, keep_trajectory, progress) -> RolloutResult`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from mapf_gpt_core.config import ConfigError, option
+from mapf_gpt_core.episode import Episode, RolloutResult
+from mapf_gpt_core.shield import ShieldConfig
+
+PLANNERS: dict[str, Callable[..., RolloutResult]] = {}
+NEEDS_POLICY = {"policy"}
+
+
+def register(name: str, run: Callable[..., RolloutResult], needs_policy: bool = False) -> None:
+    PLANNERS[name] = run
+    if needs_policy:
+        NEEDS_POLICY.add(name)
+
+
+def _policy(instance, max_steps, *, policy, shield, seed, keep_trajectory, progress):
+    from mapf_gpt_core.rollout import rollout
+
+    return rollout(instance, policy, max_steps=max_steps, keep_trajectory=keep_trajectory,
+                   progress=progress, shield=shield)
+
+
+def pibt_config(seed: int = 0, distances: str = "auto") -> ShieldConfig:
+    return ShieldConfig("cs-pibt", shield_ranking="distance", shield_distances=distances,
+                        shield_seed=seed)
+
+
+def _pibt(instance, max_steps, *, policy=None, shield=None, seed=0, keep_trajectory=True,
+          progress=False):
+    episode = Episode(instance, max_steps, keep_trajectory, shield=pibt_config(seed))
+    waits = np.zeros(episode.num_agents, dtype=np.int64)
+    window = episode.shield.distances == "window"   # ranks by the observation's windows
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=max_steps, unit="step", desc="pibt", leave=False)
+    try:
+        while not episode.done:
+            if window:
+                episode.observe()
+            episode.step(waits)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    result = episode.result()
+    result.policy_actions = None
+    return result
+
+
+register("policy", _policy, needs_policy=True)
+register("pibt", _pibt)
+
+
+def planner_names() -> list[str]:
+    """Every registered planner (importing the optional ones first)."""
+    try:
+        import mapf_gpt_core.search  # noqa: F401  (registers `search` where it exists)
+    except ImportError:
+        pass
+    return sorted(PLANNERS)
+
+
+def run_planner(name: str, instance, max_steps, **kwargs) -> RolloutResult:
+    planner_names()
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(sorted(PLANNERS))}")
+    kwargs.setdefault("policy", None)
+    kwargs.setdefault("shield", None)
+    kwargs.setdefault("seed", 0)
+    kwargs.setdefault("keep_trajectory", True)
+    kwargs.setdefault("progress", False)
+    return PLANNERS[name](instance, max_steps, **kwargs)
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """`--planner` of `mapf-gpt run` / `fleet`."""
+
+    planner: str = option("policy", "what chooses the moves: policy (the MAPF-GPT model, with "
+                                    "--shield), pibt (PIBT alone, no model), or another "
+                                    "registered planner (search: see mapf_gpt_core.planners)")
+
+    def __post_init__(self):
+        names = planner_names()
+        if self.planner not in names:
+            raise ConfigError(f"unknown planner {self.planner!r}; choose one of {', '.join(names)}")
+
+    @property
+    def needs_policy(self) -> bool:
+        return self.planner in NEEDS_POLICY
