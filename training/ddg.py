@@ -76,6 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--fast-algorithm", default="lacam", choices=["lacam", "pibt", "lacam*"], help="ddg: the fast expert")
     g.add_argument("--fast-time-limit", type=float, default=0.2, help="ddg: fast expert time limit per state, seconds")
     g.add_argument("--greedy", action="store_true", help="roll out with argmax actions (default: sampled, as the policy runs)")
+    g.add_argument("--lifelong", action="store_true", help="collect from lifelong episodes (POGEMA's on_target=restart, next goals from its seeded generator; training/ddg_lifelong.py): states are one-shot instances towards every agent's current goal, --mode ddg's windows measure the rise of the projected sum of costs towards them; plain mode is unchanged")
     g.add_argument("--shield", default="none", help="play the collection episodes through this collision shield: none (default), naive or cs-pibt (mapf_gpt_core.shield); the observations keep the policy's own choices")
     g = p.add_argument_group("instances and the accurate expert")
     add_instance_arguments(g, defaults={"time_limit": 1.0})
@@ -115,6 +116,8 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
                        "greedy": bool(args.greedy), "stride": args.stride, "horizon": args.horizon,
                        "min_delta": args.min_delta, "fast": {"algorithm": args.fast_algorithm,
                                                              "time_limit": args.fast_time_limit}}
+    if getattr(args, "lifelong", False):  # absent otherwise: older runs still resume
+        settings["ddg"]["lifelong"] = True
     if args.shield != "none":  # absent otherwise, so runs from before shields still resume
         from mapf_gpt_core.shield import shield_config
         settings["ddg"]["shield"] = shield_config(args.shield).shield  # or ConfigError
@@ -265,6 +268,10 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
             seeds.append(seed)
         except ValueError:
             skipped += 1
+    lifelong = bool(d.get("lifelong"))
+    if lifelong:
+        from training import ddg_lifelong
+        instances = [ddg_lifelong.lifelong_of(inst, seed) for inst, seed in zip(instances, seeds)]
     policy = _policy(settings)
     policy.reset(seed_start)
     results = rollout_many(instances, policy, settings["episode"]["max_steps"], keep_trajectory=True,
@@ -274,11 +281,18 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     for inst, seed, res in zip(instances, seeds, results):
         try:
             chosen = res.actions if res.policy_actions is None else res.policy_actions  # the history
-            t, a, info = episode_fn(inst, res.trajectory, chosen, settings, seed)
+            if lifelong:
+                goals = ddg_lifelong.goals_per_step(inst, res.goal_changes, len(chosen))
+                fn = ddg_lifelong.ddg_pairs if d["mode"] == "ddg" else ddg_lifelong.dagger_pairs
+                t, a, info = fn(inst, res.trajectory, chosen, goals, settings, seed)
+            else:
+                t, a, info = episode_fn(inst, res.trajectory, chosen, settings, seed)
         except PlanError as e:  # an expert plan the simulator rejects: a bug; keep going, but say so
             print(f"warning: seed {seed}: {e}", file=sys.stderr, flush=True)
             t, a, info = None, None, {"error": str(e)}
         info.update(policy_CSR=float(res.metrics["CSR"]), policy_SoC=float(res.metrics["SoC"]))
+        if lifelong:
+            info["policy_throughput"] = float(res.metrics["avg_throughput"])
         infos.append(info)
         if t is not None:
             toks.append(t)
@@ -290,6 +304,8 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
              "policy_CSR": float(np.mean([i["policy_CSR"] for i in infos])) if infos else None,
              "policy_SoC": float(np.mean([i["policy_SoC"] for i in infos])) if infos else None,
              "mean_rise": float(np.mean(rises)) if rises else None,
+             **({"policy_throughput": float(np.mean([i["policy_throughput"] for i in infos]))}
+                if lifelong and infos else {}),
              "expert_seconds": float(sum(i.get("expert_s", 0.0) for i in infos)),
              "seed_start": seed_start, "seed_stop": seed_start + per, "samples_before_dedupe": before,
              "duplicates_removed": removed, "parked_waits_dropped": dropped,
