@@ -1,7 +1,7 @@
 """The per-agent policy node: one agent's observation in, that agent's action out.
 
-The node is named after its agent (agent_03, zero-padded to the fleet's width) inside the
-fleet namespace, and its topics are private: ~/observation -> ~/action (NS/agent_03/...),
+The node is named after its agent (agent_3, never zero-padded) inside the
+fleet namespace, and its topics are private: ~/observation -> ~/action (NS/agent_3/...),
 with the reload entry points of weights_reloader.py (~/reload_weights) and every parameter
 of policy_params.py declared on the node itself.
 Several of these nodes may share one process (policy_node.py, `agent_ids`); an AgentBatcher
@@ -22,6 +22,8 @@ from mapf_gpt_ros.naming import agent_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
 from mapf_gpt_ros.weights_reloader import WeightsReloader
 
+NAME_TOPIC = "~/action"  # the name check also looks for another publisher of this topic
+
 
 class AgentPolicyNode(Node):
     """`AgentPolicyNode(agent, flags)`: `flags` are the process's flag values (they beat
@@ -29,22 +31,28 @@ class AgentPolicyNode(Node):
     CheckpointError / OptionError when it cannot serve, NameTakenError when another fleet
     already serves this agent in this namespace."""
 
-    def __init__(self, agent: int, flags: dict, **node_kwargs):
+    def __init__(self, agent: int, flags: dict, open_topics: bool = True, **node_kwargs):
         own = {**flags, "agent_id": int(agent), "agent_ids": [int(agent)]}
-        created = time.monotonic()
-        super().__init__(agent_name(agent, max(int(flags.get("num_agents") or 0), agent + 1)),
-                         parameter_overrides=COMMAND.overrides_for(own), **node_kwargs)
+        self.created = time.monotonic()
+        super().__init__(agent_name(agent), parameter_overrides=COMMAND.overrides_for(own),
+                         **node_kwargs)
         self.config = read_config(COMMAND.declare(self))
         self.config.serving.check()
         self.agent = int(agent)
         self.batcher = None  # an AgentBatcher when several per-agent nodes share the process
         self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload)
-        refuse_taken_name(self, created, "~/action")  # before any topic exists
+        self.obs_sub = None
+        if open_topics:
+            refuse_taken_name(self, self.created, NAME_TOPIC)  # before any topic exists
+            self.open()
+
+    def open(self) -> None:
+        """Create the topics and the reload entry points (after the name check)."""
         self.act_pub = self.create_publisher(AgentAction, "~/action", qos.ACTION_QOS)
         self.obs_sub = self.create_subscription(AgentObservation, "~/observation",
                                                 self._on_observation, qos.STEP_QOS)
         self.reloader.attach()
-        self.get_logger().info(f"serving agent {agent} with {self.reloader.weights_path} "
+        self.get_logger().info(f"serving agent {self.agent} with {self.reloader.weights_path} "
                                f"(checkpoint {self.policy.checkpoint_id})")
 
     @property

@@ -152,14 +152,15 @@ def read_probabilities(msg, num_agents: int) -> np.ndarray | None:
 
 # ------------------------------------------------------------------------------ shards
 
-def make_observation_array(shard_id: int, step: int, agent_ids: np.ndarray, tokens: np.ndarray):
+def make_observation_array(shard_id: int, step: int, agent_ids: np.ndarray, tokens: np.ndarray,
+                           stamp=None):
     from mapf_gpt_msgs.msg import ObservationArray
 
     ids = np.ascontiguousarray(agent_ids, dtype=np.uint32).reshape(-1)
     tokens = check_tokens(np.ascontiguousarray(tokens, dtype=np.uint8), f"shard {shard_id}")
     if tokens.shape[0] != ids.size:
         raise MessageError(f"shard {shard_id}: {tokens.shape[0]} token rows for {ids.size} agent ids")
-    msg = ObservationArray()
+    msg = _header(ObservationArray(), stamp)
     msg.shard_id, msg.step = int(shard_id), int(step)
     msg.agent_ids = _u32(ids)
     msg.tokens = _u8(tokens)
@@ -180,8 +181,10 @@ def read_observation_array(msg) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_action_array(shard_id: int, step: int, agent_ids: np.ndarray, actions: np.ndarray,
-                      checkpoint_id: str, decision_ms: float = 0.0, probabilities=None):
-    """ActionArray; `probabilities` (n, 5) the policy's distributions (None: sent empty)."""
+                      checkpoint_id: str, decision_ms: float = 0.0, probabilities=None,
+                      stamp=None):
+    """ActionArray (a shard's answer, or fleet/actions with shard_id 0 and every agent);
+    `probabilities` (n, 5) the policy's distributions (None: sent empty)."""
     from mapf_gpt_msgs.msg import ActionArray
 
     ids = np.ascontiguousarray(agent_ids, dtype=np.uint32).reshape(-1)
@@ -190,7 +193,7 @@ def make_action_array(shard_id: int, step: int, agent_ids: np.ndarray, actions: 
         raise MessageError(f"shard {shard_id}: {actions.size} actions for {ids.size} agent ids")
     if actions.size and (actions.min() < 0 or actions.max() >= NUM_ACTIONS):
         raise MessageError(f"shard {shard_id}: actions must be in 0..{NUM_ACTIONS - 1}")
-    msg = ActionArray()
+    msg = _header(ActionArray(), stamp)
     msg.shard_id, msg.step = int(shard_id), int(step)
     msg.agent_ids = _u32(ids)
     msg.actions = _u8(actions)
@@ -266,12 +269,12 @@ def read_fleet_state(msg) -> dict:
 
 # ------------------------------------------------------------------------------ episode result
 
-def make_episode_result(status: int, metrics: dict):
+def make_episode_result(status: int, metrics: dict, stamp=None):
     """EpisodeResult of a FleetState STATUS_* code and the simulator's metrics (POGEMA's
     ISR, CSR, SoC, makespan, ep_length plus the ROS counters and step latencies)."""
     from mapf_gpt_msgs.msg import EpisodeResult
 
-    msg = EpisodeResult()
+    msg = _header(EpisodeResult(), stamp)
     msg.status = int(status)
     msg.isr, msg.csr = float(metrics.get("ISR", 0.0)), float(metrics.get("CSR", 0.0))
     msg.soc, msg.makespan = int(metrics.get("SoC", 0)), int(metrics.get("makespan", 0))

@@ -75,6 +75,15 @@ class ReloadOptions:
 
 
 MAX_RESTARTS = 3
+AGENT_TOPICS_LIMIT = 256  # shard mode publishes agent_<k>/action up to this fleet size (auto)
+
+
+def agent_topics_on(setting: str, num_agents: int) -> bool:
+    """Whether the shard nodes publish agent_<k>/action: `on`, `off`, or `auto` (on up to
+    AGENT_TOPICS_LIMIT agents)."""
+    if setting not in ("auto", "on", "off"):
+        raise FleetOptionError(f"agent_topics must be auto, on or off, got {setting!r}")
+    return setting == "on" or (setting == "auto" and num_agents <= AGENT_TOPICS_LIMIT)
 
 
 @dataclass
@@ -90,7 +99,7 @@ class FleetOptions:
     record: str | None = option(None, "write a headless Rerun recording FILE.rrd (recorder node)")
     namespace: str | None = option(
         None, "ROS namespace of the whole fleet: every node and topic lives under it "
-        "(NS/simulator, NS/agent_03/action, NS/fleet/state), so fleets with different "
+        "(NS/simulator, NS/agent_3/action, NS/fleet/state), so fleets with different "
         "namespaces share a domain without crosstalk; a second fleet on a taken namespace is "
         "refused (default: /)")
     domain_id: int | None = option(None, "ROS_DOMAIN_ID of the fleet (default: $ROS_DOMAIN_ID or 0)")
@@ -105,9 +114,14 @@ class FleetOptions:
     markers: bool = option(False, "also run the marker node: NS/fleet/markers "
                                   "(visualization_msgs/MarkerArray of agents, goals, obstacles)")
     timeout: float = option(0.0, "abort the whole fleet after this many seconds (0: no limit)")
+    agent_topics: str = option(
+        "auto", "shard mode: the shard nodes also publish agent_<k>/action for each of their "
+        f"agents, as per-agent nodes do (auto: up to {AGENT_TOPICS_LIMIT} agents; on; off). "
+        "fleet/actions carries every agent's action in every mode", choices=["auto", "on", "off"])
 
     def __post_init__(self):
         if self.agents_per_process is not None and self.agents_per_process < 1:
             raise FleetOptionError(f"agents_per_process must be >= 1, got {self.agents_per_process}")
         if not self.timeout >= 0:
             raise FleetOptionError(f"timeout must be >= 0, got {self.timeout}")
+        agent_topics_on(self.agent_topics, 1)  # the name's check

@@ -30,8 +30,9 @@ from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions, add
 from mapf_gpt_core.config import add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
-from mapf_gpt_ros.fleet_options import (MAX_RESTARTS, FleetOptionError, FleetOptions, ReloadOptions,
-                                        SimulatorOptions, default_shards)
+from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, MAX_RESTARTS, FleetOptionError,
+                                        FleetOptions, ReloadOptions, SimulatorOptions,
+                                        agent_topics_on, default_shards)
 
 DESCRIPTION = __doc__
 
@@ -171,6 +172,20 @@ def _resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
     return str(path), f"random-init {policy.preset} (seed {policy.seed})"
 
 
+def topics_line(num_agents: int, shards: int, agent_topics: str) -> str:
+    """The one start-up line that says which topics this fleet serves."""
+    if shards == 0:
+        return (f"mode per-agent ({num_agents} policy nodes): agent_<k>/observation, "
+                f"agent_<k>/action and fleet/actions")
+    head = f"mode sharded ({shards} shard nodes, shard_<s>/observation and shard_<s>/action): "
+    if agent_topics_on(agent_topics, num_agents):
+        return head + f"agent_<k>/action for every agent and fleet/actions"
+    why = ("--agent-topics off" if agent_topics == "off" else
+           f"{num_agents} agents is above the {AGENT_TOPICS_LIMIT} of --agent-topics auto; "
+           f"--agent-topics on publishes them anyway")
+    return head + f"NO agent_<k>/action topics ({why}); follow the agents on fleet/actions"
+
+
 def metrics_table(summary: dict) -> str:
     m = summary["metrics"]
     rows = [("status", summary["status"]), ("agents", summary["num_agents"]), ("mode", summary["mode"]),
@@ -276,6 +291,7 @@ def main(args) -> int:
     old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
     mode = ("per-agent" if shards == 0 else f"{shards} shards") + f", shield {shield.describe()}"
+    print(f"[fleet] {topics_line(n, shards, fleet.agent_topics)}", flush=True)
     print(f"[fleet] {n} agents on {args_map} ({mode}), namespace {namespace}, weights: {weights_text}, "
           f"domain {env.get('ROS_DOMAIN_ID', '0')}, "
           f"{'interface ' + fleet.interface if fleet.interface else 'network allowed' if fleet.allow_network else 'loopback only'}, "
@@ -296,7 +312,9 @@ def main(args) -> int:
         else:
             for s in range(shards):
                 policies.append(Child(f"policy_shard_{s}", [py, "-m", POLICY_MODULE, "--shard-id", str(s),
-                                      "--num-shards", str(shards), *policy_common, *ros_ns],
+                                      "--num-shards", str(shards), "--agent-topics",
+                                      "true" if agent_topics_on(fleet.agent_topics, n) else "false",
+                                      *policy_common, *ros_ns],
                                       env, log_dir, "policy"))
         children += policies
         recorder = None

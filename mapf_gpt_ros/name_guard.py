@@ -51,6 +51,22 @@ def refuse_taken_name(node, created: float, topic: str | None = None,
         time.sleep(0.05)
 
 
+def refuse_taken_names(nodes: list, topic: str | None, created: float, idle=None,
+                       window_s: float = DISCOVERY_WINDOW_S) -> None:
+    """`refuse_taken_name` for several nodes of one process at once: one window from
+    `created` (the first node's creation) for all of them, not one window each, so a process
+    of 32 agent nodes looks for 2 s, not 64. `idle(seconds)` is called between looks (the
+    process's executor: the nodes' parameter services answer meanwhile); default: sleep."""
+    until = max(created + window_s, time.monotonic() + MIN_LOOK_S)
+    idle = idle or time.sleep
+    while True:
+        for node in nodes:
+            check_not_taken(node, topic)
+        if time.monotonic() >= until:
+            return
+        idle(0.05)
+
+
 def check_not_taken(node, topic: str | None = None) -> None:
     why = taken(node, topic)
     if why is not None:

@@ -5,14 +5,17 @@ Every name is relative, so a whole fleet lives under one namespace (`mapf-gpt fl
 domain never share a topic. Inside the fleet namespace NS:
 
     NS/simulator, NS/recorder                   nodes
-    NS/agent_03                                 agent 3's policy node (per-agent mode)
-    NS/agent_03/observation, .../action         its topics, .../reload_weights its service
+    NS/agent_3                                  agent 3's policy node (per-agent mode)
+    NS/agent_3/observation, .../action          its topics, .../reload_weights its service
+    NS/agent_3/action                           in shard mode too (the shard node publishes it)
     NS/shard_1, NS/shard_1/observation, ...     shard mode
-    NS/map, NS/fleet/state, NS/fleet/result     fleet-wide topics (qos.py)
+    NS/map, NS/fleet/state, NS/fleet/actions    fleet-wide topics (qos.py)
+
+Ids are never zero-padded, so a name does not move with the fleet's size.
 
 A policy node names its topics privately (`~/observation`: under its own name, which is the
 agent's or shard's); the simulator names them relative to the fleet namespace
-(`agent_03/observation`), which resolves to the same topic.
+(`agent_3/observation`), which resolves to the same topic.
 """
 from __future__ import annotations
 
@@ -23,32 +26,33 @@ class NamespaceError(ValueError):
     """A fleet namespace that ROS refuses."""
 
 
-def id_width(count: int) -> int:
-    """Digits of the largest id, so names sort well: 8 agents -> 1, 100 agents -> 2."""
-    if count < 1:
-        raise ValueError(f"need at least one agent/shard, got {count}")
-    return len(str(count - 1))
+def agent_name(agent_id: int, num_agents: int | None = None) -> str:
+    """agent_<id>, never padded (agent_3 in a fleet of 8 and of 1,000): the per-agent policy
+    node's name and the agent's namespace inside the fleet's. `num_agents` is accepted for
+    callers of the padded names of old and ignored."""
+    agent_id = int(agent_id)
+    if agent_id < 0:
+        raise ValueError(f"agent ids start at 0, got {agent_id}")
+    return f"agent_{agent_id}"
 
 
-def agent_name(agent_id: int, num_agents: int) -> str:
-    """agent_<id>, id zero-padded to the fleet's width: the policy node's name and the
-    agent's namespace inside the fleet's."""
-    return f"agent_{agent_id:0{id_width(num_agents)}d}"
+def shard_name(shard_id: int, num_shards: int | None = None) -> str:
+    """shard_<k>, never padded."""
+    shard_id = int(shard_id)
+    if shard_id < 0:
+        raise ValueError(f"shard ids start at 0, got {shard_id}")
+    return f"shard_{shard_id}"
 
 
-def shard_name(shard_id: int, num_shards: int) -> str:
-    return f"shard_{shard_id:0{id_width(num_shards)}d}"
+def agent_topic(agent_id: int, num_agents: int | None = None, kind: str = "action") -> str:
+    """agent_<id>/<kind> (kind: observation | action | pose | path | plan | reload_weights),
+    relative to the fleet namespace."""
+    return f"{agent_name(agent_id)}/{kind}"
 
 
-def agent_topic(agent_id: int, num_agents: int, kind: str) -> str:
-    """agent_<id>/<kind> (kind: observation | action | reload_weights), relative to the
-    fleet namespace."""
-    return f"{agent_name(agent_id, num_agents)}/{kind}"
-
-
-def shard_topic(shard_id: int, num_shards: int, kind: str) -> str:
+def shard_topic(shard_id: int, num_shards: int | None = None, kind: str = "action") -> str:
     """shard_<k>/<kind>, relative to the fleet namespace."""
-    return f"{shard_name(shard_id, num_shards)}/{kind}"
+    return f"{shard_name(shard_id)}/{kind}"
 
 
 def fleet_namespace(namespace: str | None) -> str:

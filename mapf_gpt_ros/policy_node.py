@@ -34,16 +34,37 @@ def read_serving(flags: dict) -> ServingOptions:
     return serving
 
 
-def build_nodes(serving: ServingOptions, flags: dict) -> list:
-    from mapf_gpt_ros.agent_policy_node import AgentPolicyNode
+def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
+    """The process's nodes, named-checked together (one discovery window for all), their
+    topics opened after. With `executor`, each node joins it as soon as it exists and the
+    executor serves their parameter services while the process starts."""
+    import time
+
+    from mapf_gpt_ros.agent_policy_node import NAME_TOPIC, AgentPolicyNode
+    from mapf_gpt_ros.name_guard import refuse_taken_names
     from mapf_gpt_ros.shard_policy_node import ShardPolicyNode
 
-    # The fleet size fixes the nodes' names (agent_03): pass what the process read.
+    # The fleet size checks the agent ids: pass what the process read.
     flags = {**flags, "num_agents": serving.num_agents, "num_shards": serving.num_shards}
     agents = serving.agents()
-    if agents:
-        return [AgentPolicyNode(a, flags) for a in agents]
-    return [ShardPolicyNode(serving.shard_id, flags)]
+    started = time.monotonic()
+    nodes = []
+    for make in ([lambda a=a: AgentPolicyNode(a, flags, open_topics=False) for a in agents]
+                 or [lambda: ShardPolicyNode(serving.shard_id, flags, open_topics=False)]):
+        nodes.append(make())
+        if executor is not None:
+            executor.add_node(nodes[-1])
+            executor.spin_once(timeout_sec=0)
+
+    def idle(seconds: float) -> None:
+        if executor is None:
+            time.sleep(seconds)
+        else:
+            executor.spin_once(timeout_sec=seconds)
+    refuse_taken_names(nodes, NAME_TOPIC, started, idle)  # before any topic exists
+    for node in nodes:
+        node.open()
+    return nodes
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,18 +88,16 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     try:
+        executor = SingleThreadedExecutor()
         try:
             serving = read_serving(flags)
-            nodes = build_nodes(serving, flags)
+            nodes = build_nodes(serving, flags, executor)
         except (ParameterError, CheckpointError, OptionError) as exc:
             print(f"policy_node: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 2
         except NameTakenError as exc:
             print(f"policy_node: {exc}", file=sys.stderr)
             return NAME_TAKEN
-        executor = SingleThreadedExecutor()
-        for node in nodes:
-            executor.add_node(node)
         batcher = AgentBatcher(nodes) if len(nodes) > 1 else None
         waiter = StepWaiter(nodes[0].context, [node.obs_sub for node in nodes], nodes)
         while not stop["flag"]:

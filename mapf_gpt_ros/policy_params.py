@@ -21,10 +21,14 @@ from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_opti
 class ServingOptions:
     agent_id: int = option(-1, "serve this agent's per-agent topics")
     agent_ids: list[int] = option([], "serve these agents, one ROS node each, in this process")
-    num_agents: int = option(0, "fleet size (fixes the zero padding of the agent topic names; "
-                                "required in per-agent mode, checks a shard's agent ids)")
+    num_agents: int = option(0, "fleet size: checks the agent ids (per-agent and shard "
+                                "mode) and lets a shard node make its agent_<k>/action topics "
+                                "before step 0 (0: unknown)")
     shard_id: int = option(-1, "serve shard k's topics instead")
     num_shards: int = option(0, "number of shards of the fleet (with shard_id)")
+    agent_topics: bool = option(True, "shard mode: also publish agent_<k>/action "
+                                      "(mapf_gpt_msgs/AgentAction) for every agent of the shard, "
+                                      "as a per-agent node does")
 
     def agents(self) -> list[int]:
         return list(self.agent_ids) or ([self.agent_id] if self.agent_id >= 0 else [])
@@ -36,10 +40,7 @@ class ServingOptions:
         if not agents and self.shard_id < 0:
             raise ParameterError("nothing to serve: set agent_id, agent_ids or shard_id")
         if agents:
-            if self.num_agents < 1:
-                raise ParameterError("num_agents (the fleet size) is required: it fixes the zero "
-                                     "padding of the agent topic names")
-            bad = [a for a in agents if not 0 <= a < self.num_agents]
+            bad = [a for a in agents if a < 0 or 0 < self.num_agents <= a]
             if bad:
                 raise ParameterError(f"agent_id {bad[0]} is not in 0..num_agents-1 "
                                      f"(num_agents={self.num_agents})")

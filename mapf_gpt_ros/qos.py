@@ -14,6 +14,7 @@ RESULT_TOPIC = "fleet/result"
 RELOAD_TOPIC = "fleet/reload_weights"
 WEIGHTS_STATUS_TOPIC = "fleet/weights_status"
 MARKERS_TOPIC = "fleet/markers"
+FLEET_ACTIONS_TOPIC = "fleet/actions"  # ActionArray of every agent, once per step, every mode
 RELOAD_SERVICE = "reload_weights"  # private: ~/reload_weights on every policy node
 
 # Published once, kept for late joiners (the recorder, RViz, a user's node started later).
@@ -41,6 +42,10 @@ ACTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4,
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+
+# fleet/actions: the documented way to follow any robot; as deep as the state, so a follower
+# that lags still gets every step.
+FLEET_ACTIONS_QOS = STATE_QOS
 
 # Markers for RViz / Foxglove: reliable (RViz's default), a short history.
 MARKERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -38,7 +38,7 @@ def add_arguments(parser) -> None:
 
 def _discover(node, executor, seconds: float, expect: int) -> list[str]:
     """The reload services of the policy nodes directly in `node`'s namespace (the fleet's:
-    NS/agent_03/reload_weights, never another fleet's NS/other/agent_03/...)."""
+    NS/agent_3/reload_weights, never another fleet's NS/other/agent_3/...)."""
     ns = node.get_namespace().rstrip("/") + "/"
     deadline = time.monotonic() + seconds
     found: list[str] = []

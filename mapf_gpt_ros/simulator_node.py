@@ -119,6 +119,8 @@ class SimulatorNode(Node):
         self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
         self.state_pub = self.create_publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
         self.result_pub = self.create_publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
+        self.actions_pub = self.create_publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC,
+                                                 qos.FLEET_ACTIONS_QOS)
         if self.num_shards == 0:
             self.bounds = None
             self.obs_pubs = [self.create_publisher(
@@ -229,15 +231,30 @@ class SimulatorNode(Node):
             self.get_logger().warning(f"rejected action message: {why}")
 
     # ------------------------------------------------------------------ episode
-    def _publish_observations(self, step: int, tokens: np.ndarray) -> None:
+    def _publish_observations(self, step: int, tokens: np.ndarray):
+        """Every observation of the step, under one stamp (returned: fleet/actions reuses it)."""
+        stamp = self.get_clock().now().to_msg()
         if self.num_shards == 0:
-            stamp = self.get_clock().now().to_msg()  # one stamp for the step's observations
             for i, pub in enumerate(self.obs_pubs):
                 pub.publish(conv.make_observation(i, step, tokens[i], stamp))
         else:
             for s, pub in enumerate(self.obs_pubs):
                 lo, hi = int(self.bounds[s]), int(self.bounds[s + 1])
-                pub.publish(conv.make_observation_array(s, step, np.arange(lo, hi), tokens[lo:hi]))
+                pub.publish(conv.make_observation_array(s, step, np.arange(lo, hi), tokens[lo:hi],
+                                                        stamp=stamp))
+        return stamp
+
+    def publish_actions(self, step: int, executed: np.ndarray, stamp) -> None:
+        """fleet/actions: every agent's executed action of `step` and the probabilities it was
+        ranked by (one-hot of the action where a policy sent none or missed the step), in
+        agent order, stamped like the step's observations; checkpoint_id is the step's one
+        checkpoint, or "" when agents were served by several (or none)."""
+        inbox = self.inbox
+        used = np.unique(inbox.checkpoint[inbox.checkpoint >= 0])
+        checkpoint = inbox.checkpoint_ids[int(used[0])] if used.size == 1 else ""
+        self.actions_pub.publish(conv.make_action_array(
+            0, step, np.arange(self.num_agents), executed, checkpoint, inbox.decision_ms,
+            inbox.joint_probabilities(), stamp=stamp))
 
     def _live_mask(self) -> np.ndarray:
         """Agents whose policy endpoint is connected: only those are waited for."""
@@ -297,7 +314,7 @@ class SimulatorNode(Node):
             inbox.open(step)
             tokens = episode.observe()
             t1 = time.perf_counter()
-            self._publish_observations(step, tokens)
+            stamp = self._publish_observations(step, tokens)
             t2 = time.perf_counter()
             self._collect_actions(executor)
             t3 = time.perf_counter()
@@ -324,6 +341,7 @@ class SimulatorNode(Node):
             missed_log.append(missing)
             if episode.done:
                 status = self._final_status(episode)
+            self.publish_actions(step, executed, stamp)
             self.publish_state(episode, status, executed, latency)
             period = float(self.options.step_period)
             if period > 0:
@@ -383,13 +401,14 @@ class SimulatorNode(Node):
         }
 
     def publish_result(self, summary: dict) -> None:
-        self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"]))
+        self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"],
+                                                         stamp=self.get_clock().now().to_msg()))
 
     def flush(self, timeout: float = 5.0) -> None:
         """Give reliable subscribers (the recorder) the last messages before exiting."""
         from rclpy.duration import Duration
 
-        for pub in (self.state_pub, self.result_pub):
+        for pub in (self.state_pub, self.actions_pub, self.result_pub):
             if pub.get_subscription_count() > 0:
                 pub.wait_for_all_acked(Duration(seconds=timeout))
 

@@ -1,5 +1,9 @@
 # The end of an episode (topic /fleet/result, transient local): POGEMA metrics plus the
 # ROS-side counters. Also written to the simulator's `output` JSON file.
+# stamp: the simulator's clock when it published the step (ObservationArray, EpisodeResult,
+# fleet/actions) or the shard node's when it published its decision (shard_<k>/action);
+# frame_id: the fleet's map frame ("map"), as /map's.
+std_msgs/Header header
 uint8 status
 # Individual success rate: fraction of agents on their goal at the end.
 float64 isr

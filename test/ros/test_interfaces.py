@@ -19,7 +19,7 @@ from mapf_gpt_msgs.srv import ReloadWeights  # noqa: E402
 
 from mapf_gpt_ros import conversions as conv  # noqa: E402
 from mapf_gpt_ros.naming import (NamespaceError, agent_name, agent_topic, fleet_namespace,  # noqa: E402
-                                 id_width, in_namespace, shard_bounds, shard_name, shard_topic)
+                                 in_namespace, shard_bounds, shard_name, shard_topic)
 
 
 def roundtrip(msg):
@@ -134,12 +134,11 @@ def test_malformed_messages_are_rejected_with_reasons():
 
 
 def test_topic_names_and_shards():
-    assert id_width(8) == 1 and id_width(100) == 2 and id_width(101) == 3
-    # Relative names: they resolve inside the fleet's namespace.
+    # Relative names, never padded: they resolve inside the fleet's namespace.
     assert agent_topic(7, 8, "observation") == "agent_7/observation"
-    assert agent_topic(7, 1024, "action") == "agent_0007/action"
-    assert shard_topic(3, 12, "observation") == "shard_03/observation"
-    assert agent_name(7, 1024) == "agent_0007" and shard_name(3, 12) == "shard_03"
+    assert agent_topic(7, 1024, "action") == "agent_7/action"
+    assert shard_topic(3, 12, "observation") == "shard_3/observation"
+    assert agent_name(7, 1024) == "agent_7" and shard_name(3, 12) == "shard_3"
     assert fleet_namespace(None) == "/" and fleet_namespace("robots/a/") == "/robots/a"
     assert in_namespace("/robots/a", "fleet/state") == "/robots/a/fleet/state"
     assert in_namespace("/", "agent_7/action") == "/agent_7/action"

@@ -79,7 +79,8 @@ def test_bad_option_values_are_refused_with_a_reason():
     with pytest.raises(ParameterError, match="threads must be at least 1"):
         policy_params.read_config({**values, "weights": "/w.pt", "threads": 0})
     serving = policy_params.read_config({**values, "weights": "/w.pt", "agent_id": 3}).serving
+    serving.check()  # the name is agent_3 whatever the fleet size: num_agents is optional
     with pytest.raises(ParameterError, match="num_agents"):
-        serving.check()
+        dataclasses.replace(serving, num_agents=3).check()  # ... but checks the id when given
     with pytest.raises(ParameterError, match="not both"):
         dataclasses.replace(serving, num_agents=4, shard_id=0, num_shards=1).check()

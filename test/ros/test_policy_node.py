@@ -26,7 +26,7 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
     left_id = Policy(str(weights)).checkpoint_id
     # greedy and the watch settings come from a YAML scoped to this node's name.
     params = tmp_path / "policy.yaml"
-    params.write_text("agent_02:\n  ros__parameters:\n    greedy: true\n"
+    params.write_text("agent_2:\n  ros__parameters:\n    greedy: true\n"
                       "    watch_weights: true\n    watch_period: 0.1\n")
     proc = subprocess.Popen([sys.executable, "-m", "mapf_gpt_ros.policy_node", "--weights", str(weights),
                              "--agent-id", "2", "--num-agents", "12",
@@ -38,8 +38,8 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     answers = []
-    node.create_subscription(AgentAction, "/agent_02/action", answers.append, qos.ACTION_QOS)
-    obs_pub = node.create_publisher(AgentObservation, "/agent_02/observation", qos.STEP_QOS)
+    node.create_subscription(AgentAction, "/agent_2/action", answers.append, qos.ACTION_QOS)
+    obs_pub = node.create_publisher(AgentObservation, "/agent_2/observation", qos.STEP_QOS)
 
     def spin_until(predicate, timeout, what):
         deadline = time.monotonic() + timeout
@@ -49,7 +49,7 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
 
     try:
         spin_until(lambda: obs_pub.get_subscription_count() > 0 and len(
-            node.get_publishers_info_by_topic("/agent_02/action")) > 0, 90, "the policy node")
+            node.get_publishers_info_by_topic("/agent_2/action")) > 0, 90, "the policy node")
         time.sleep(0.3)
         tokens = np.random.default_rng(0).integers(0, 67, 256).astype(np.uint8)
         obs_pub.publish(AgentObservation(agent_id=2, step=0, tokens=tokens))
@@ -94,5 +94,6 @@ def test_bad_weights_file_is_a_clear_error(ros, helpers, tmp_path):
     assert "CheckpointError" in out.stderr and str(bad) in out.stderr
     good = helpers["random_checkpoint"](tmp_path / "good.pt")
     out = subprocess.run([sys.executable, "-m", "mapf_gpt_ros.policy_node", "--weights", str(good),
-                          "--agent-id", "3"], env=ros["env"], capture_output=True, text=True, timeout=90)
-    assert out.returncode == 2 and "num_agents (the fleet size) is required" in out.stderr
+                          "--agent-id", "5", "--num-agents", "4"], env=ros["env"], capture_output=True,
+                         text=True, timeout=90)
+    assert out.returncode == 2 and "agent_id 5 is not in 0..num_agents-1" in out.stderr
