@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mapf_gpt_core.episode_record import episode_record
 from mapf_gpt_core.instances import Instance
 from mapf_gpt_core.shield import ShieldConfig, check_probabilities, make_shield, shield_config
 from mapf_gpt_core.simulator import Simulator
@@ -42,6 +43,11 @@ class RolloutResult:
     actions: np.ndarray | None
     timings: dict = field(default_factory=dict)
     policy_actions: np.ndarray | None = None
+
+    def to_record(self, instance: Instance, **context) -> dict:
+        """The episode record (mapf_gpt_core.episode_record, with its schema version) of this
+        result on `instance`; `context`: map_spec, scen, seed, max_steps, shield, status."""
+        return episode_record(self, instance, **context)
 
 
 def check_max_steps(max_steps) -> int:

@@ -16,6 +16,8 @@ from pathlib import Path
 
 DESCRIPTION = __doc__
 SERVICE_TYPE = "mapf_gpt_msgs/srv/ReloadWeights"
+DISCOVERY_S = 3.0          # --discovery without --expect: whatever answers by then
+EXPECT_DISCOVERY_S = 60.0  # --discovery with --expect N: it returns as soon as N are found
 
 
 def add_arguments(parser) -> None:
@@ -25,9 +27,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--broadcast", action="store_true",
                         help="use the /fleet/reload_weights topic instead of calling each node's service")
     parser.add_argument("--expect", type=int, default=0,
-                        help="wait until this many policy nodes are found (0: whatever appears in --discovery s)")
-    parser.add_argument("--discovery", type=float, default=3.0,
-                        help="seconds to discover the fleet's policy nodes")
+                        help="wait up to --discovery seconds until this many policy nodes are "
+                             "found, then reload them (0: whatever appears in --discovery s)")
+    parser.add_argument("--discovery", type=float, default=None,
+                        help=f"seconds to discover the fleet's policy nodes (default: "
+                             f"{DISCOVERY_S:g} s, or {EXPECT_DISCOVERY_S:g} s with --expect, "
+                             f"enough for a fleet that is still starting)")
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the answers")
     parser.add_argument("--namespace", default=None,
                         help="the fleet's --namespace (default: /): only its policy nodes reload")
@@ -108,6 +113,46 @@ def reload_fleet(node, executor, weights: str, from_step: int = 0, discovery: fl
     return results
 
 
+DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
+            "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION", "ROS_STATIC_PEERS")
+
+
+def reload_in_namespace(weights: str, namespace: str, env: dict, **kwargs) -> list[dict]:
+    """reload_fleet from a short-lived node of its own rclpy context, with the fleet's DDS
+    settings (`env`: its domain and profile), so that a program that uses rclpy itself is
+    not disturbed; this process's environment is restored afterwards."""
+    import os
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    saved = {key: os.environ.get(key) for key in DDS_KEYS}
+    context = rclpy.Context()
+    try:
+        for key in DDS_KEYS:  # read when the participant is made
+            if key in env:
+                os.environ[key] = env[key]
+            else:
+                os.environ.pop(key, None)
+        rclpy.init(context=context, domain_id=int(env.get("ROS_DOMAIN_ID", "0")))
+        node = rclpy.create_node(f"mapf_gpt_reload_{uuid.uuid4().hex[:8]}", namespace=namespace,
+                                 context=context)
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        return reload_fleet(node, executor, str(weights), **kwargs)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
 def main(args) -> int:
     from mapf_gpt_ros.environment import apply_fleet_environment
 
@@ -132,14 +177,18 @@ def main(args) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        results = reload_fleet(node, executor, str(weights), args.from_step, args.discovery,
+        discovery = args.discovery
+        if discovery is None:
+            discovery = EXPECT_DISCOVERY_S if args.expect else DISCOVERY_S
+        results = reload_fleet(node, executor, str(weights), args.from_step, discovery,
                                args.expect, args.timeout, args.broadcast)
     finally:
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     if not results:
-        print("mapf-gpt reload: no policy node found (is a fleet running on this domain?)", file=sys.stderr)
+        print(f"mapf-gpt reload: no policy node found in {discovery:g} s (is a fleet running on "
+              f"this domain and namespace?)", file=sys.stderr)
         return 1
     ok = sum(r["success"] for r in results)
     width = max(len(r["node"]) for r in results)

@@ -303,6 +303,7 @@ class SimulatorNode(Node):
         # Per step: tokenize, publish, wait (until every action is in), simulator step, and
         # the slowest policy node's own decision time; wait - decision = transport+scheduling.
         timing = {k: [] for k in ("tokenize_ms", "publish_ms", "wait_ms", "simulate_ms", "decision_ms")}
+        self.step0_unix_time = time.time()  # wall clock: the launcher's start-up time ends here
         self.publish_state(episode, FleetState.STATUS_RUNNING, None, 0.0)
         status = FleetState.STATUS_RUNNING
         while not episode.done:
@@ -362,43 +363,34 @@ class SimulatorNode(Node):
             executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
     def _summary(self, episode, status, checkpoint_log, latencies, missed_log) -> dict:
-        """The output JSON. With a shield `actions` are the executed (shielded) moves, which
-        move every agent exactly as written, and `policy_actions` the policies' own."""
-        inbox, sim = self.inbox, episode.sim
-        result = episode.result()
-        metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else int(v))
-                   for k, v in episode.metrics().items()}
+        """The episode record (RolloutResult.to_record: the schema `mapf-gpt run` writes too)
+        with what only a fleet knows. With a shield `actions` are the executed (shielded)
+        moves, which move every agent exactly as written, and `policy_actions` the policies'
+        own."""
+        inbox = self.inbox
+        o = self.instance_options
+        record = episode.result().to_record(
+            self.instance, map_spec=o.map, scen=o.scen, seed=o.seed, max_steps=o.max_steps,
+            shield=self.shield, status=STATUS_NAMES[status])
         lat = np.asarray(latencies, dtype=np.float64)
-        metrics.update(
+        record["metrics"].update(
             missed_actions=int(inbox.missed), rejected_messages=int(inbox.rejected),
             late_messages=int(inbox.late),
             mean_step_latency_ms=float(lat.mean()) if lat.size else 0.0,
             median_step_latency_ms=float(np.median(lat)) if lat.size else 0.0,
             max_step_latency_ms=float(lat.max()) if lat.size else 0.0)
-        history = sim.history if sim.history is not None else np.asarray(sim.positions)[None]
         n = self.num_agents
-        return {
-            "status": STATUS_NAMES[status],
+        record.update({
             "status_code": int(status),
-            "metrics": metrics,
-            "num_agents": n,
-            "map": self.instance_options.map or "", "scen": self.instance_options.scen or "",
-            "seed": int(self.instance_options.seed),
             "mode": "per-agent" if self.num_shards == 0 else f"{self.num_shards} shards",
-            "grid_shape": list(self.grid.shape),
-            "starts": np.asarray(self.instance.starts).tolist(),
-            "goals": np.asarray(self.instance.goals).tolist(),
-            "trajectory": np.asarray(history).tolist(),
-            "shield": self.shield.describe(),
-            "actions": result.actions.tolist(),
-            **({} if result.policy_actions is None
-               else {"policy_actions": result.policy_actions.tolist()}),
             "checkpoint_ids": list(inbox.checkpoint_ids),
             "action_checkpoints": (np.stack(checkpoint_log) if checkpoint_log
                                    else np.zeros((0, n), np.int64)).tolist(),
             "missed_per_step": missed_log,
             "step_latency_ms": [round(x, 4) for x in latencies],
-        }
+            "step0_unix_time": self.step0_unix_time,
+        })
+        return record
 
     def publish_result(self, summary: dict) -> None:
         self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"],

@@ -220,23 +220,17 @@ def main(args) -> int:
 def _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield) -> None:
     metrics = result.metrics
     terminated = metrics["CSR"] == 1.0
-    h, w = inst.grid.shape
     if args.output is not None:
-        record = {
-            "map": map_spec, "scen": args.scen, "seed": args.seed,
-            "num_agents": inst.num_agents, "max_steps": args.max_steps, "height": h, "width": w,
+        record = result.to_record(inst, map_spec=map_spec, scen=args.scen, seed=args.seed,
+                                  max_steps=args.max_steps, shield=shield)
+        record.update({
             "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
             "greedy": policy.greedy, "device": str(policy.device),
             "precision": str(policy.precision).replace("torch.", "")
             + ("-full" if policy.full_bf16 else ""),
-            "metrics": metrics, "terminated": terminated, "truncated": not terminated,
+            "terminated": terminated, "truncated": not terminated,
             "wall_s": wall, "timings": result.timings,
-            "starts": inst.starts.tolist(), "goals": inst.goals.tolist(),
-            "trajectory": result.trajectory.tolist(), "actions": result.actions.tolist(),
-            "shield": shield.describe(),
-        }
-        if result.policy_actions is not None:
-            record["policy_actions"] = result.policy_actions.tolist()
+        })
         _write_json(args.output, record)
         print(f"wrote {args.output}")
     if args.record is not None:

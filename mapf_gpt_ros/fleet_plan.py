@@ -1,0 +1,221 @@
+"""What a fleet will run, decided before any process starts: FleetPlan from a FleetConfig.
+
+`plan_fleet(config)` checks the outputs, makes the instance, resolves the weights (a random
+initialisation when there are none, with a warning), picks the mode (per-agent or K shards,
+agent topics on or off), the DDS environment and every process's command line. It starts
+nothing and raises precisely: FleetOptionError for a bad option, map or namespace,
+CheckpointError for bad weights, OutputError for an output that cannot be written. No ROS
+imports beyond name validation.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions
+from mapf_gpt_core.fileio import check_writable, check_writable_folder
+from mapf_gpt_core.policy_options import PolicyOptions
+from mapf_gpt_core.shield import ShieldConfig
+from mapf_gpt_ros.fleet_config import FleetConfig
+from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, FleetOptionError, FleetOptions,
+                                        ReloadOptions, SimulatorOptions, agent_topics_on)
+
+POLICY_MODULE = "mapf_gpt_ros.policy_node"
+SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
+RECORDER_MODULE = "mapf_gpt_ros.recorder_node"
+MARKER_MODULE = "mapf_gpt_ros.marker_node"
+
+log = logging.getLogger("mapf_gpt_ros.fleet")
+
+
+@dataclass
+class ProcessSpec:
+    name: str        # also its log file's name
+    argv: list[str]
+    role: str        # simulator | policy | recorder | markers
+
+
+@dataclass
+class FleetPlan:
+    config: FleetConfig
+    instance: object
+    num_agents: int
+    shards: int
+    agents_per_process: int | None   # per-agent mode only
+    agent_topics: bool               # agent_<k>/action exists for every agent
+    namespace: str
+    env: dict
+    weights: str
+    weights_text: str
+    workdir: Path                    # temp folder: the result JSON, random weights, logs
+    log_dir: Path
+    result_json: Path
+    processes: list[ProcessSpec] = field(default_factory=list)
+
+    @property
+    def mode(self) -> str:
+        return "per-agent" if self.shards == 0 else f"{self.shards} shards"
+
+    def lines(self) -> list[str]:
+        """What the launcher says at start-up: the fleet, then its mode and topics."""
+        fleet = self.config.part(FleetOptions)
+        where = (f"interface {fleet.interface}" if fleet.interface else
+                 "network allowed" if fleet.allow_network else "loopback only")
+        shield = self.config.part(ShieldConfig).describe()
+        spec = self.config.map or self.config.scen or InstanceOptions().map_spec
+        return [f"{self.num_agents} agents on {spec} ({self.mode}, shield {shield}), namespace "
+                f"{self.namespace}, weights: {self.weights_text}, domain "
+                f"{self.env.get('ROS_DOMAIN_ID', '0')}, {where}, logs in {self.log_dir}"
+                + ("" if fleet.log_dir else " (removed after a clean run)"),
+                topics_line(self.num_agents, self.shards, fleet.agent_topics)]
+
+    def discard(self) -> None:
+        shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+def default_agents_per_process(num_agents: int, cores: int | None = None) -> int:
+    """Per-agent mode: one process per agent up to 8 agents (the decentralised picture, and
+    cheap), else one policy process per CPU core. Measured at 32 agents on 2 cores
+    (benchmarks/results/ros.md): 2 processes of 16 beat 4 of 8 and 8 of 4, since every extra
+    process pays its own wake-ups and model-call overhead on the same cores."""
+    if num_agents <= 8:
+        return 1
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return math.ceil(num_agents / max(1, cores))
+
+
+def topics_line(num_agents: int, shards: int, agent_topics: str) -> str:
+    """The one start-up line that says which mode was chosen and which topics exist."""
+    if shards == 0:
+        return (f"mode per-agent ({num_agents} policy nodes): agent_<k>/observation, "
+                f"agent_<k>/action and fleet/actions")
+    head = f"mode sharded ({shards} shard nodes, shard_<s>/observation and shard_<s>/action): "
+    if agent_topics_on(agent_topics, num_agents):
+        return head + "agent_<k>/action for every agent and fleet/actions"
+    why = ("--agent-topics off" if agent_topics == "off" else
+           f"{num_agents} agents is above the {AGENT_TOPICS_LIMIT} of --agent-topics auto; "
+           f"--agent-topics on publishes them anyway")
+    return head + f"NO agent_<k>/action topics ({why}); follow the agents on fleet/actions"
+
+
+def resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
+    """(checkpoint path every policy node loads, how to describe it); CheckpointError."""
+    weights = policy.weights
+    if weights is None and DEFAULT_WEIGHTS.exists():
+        weights = str(DEFAULT_WEIGHTS)
+    if weights:
+        path = Path(weights).expanduser().resolve()
+        from mapf_gpt_core.model import read_checkpoint
+        read_checkpoint(path)  # fail here, clearly, rather than in every policy node
+        return str(path), f"{path}"
+    from mapf_gpt_core.model import random_model, save_checkpoint
+    log.warning(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a "
+                f"RANDOM initialisation of preset {policy.preset} (seed {policy.seed}). Its "
+                f"actions are meaningless; pass --weights FILE for a trained model.")
+    path = workdir / f"random_{policy.preset}_seed{policy.seed}.pt"
+    save_checkpoint(path, random_model(policy.preset, seed=policy.seed), note="random init (mapf-gpt fleet)")
+    return str(path), f"random-init {policy.preset} (seed {policy.seed})"
+
+
+def plan_fleet(config: FleetConfig) -> FleetPlan:
+    """The FleetPlan of `config` (see the module docstring for what it raises)."""
+    from mapf_gpt_ros.nodecli import argv_of
+    from mapf_gpt_ros.environment import fleet_environment, interface_profile
+    from mapf_gpt_ros.naming import NamespaceError, fleet_namespace
+
+    parts = config.parts()
+    instance_options: InstanceOptions = parts[InstanceOptions]
+    policy_options: PolicyOptions = parts[PolicyOptions]
+    reload_options: ReloadOptions = parts[ReloadOptions]
+    sim_options: SimulatorOptions = parts[SimulatorOptions]
+    shield: ShieldConfig = parts[ShieldConfig]
+    fleet: FleetOptions = parts[FleetOptions]
+    for name in ("agents", "max_steps"):
+        if getattr(instance_options, name) < 1:
+            raise FleetOptionError(f"--{name.replace('_', '-')} must be >= 1")
+    # before the instance, the weights or any process: a result that cannot be written is refused
+    for option, path in (("--output", fleet.output), ("--record", fleet.record)):
+        if path is not None:
+            check_writable(path, option)
+    if fleet.log_dir is not None:
+        check_writable_folder(fleet.log_dir, "--log-dir")
+    try:
+        instance = instance_options.make()
+    except (ValueError, OSError) as exc:  # make_instance's user errors: bad map, scen, agents
+        raise FleetOptionError(str(exc)) from None
+    n = int(instance.num_agents)
+    shards = sim_options.shards_for(n)
+    try:
+        namespace = fleet_namespace(fleet.namespace)
+    except NamespaceError as exc:
+        raise FleetOptionError(str(exc)) from None
+    per_process = fleet.agents_per_process or default_agents_per_process(n)
+    workdir = Path(tempfile.mkdtemp(prefix="mapf_gpt_fleet_"))
+    try:
+        log_dir = Path(fleet.log_dir) if fleet.log_dir else workdir
+        log_dir.mkdir(parents=True, exist_ok=True)
+        profile = None
+        if fleet.interface:
+            try:
+                text = interface_profile(fleet.interface, fleet.peers)
+            except ValueError as exc:  # ipaddress: not an IPv4 address
+                raise FleetOptionError(f"--interface/--peers: {exc}") from None
+            profile = workdir / "fastdds_interface.xml"
+            profile.write_text(text)
+        try:
+            env = fleet_environment(fleet.domain_id, fleet.allow_network, interface_profile_file=profile)
+        except ValueError as exc:  # the domain id's range
+            raise FleetOptionError(str(exc)) from None
+        weights, weights_text = resolve_weights(policy_options, workdir)
+    except BaseException:
+        shutil.rmtree(workdir, ignore_errors=True)
+        raise
+    plan = FleetPlan(config, instance, n, shards, per_process if shards == 0 else None,
+                     shards == 0 or agent_topics_on(fleet.agent_topics, n), namespace, env,
+                     weights, weights_text, workdir, log_dir, workdir / "result.json")
+
+    py = sys.executable
+    # The simulator gets the resolved instance and layout, so it builds exactly this one.
+    node_instance = dataclasses.replace(
+        instance_options, map=instance_options.map_spec, agents=n,
+        scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
+    ros_ns = [] if namespace == "/" else ["--ros-args", "-r", f"__ns:={namespace}"]
+    sim_argv = [py, "-m", SIMULATOR_MODULE,
+                *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
+                "--output", str(plan.result_json),
+                "--expect-recorder", "true" if fleet.record else "false", *ros_ns]
+    plan.processes.append(ProcessSpec("simulator", sim_argv, "simulator"))
+    if reload_options.weights_dir:
+        reload_options = dataclasses.replace(
+            reload_options, weights_dir=str(Path(reload_options.weights_dir).expanduser().resolve()))
+    common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
+    common += ["--num-agents", str(n)]
+    if shards == 0:
+        for lo in range(0, n, per_process):
+            ids = list(range(lo, min(n, lo + per_process)))
+            flag = ["--agent-id", str(ids[0])] if len(ids) == 1 else ["--agent-ids", *map(str, ids)]
+            name = f"policy_agent_{ids[0]}" if len(ids) == 1 else f"policy_agents_{ids[0]}-{ids[-1]}"
+            plan.processes.append(ProcessSpec(name, [py, "-m", POLICY_MODULE, *flag, *common, *ros_ns],
+                                              "policy"))
+    else:
+        for s in range(shards):
+            plan.processes.append(ProcessSpec(
+                f"policy_shard_{s}", [py, "-m", POLICY_MODULE, "--shard-id", str(s), "--num-shards",
+                                      str(shards), "--agent-topics",
+                                      "true" if plan.agent_topics else "false", *common, *ros_ns],
+                "policy"))
+    if fleet.record:
+        plan.processes.append(ProcessSpec(
+            "recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(fleet.record).resolve()), *ros_ns],
+            "recorder"))
+    if fleet.markers:
+        plan.processes.append(ProcessSpec("markers", [py, "-m", MARKER_MODULE, *ros_ns], "markers"))
+    return plan
