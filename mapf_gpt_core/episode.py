@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mapf_gpt_core.episode_record import episode_record
 from mapf_gpt_core.instances import Instance
 from mapf_gpt_core.shield import ShieldConfig, check_probabilities, make_shield, shield_config
 from mapf_gpt_core.simulator import Simulator
@@ -48,6 +49,11 @@ class RolloutResult:
     timings: dict = field(default_factory=dict)
     policy_actions: np.ndarray | None = None
     goal_changes: list | None = None   # lifelong: [[step, agent, row, col], ...] (with trajectory)
+
+    def to_record(self, instance: Instance, **context) -> dict:
+        """The episode record (mapf_gpt_core.episode_record, with its schema version) of this
+        result on `instance`; `context`: map_spec, scen, seed, max_steps, shield, status."""
+        return episode_record(self, instance, **context)
 
 
 def check_max_steps(max_steps) -> int:
