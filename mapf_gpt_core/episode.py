@@ -166,6 +166,7 @@ class Episode:
         if self.actions is not None:
             self.actions[self.sim.step_count] = executed
         self.sim.step(executed)
+        self.last_moves = executed  # what the simulator was given (the trajectory's actions)
         if self.lifelong and self.sim.arrived.size and self.shield is not None:
             retarget = getattr(self.shield, "retarget", None)
             if retarget is not None:

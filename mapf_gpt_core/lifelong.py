@@ -227,10 +227,13 @@ class GoalQueue:
         raise AttributeError(name)
 
     def stream(self, grid, starts, components: Components) -> "GoalQueue":
-        self._grid = np.asarray(grid, dtype=bool)
-        self._components = components
-        self._start_labels = components.labels[starts[:, 0], starts[:, 1]].copy()
-        self._queues = [deque() for _ in range(len(starts))]
+        """Bind to the episode (again: goals pushed before it started are kept; the fallback
+        starts afresh)."""
+        if self._bound is None or len(self._queues) != len(starts):
+            self._grid = np.asarray(grid, dtype=bool)
+            self._components = components
+            self._start_labels = components.labels[starts[:, 0], starts[:, 1]].copy()
+            self._queues = [deque() for _ in range(len(starts))]
         self._fallback = self.fallback.stream(grid, starts, components)
         self._bound = True
         return self

@@ -225,7 +225,9 @@ def read_action_array(msg) -> tuple[np.ndarray, np.ndarray]:
 
 def make_fleet_state(step: int, positions: np.ndarray, goals: np.ndarray, on_goal: np.ndarray,
                      executed_actions: np.ndarray | None, status: int, missed: int = 0,
-                     rejected: int = 0, late: int = 0, step_latency_ms: float = 0.0, stamp=None):
+                     rejected: int = 0, late: int = 0, step_latency_ms: float = 0.0, stamp=None,
+                     goals_reached: np.ndarray | None = None):
+    """goals_reached: lifelong episodes' goals reached per agent (None: one-shot)."""
     from mapf_gpt_msgs.msg import FleetState
 
     positions = np.asarray(positions)
@@ -241,6 +243,10 @@ def make_fleet_state(step: int, positions: np.ndarray, goals: np.ndarray, on_goa
     msg.executed_actions = _u8(executed_actions if executed_actions is not None else [])
     msg.missed_actions, msg.rejected_messages, msg.late_messages = int(missed), int(rejected), int(late)
     msg.step_latency_ms = float(step_latency_ms)
+    if goals_reached is not None:
+        reached = np.asarray(goals_reached, dtype=np.int64)
+        msg.goals_reached = _u32(reached)
+        msg.total_goals_reached = int(reached.sum())
     return msg
 
 
@@ -264,6 +270,8 @@ def read_fleet_state(msg) -> dict:
         "on_goal": on_goal, "executed_actions": executed,
         "missed_actions": int(msg.missed_actions), "rejected_messages": int(msg.rejected_messages),
         "late_messages": int(msg.late_messages), "step_latency_ms": float(msg.step_latency_ms),
+        "goals_reached": _as_np(msg.goals_reached, np.uint32).astype(np.int64),
+        "total_goals_reached": int(msg.total_goals_reached),
     }
 
 
@@ -284,6 +292,10 @@ def make_episode_result(status: int, metrics: dict, stamp=None):
     msg.late_messages = int(metrics["late_messages"])
     msg.mean_step_latency_ms = float(metrics["mean_step_latency_ms"])
     msg.max_step_latency_ms = float(metrics["max_step_latency_ms"])
+    if "avg_throughput" in metrics:
+        msg.lifelong = True
+        msg.goals_reached = int(metrics["goals_reached"])
+        msg.throughput = float(metrics["avg_throughput"])
     return msg
 
 
@@ -296,4 +308,6 @@ def read_episode_result(msg) -> dict:
         "late_messages": int(msg.late_messages),
         "mean_step_latency_ms": float(msg.mean_step_latency_ms),
         "max_step_latency_ms": float(msg.max_step_latency_ms),
+        **({"goals_reached": int(msg.goals_reached), "avg_throughput": float(msg.throughput)}
+           if msg.lifelong else {}),
     }

@@ -253,8 +253,10 @@ class Fleet:
         m = record["metrics"]
         return FleetResult(
             status=record["status"], metrics=m,
-            trajectories=np.asarray(record["trajectory"], dtype=np.int64),
-            actions=np.asarray(record["actions"], dtype=np.int64).reshape(-1, plan.num_agents),
+            # a lifelong fleet keeps no trajectory (its --stream file has the steps)
+            trajectories=np.asarray(record.get("trajectory", np.zeros((0, plan.num_agents, 2))),
+                                    dtype=np.int64),
+            actions=np.asarray(record.get("actions", []), dtype=np.int64).reshape(-1, plan.num_agents),
             missed_actions=int(m["missed_actions"]), rejected_messages=int(m["rejected_messages"]),
             late_messages=int(m["late_messages"]), startup_seconds=startup, wall_seconds=wall,
             failures=list(self.failures), interrupted=self.interrupted is not None, record=record)

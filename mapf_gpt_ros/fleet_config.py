@@ -6,8 +6,8 @@
 Its fields are the fields of the option dataclasses the fleet is made of, in this order and
 with their defaults and help: the instance (mapf_gpt_core.commands.options.InstanceOptions),
 the policy (PolicyOptions; its sampler seed is the instance `seed`), weights reloading
-(ReloadOptions), the simulator (SimulatorOptions), the shield (ShieldConfig) and what only the
-launcher does (FleetOptions). The fields are not copied: FleetConfig is made from those
+(ReloadOptions), the simulator (SimulatorOptions), the shield (ShieldConfig), lifelong MAPF
+(LifelongOptions, LifelongFleetOptions) and what only the launcher does (FleetOptions). The fields are not copied: FleetConfig is made from those
 classes, so a default or a help text lives in exactly one place, and `mapf-gpt fleet`'s flags
 are these fields with dashes (`max_steps` is `--max-steps`). `config.part(SimulatorOptions)`
 gives one part back; a value out of range raises FleetOptionError when the config is made.
@@ -18,15 +18,18 @@ import dataclasses
 import typing
 
 from mapf_gpt_core.commands.options import InstanceOptions
+from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.config import ConfigError
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_ros.fleet_options import FleetOptionError, FleetOptions, ReloadOptions, SimulatorOptions
+from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 
 # (part, fields it leaves to another part): PolicyOptions' seed is the instance seed.
 PARTS: tuple[tuple[type, tuple[str, ...]], ...] = (
     (InstanceOptions, ()), (PolicyOptions, ("seed",)), (ReloadOptions, ()),
-    (SimulatorOptions, ()), (ShieldConfig, ()), (FleetOptions, ()))
+    (SimulatorOptions, ()), (ShieldConfig, ()), (LifelongOptions, ()),
+    (LifelongFleetOptions, ()), (FleetOptions, ()))
 
 
 def _fields() -> list[tuple]:

@@ -21,11 +21,13 @@ from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions
 from mapf_gpt_core.fileio import check_writable, check_writable_folder
+from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_ros.fleet_config import FleetConfig
 from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, FleetOptionError, FleetOptions,
                                         ReloadOptions, SimulatorOptions, agent_topics_on)
+from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 
 POLICY_MODULE = "mapf_gpt_ros.policy_node"
 SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
@@ -138,9 +140,16 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     sim_options: SimulatorOptions = parts[SimulatorOptions]
     shield: ShieldConfig = parts[ShieldConfig]
     fleet: FleetOptions = parts[FleetOptions]
-    for name in ("agents", "max_steps"):
-        if getattr(instance_options, name) < 1:
-            raise FleetOptionError(f"--{name.replace('_', '-')} must be >= 1")
+    lifelong: LifelongOptions = parts[LifelongOptions]
+    lifelong_fleet: LifelongFleetOptions = parts[LifelongFleetOptions]
+    if instance_options.agents < 1:
+        raise FleetOptionError("--agents must be >= 1")
+    if instance_options.max_steps < (0 if lifelong.lifelong else 1):
+        raise FleetOptionError("--max-steps must be >= 1 (>= 0 with --lifelong: 0 runs until stopped)")
+    if lifelong_fleet.stream is not None:
+        if not lifelong.lifelong:
+            raise FleetOptionError("--stream needs --lifelong")
+        check_writable(lifelong_fleet.stream, "--stream")
     # before the instance, the weights or any process: a result that cannot be written is refused
     for option, path in (("--output", fleet.output), ("--record", fleet.record)):
         if path is not None:
@@ -188,8 +197,17 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
     ros_ns = [] if namespace == "/" else ["--ros-args", "-r", f"__ns:={namespace}"]
+    node_lifelong = []
+    if lifelong.lifelong:
+        if lifelong.goals:
+            lifelong = dataclasses.replace(lifelong, goals=str(Path(lifelong.goals).resolve()))
+        if lifelong_fleet.stream:
+            lifelong_fleet = dataclasses.replace(lifelong_fleet,
+                                                 stream=str(Path(lifelong_fleet.stream).resolve()))
+        node_lifelong = argv_of(lifelong, lifelong_fleet)
     sim_argv = [py, "-m", SIMULATOR_MODULE,
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
+                *node_lifelong,
                 "--output", str(plan.result_json),
                 "--expect-recorder", "true" if fleet.record else "false", *ros_ns]
     plan.processes.append(ProcessSpec("simulator", sim_argv, "simulator"))

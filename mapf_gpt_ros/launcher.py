@@ -23,7 +23,9 @@ import sys
 from mapf_gpt_core.commands.options import add_instance_arguments
 from mapf_gpt_core.config import add_options
 from mapf_gpt_core.policy_options import PolicyOptions
+from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.shield import ShieldConfig
+from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 from mapf_gpt_ros.fleet_options import FleetOptions, ReloadOptions, SimulatorOptions
 from mapf_gpt_ros.fleet_plan import default_agents_per_process, topics_line  # noqa: F401 (public)
 from mapf_gpt_ros.fleet_processes import CONFIG_ERROR, node_exit_failure  # noqa: F401 (public)
@@ -41,6 +43,8 @@ def add_arguments(parser) -> None:
     g = parser.add_argument_group("simulator")
     add_options(g, SimulatorOptions)
     add_options(g, ShieldConfig)
+    add_options(parser, LifelongOptions)
+    add_options(parser, LifelongFleetOptions)
     g = parser.add_argument_group("fleet")
     add_options(g, FleetOptions)
 
@@ -55,6 +59,9 @@ def metrics_table(summary: dict) -> str:
             ("missed actions", m["missed_actions"]), ("rejected messages", m["rejected_messages"]),
             ("late messages", m["late_messages"]),
             ("step latency mean / max", f"{m['mean_step_latency_ms']:.2f} / {m['max_step_latency_ms']:.2f} ms")]
+    if "avg_throughput" in m:
+        rows.append(("throughput", f"{m['avg_throughput']:.4f} goals per step "
+                                   f"({m['goals_reached']} goals reached)"))
     if summary.get("startup_seconds") is not None:
         rows.append(("start-up", f"{summary['startup_seconds']:.2f} s (launch to step 0)"))
     width = max(len(k) for k, _ in rows)

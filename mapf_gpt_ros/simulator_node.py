@@ -27,15 +27,18 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
 from mapf_gpt_core.commands.options import InstanceOptions
+from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.config import option
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fileio import OutputError, atomic_write_json, check_writable
-from mapf_gpt_msgs.msg import (ActionArray, AgentAction, AgentObservation, EpisodeResult,
-                               FleetState, ObservationArray)
+from mapf_gpt_msgs.msg import (ActionArray, AgentAction, AgentGoals, AgentObservation,
+                               EpisodeResult, FleetState, ObservationArray)
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.action_inbox import ActionInbox
 from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
+from mapf_gpt_ros import lifelong_fleet
+from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, check_not_taken, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
@@ -58,7 +61,8 @@ COMMAND = NodeCommand(
     description=__doc__.split("\n\n")[0] + " Publishes /map (nav_msgs/OccupancyGrid, transient "
     "local), the agents' observations, /fleet/state and /fleet/result.",
     params=(params_of(InstanceOptions) + params_of(SimulatorOptions, live=LIVE)
-            + params_of(ShieldConfig) + params_of(SimulatorNodeOptions)),
+            + params_of(ShieldConfig) + params_of(SimulatorNodeOptions)
+            + params_of(LifelongOptions) + params_of(LifelongFleetOptions)),
 )
 
 
@@ -97,9 +101,19 @@ class SimulatorNode(Node):
             self.shield = to_options(ShieldConfig, values)
         except ValueError as exc:  # ShieldConfig's verdict on a name, ranking or weight
             raise ParameterError(str(exc)) from None
-        if self.instance_options.max_steps < 1:
-            raise ParameterError(f"max_steps must be >= 1, got {self.instance_options.max_steps}")
-        self.instance = make_instance_from(self.instance_options)
+        try:
+            self.lifelong = to_options(LifelongOptions, values)
+        except ValueError as exc:  # --goals without --lifelong
+            raise ParameterError(str(exc)) from None
+        self.lifelong_fleet = to_options(LifelongFleetOptions, values)
+        floor = 0 if self.lifelong.lifelong else 1   # lifelong: 0 = until stopped
+        if self.instance_options.max_steps < floor:
+            raise ParameterError(f"max_steps must be >= {floor}, got {self.instance_options.max_steps}")
+        self.one_shot = make_instance_from(self.instance_options)
+        self.instance = self.one_shot
+        self.goal_queue = None
+        if self.lifelong.lifelong:
+            self.instance = self._lifelong_instance()
         self.grid = np.asarray(self.instance.grid, dtype=bool)
         n = self.num_agents = int(self.instance.num_agents)
         try:
@@ -137,9 +151,38 @@ class SimulatorNode(Node):
                 ActionArray, shard_topic(s, k, "action"),
                 lambda msg, s=s: self._on_shard_action(s, msg), qos.ACTION_QOS) for s in range(k)]
         self.inbox = ActionInbox(n, self.bounds)
+        self.goal_subs = []
+        if self.goal_queue is not None:
+            self.goal_subs.append(self.create_subscription(
+                AgentGoals, lifelong_fleet.GOALS_TOPIC, lambda msg: self._on_goals(None, msg),
+                qos.ACTION_QOS))
+            if n <= lifelong_fleet.AGENT_GOAL_TOPICS_LIMIT:
+                self.goal_subs += [self.create_subscription(
+                    AgentGoals, agent_topic(i, n, "goals"), lambda msg, i=i: self._on_goals(i, msg),
+                    qos.ACTION_QOS) for i in range(n)]
         self.registry = PublisherRegistry(self, self.act_subs)  # registered in wait_for_peers
         self.waiter = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _lifelong_instance(self):
+        """The lifelong instance: the one-shot instance's starts and first goals, goals from
+        the run-time queues first, then the generator (seed) or the --goals sequences."""
+        from mapf_gpt_core.lifelong import GoalQueue, LifelongInstance
+
+        try:
+            base = self.lifelong.make(self.one_shot, self.instance_options.seed)
+        except (ValueError, OSError) as exc:  # GoalError: a bad goals file
+            raise InstanceError(str(exc)) from None
+        self.goal_queue = GoalQueue(base.source)
+        inst = LifelongInstance(base.grid, base.starts, base.goals, self.goal_queue, base.name)
+        inst.goal_stream()   # bound now: goals sent before step 0 are kept
+        return inst
+
+    def _on_goals(self, agent, msg) -> None:
+        why = lifelong_fleet.offer_goals(self.goal_queue, msg, agent)
+        if why is not None:
+            self.inbox.reject(why)
+            self.get_logger().warning(f"rejected goal message: {why}")
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, parameters) -> SetParametersResult:
@@ -163,7 +206,7 @@ class SimulatorNode(Node):
         latency would otherwise include seconds of Numba start-up."""
         from mapf_gpt_core.episode import warm_up
 
-        warm_up(self.instance, self.shield)
+        warm_up(self.one_shot, self.shield)
 
     def missing_peers(self) -> list[str]:
         missing = []
@@ -285,15 +328,18 @@ class SimulatorNode(Node):
 
     def publish_state(self, episode, status: int, executed, latency_ms: float) -> None:
         inbox = self.inbox
+        reached = episode.sim.reached if episode.lifelong else None
         self.state_pub.publish(conv.make_fleet_state(
             episode.step_count, episode.positions, episode.goals, episode.on_goal, executed,
             status, inbox.missed, inbox.rejected, inbox.late, latency_ms,
-            stamp=self.get_clock().now().to_msg()))
+            stamp=self.get_clock().now().to_msg(), goals_reached=reached))
 
     def _final_status(self, episode) -> int:
         return FleetState.STATUS_SUCCESS if bool(np.all(episode.on_goal)) else FleetState.STATUS_TRUNCATED
 
     def run_episode(self, executor) -> dict:
+        if self.lifelong.lifelong:
+            return self.run_lifelong(executor)
         from mapf_gpt_core.episode import Episode
 
         inbox = self.inbox
@@ -356,6 +402,103 @@ class SimulatorNode(Node):
         summary = self._summary(episode, status, checkpoint_log, latencies, missed_log)
         summary["step_timing_ms"] = timing
         return summary
+
+    def _step_once(self, episode, executor):
+        """One step of the loop (observe, publish, wait, step): (executed, stamp, missing,
+        latency ms), or None when a stop came while waiting."""
+        inbox = self.inbox
+        t0 = time.perf_counter()
+        step = episode.step_count
+        inbox.open(step)
+        tokens = episode.observe()
+        stamp = self._publish_observations(step, tokens)
+        self._collect_actions(executor)
+        if self.stop_requested:
+            return None
+        missing = inbox.close()
+        if missing:
+            self.get_logger().warning(
+                f"step {step}: no action from {missing} agents "
+                f"(e.g. {np.flatnonzero(~inbox.received)[:8].tolist()}); they wait")
+        if episode.shield is None:  # missing actions stay 0 = wait
+            executed = episode.step(inbox.actions.copy())
+        else:
+            executed = episode.step(inbox.actions.copy(), inbox.joint_probabilities())
+        return executed, stamp, missing, (time.perf_counter() - t0) * 1e3
+
+    def run_lifelong(self, executor) -> dict:
+        """A lifelong episode in flat memory: no trajectory or per-step log is kept (the
+        `stream` file, when given, gets every step as it happens); it ends at max_steps, or
+        with max_steps 0 when stopped (a normal end then)."""
+        from mapf_gpt_core.episode import Episode
+        from mapf_gpt_core.step_stream import StepStream
+
+        limit = int(self.instance_options.max_steps)
+        episode = Episode(self.instance, limit or None, keep_trajectory=False, shield=self.shield)
+        stream = None
+        if self.lifelong_fleet.stream:
+            stream = StepStream(self.lifelong_fleet.stream, self.instance.starts, self.instance.goals)
+        count, total, worst, rss = 0, 0.0, 0.0, {}
+        self.step0_unix_time = time.time()
+        self.publish_state(episode, FleetState.STATUS_RUNNING, None, 0.0)
+        status = FleetState.STATUS_RUNNING
+        try:
+            while not episode.done and not self.stop_requested:
+                out = self._step_once(episode, executor)
+                if out is None:
+                    break
+                executed, stamp, _, latency = out
+                count, total, worst = count + 1, total + latency, max(worst, latency)
+                if stream is not None:
+                    stream.write(episode.step_count, episode.positions, episode.goals,
+                                 episode.last_moves, episode.sim.arrived)
+                if episode.step_count in lifelong_fleet.RSS_STEPS:
+                    rss[str(episode.step_count)] = round(lifelong_fleet.resident_mb(), 2)
+                if episode.done:
+                    status = FleetState.STATUS_TRUNCATED
+                self.publish_actions(episode.step_count - 1, executed, stamp)
+                self.publish_state(episode, status, executed, latency)
+                period = float(self.options.step_period)
+                if period > 0:
+                    rest = period - latency / 1e3
+                    if rest > 0:
+                        self._idle(executor, rest)
+        finally:
+            if stream is not None:
+                stream.close()
+        if not episode.done:   # stopped: the end of an unbounded run, else an abort
+            status = FleetState.STATUS_TRUNCATED if limit == 0 else FleetState.STATUS_ABORTED
+            self.publish_state(episode, status, None, 0.0)
+        return self._lifelong_summary(episode, status, count, total, worst, rss)
+
+    def _lifelong_summary(self, episode, status, count, total, worst, rss) -> dict:
+        from mapf_gpt_core.episode_record import EPISODE_RECORD_SCHEMA, EPISODE_RECORD_VERSION, plain_metrics
+
+        inbox, o = self.inbox, self.instance_options
+        metrics = plain_metrics(episode.metrics())
+        metrics.update(missed_actions=int(inbox.missed), rejected_messages=int(inbox.rejected),
+                       late_messages=int(inbox.late),
+                       mean_step_latency_ms=total / count if count else 0.0,
+                       max_step_latency_ms=worst)
+        h, w = self.grid.shape
+        return {
+            "schema": EPISODE_RECORD_SCHEMA, "schema_version": EPISODE_RECORD_VERSION,
+            "status": STATUS_NAMES[status], "status_code": int(status),
+            "map": o.map or "", "scen": o.scen or "", "seed": int(o.seed),
+            "max_steps": int(o.max_steps), "num_agents": self.num_agents,
+            "grid_shape": [h, w], "height": h, "width": w,
+            "starts": self.instance.starts.tolist(), "goals": self.instance.goals.tolist(),
+            "metrics": metrics, "shield": self.shield.describe(),
+            "mode": "per-agent" if self.num_shards == 0 else f"{self.num_shards} shards",
+            "lifelong": {"goal_source": self.instance.source.describe(),
+                         "goals_reached": episode.sim.reached.tolist(),
+                         "final_positions": episode.positions.tolist(),
+                         "final_goals": episode.goals.tolist(),
+                         "stream": self.lifelong_fleet.stream,
+                         "resident_mb": rss},
+            "checkpoint_ids": list(inbox.checkpoint_ids),
+            "step0_unix_time": self.step0_unix_time,
+        }
 
     def _idle(self, executor, seconds: float) -> None:
         end = time.monotonic() + seconds

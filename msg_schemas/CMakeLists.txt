@@ -30,6 +30,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ActionArray.msg"
   "msg/FleetState.msg"
   "msg/EpisodeResult.msg"
+  "msg/AgentGoals.msg"
   "msg/WeightsUpdate.msg"
   "msg/WeightsStatus.msg"
   "srv/ReloadWeights.srv"

@@ -17,3 +17,8 @@ uint32 rejected_messages
 uint32 late_messages
 float64 mean_step_latency_ms
 float64 max_step_latency_ms
+# Lifelong episodes: true, goals reached in all and avg_throughput (goals reached per step:
+# / max_steps, or / steps run when the episode ran until stopped).
+bool lifelong
+uint64 goals_reached
+float64 throughput

@@ -26,3 +26,7 @@ uint32 rejected_messages
 uint32 late_messages
 # Wall time of the last step: publish observations -> all actions in -> simulator stepped.
 float64 step_latency_ms
+# Lifelong episodes (on_target=restart; empty / 0 in one-shot episodes): goals reached per
+# agent so far (`goals` above is every agent's current goal) and in all.
+uint32[] goals_reached
+uint64 total_goals_reached
