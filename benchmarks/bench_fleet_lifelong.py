@@ -1,7 +1,8 @@
 """Memory of a long lifelong ROS fleet: the simulator's resident memory at steps 100, 1,000
 and 10,000 (it notes them itself: result["lifelong"]["resident_mb"]), and the throughput.
 
-A lifelong fleet keeps no trajectory and no per-step log in RAM; with `--stream` every step
+The policy nodes run a random tiny model, sampled (so that agents wander and keep reaching
+goals). A lifelong fleet keeps no trajectory and no per-step log in RAM; with `--stream` every step
 goes to a JSON-lines file as it happens. Flat memory means the 1,000 and 10,000-step figures
 agree. Run inside the loopback-only namespace:
 
@@ -50,7 +51,7 @@ def main(argv=None) -> int:
         out = Path(tmp) / "out.json"
         cmd = [sys.executable, "-m", "mapf_gpt_core.cli", "fleet", "--map", args.map,
                "--agents", str(args.agents), "--max-steps", str(args.steps), "--lifelong",
-               "--weights", str(weights), "--greedy", "--shards", "1", "--output", str(out)]
+               "--weights", str(weights), "--shards", "1", "--output", str(out)]
         if args.stream:
             cmd += ["--stream", str(Path(tmp) / "steps.jsonl")]
         t0 = time.time()
