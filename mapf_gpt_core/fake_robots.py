@@ -1,6 +1,7 @@
 """Robots that behave like real ones, for dry runs: late, silent, repeating, stopping.
 
-`FakeRobots(starts, options, now)` holds N robots on a grid. `command(ids, cells, now)` sends
+`FakeRobots(starts, options, seed, now)` holds N robots on a grid (a start row of -1: not
+placed yet; its first target places it). `command(ids, cells, now)` sends
 targets; each robot moves there after `move_time` seconds, or with probability `delay_prob`
 after an extra random delay in [delay_min, delay_max]; it reports the cell stamped at the
 moment it got there. A report is dropped with probability `drop_prob` and sent twice with
@@ -65,11 +66,16 @@ class FakeRobots:
         self.repeated = 0
 
     def command(self, ids, cells, now: float) -> None:
-        """New targets for robots `ids` (a repeat of the current target changes nothing)."""
+        """New targets for robots `ids` (a repeat of the current target or cell changes
+        nothing). A robot not placed yet (start row -1) is put on its first target at once."""
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-        new = ~(self.target[ids] == cells).all(axis=1)
+        new = ~(self.target[ids] == cells).all(axis=1) & ~(self.cells[ids] == cells).all(axis=1)
         ids, cells = ids[new], cells[new]
+        unplaced = self.cells[ids, 0] < 0
+        self.cells[ids[unplaced]] = cells[unplaced]
+        self.next_beat[ids[unplaced]] = now
+        ids, cells = ids[~unplaced], cells[~unplaced]
         if not ids.size:
             return
         o, k = self.options, len(ids)
@@ -87,7 +93,7 @@ class FakeRobots:
     def poll(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reports due at `now`: (ids, (K, 2) cells, stamps), in the order to send them."""
         o = self.options
-        awake = self.silent_until <= now
+        awake = (self.silent_until <= now) & (self.cells[:, 0] >= 0)
         arrive = awake & (self.move_at <= now)
         a = np.flatnonzero(arrive)
         self.cells[a] = self.target[a]

@@ -65,6 +65,24 @@ OUTSIDE, OBSTACLE, FUTURE, TOO_OLD, OUT_OF_ORDER, UNEXPECTED = (
     "older than the robot's last report", "a cell the robot was not sent to")
 
 
+def check_report(grid, options: ExecutionOptions, row: int, col: int, stamp: float, now: float,
+                 last_stamp: float) -> str | None:
+    """None, or why a report (a cell, its stamp in seconds, now, the robot's last good stamp)
+    is refused."""
+    h, w = grid.shape
+    if not (0 <= row < h and 0 <= col < w):
+        return OUTSIDE
+    if grid[row, col]:
+        return OBSTACLE
+    if not math.isfinite(stamp) or stamp > now + options.max_clock_skew:
+        return FUTURE
+    if stamp < now - options.max_report_age:
+        return TOO_OLD
+    if stamp < last_stamp:
+        return OUT_OF_ORDER
+    return None
+
+
 class RobotWorld:
     """`RobotWorld(instance, max_steps=256, shield=None, options=ExecutionOptions(), now=0.0)`.
     `observe()`, `decide(actions, probabilities=None) -> admitted`, `release(now) -> (ids,
@@ -183,19 +201,7 @@ class RobotWorld:
 
     def check_report(self, row: int, col: int, stamp: float, now: float,
                      last_stamp: float) -> str | None:
-        """None, or why a report (a cell, its stamp, now, the robot's last good stamp) is refused."""
-        h, w = self.grid.shape
-        if not (0 <= row < h and 0 <= col < w):
-            return OUTSIDE
-        if self.grid[row, col]:
-            return OBSTACLE
-        if not math.isfinite(stamp) or stamp > now + self.options.max_clock_skew:
-            return FUTURE
-        if stamp < now - self.options.max_report_age:
-            return TOO_OLD
-        if stamp < last_stamp:
-            return OUT_OF_ORDER
-        return None
+        return check_report(self.grid, self.options, row, col, stamp, now, last_stamp)
 
     def refuse(self, reason: str) -> None:
         self.refusals[reason] = self.refusals.get(reason, 0) + 1
@@ -288,5 +294,5 @@ class RobotWorld:
         }
 
 
-__all__ = ["ExecutionOptions", "RobotWorld", "OUTSIDE", "OBSTACLE", "FUTURE", "TOO_OLD",
+__all__ = ["ExecutionOptions", "RobotWorld", "check_report", "OUTSIDE", "OBSTACLE", "FUTURE", "TOO_OLD",
            "OUT_OF_ORDER", "UNEXPECTED"]

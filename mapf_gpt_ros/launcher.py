@@ -27,9 +27,11 @@ import time
 from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions, add_instance_arguments
-from mapf_gpt_core.config import add_options, from_args
+from mapf_gpt_core.config import ConfigError, add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
+from mapf_gpt_ros.robots_options import (add_robots_arguments, fake_robots_argv,
+                                         robots_from_args, world_argv)
 from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, MAX_RESTARTS, FleetOptionError,
                                         FleetOptions, ReloadOptions, SimulatorOptions,
                                         agent_topics_on, default_shards)
@@ -69,6 +71,7 @@ def add_arguments(parser) -> None:
     add_options(g, ShieldConfig)
     g = parser.add_argument_group("fleet")
     add_options(g, FleetOptions)
+    add_robots_arguments(parser)
 
 
 # ------------------------------------------------------------------------------ processes
@@ -213,7 +216,8 @@ def main(args) -> int:
         reload_options = from_args(ReloadOptions, args)
         sim_options = from_args(SimulatorOptions, args)
         fleet = from_args(FleetOptions, args)
-    except (OptionError, FleetOptionError) as exc:
+        robots, execution, behaviour = robots_from_args(args)
+    except (OptionError, FleetOptionError, ConfigError) as exc:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
         return 2
     try:
@@ -270,7 +274,7 @@ def main(args) -> int:
     node_instance = dataclasses.replace(
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
-    sim_argv = [py, "-m", SIMULATOR_MODULE,
+    sim_argv = [*world_argv(py, robots, execution, SIMULATOR_MODULE),
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
                 "--output", str(result_json), "--expect-recorder", "true" if fleet.record else "false"]
     if reload_options.weights_dir:
@@ -324,6 +328,10 @@ def main(args) -> int:
             children.append(recorder)
         if fleet.markers:
             children.append(Child("markers", [py, "-m", MARKER_MODULE, *ros_ns], env, log_dir, "markers"))
+        if robots.fake_robots:
+            children.append(Child("fake_robots", fake_robots_argv(
+                py, robots, behaviour, n, instance_options.seed, namespace, fleet.domain_id,
+                fleet.allow_network), env, log_dir, "robots"))
         print(f"[fleet] started {len(children)} processes (1 simulator, {len(policies)} policy"
               f"{', 1 recorder' if recorder else ''}{', 1 marker node' if fleet.markers else ''})",
               flush=True)

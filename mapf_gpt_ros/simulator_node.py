@@ -83,10 +83,14 @@ class SimulatorNode(Node):
     ParameterError / InstanceError when the parameters make no episode, NameTakenError when
     another simulator runs in this namespace."""
 
+    node_name = NODE_NAME   # the robots world node (world_node.py) is a SimulatorNode too
+    command = COMMAND
+
     def __init__(self, flags: dict, **node_kwargs):
         created = time.monotonic()
-        super().__init__(NODE_NAME, parameter_overrides=COMMAND.overrides_for(flags), **node_kwargs)
-        values = COMMAND.declare(self)
+        super().__init__(self.node_name, parameter_overrides=self.command.overrides_for(flags),
+                         **node_kwargs)
+        values = self.command.declare(self)
         try:
             self.instance_options = to_options(InstanceOptions, values)
             self.options = to_options(SimulatorOptions, values)
