@@ -111,7 +111,7 @@ def _admit(nbr, plan_cell, actions, last_visitor, departure, n_planned, moves, d
 
 
 @njit(cache=True)
-def _reports(ids, cells, stamps, cell, moves, n_done, n_released, n_planned, last_report,
+def _reports(ids, cells, received, cell, moves, n_done, n_released, n_planned, last_report,
              lost, outcome):
     """Apply reports in order. outcome[k]: 0 heartbeat, 1 arrival, 2 refused (a cell the robot
     was not sent to), 3 rejoin (a lost robot's first report, heartbeat or arrival)."""
@@ -128,8 +128,8 @@ def _reports(ids, cells, stamps, cell, moves, n_done, n_released, n_planned, las
         else:
             outcome[k] = 2
             continue
-        if stamps[k] > last_report[i]:
-            last_report[i] = stamps[k]
+        if received[k] > last_report[i]:
+            last_report[i] = received[k]
         if rejoined:
             lost[i] = False
             outcome[k] = 3 if outcome[k] == 0 else 1
@@ -269,8 +269,9 @@ class DependencyExecutor:
         a target message that may have been lost): their targets can be sent again."""
         return np.flatnonzero(self.moving & ~self.lost)
 
-    def report(self, ids, cells, stamps) -> np.ndarray:
-        """Apply reports in order (robot ids, flat cells, stamps in seconds). -> (K,) outcome:
+    def report(self, ids, cells, stamps, now: float | None = None) -> np.ndarray:
+        """Apply reports in order (robot ids, flat cells, stamps in seconds; `now` the time they
+        were received, which keeps a robot alive: default the stamps). -> (K,) outcome:
         0 heartbeat, 1 arrival, 2 refused, 3 rejoin. Ids must be valid robots (the caller
         checks what came over the wire)."""
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
@@ -281,7 +282,8 @@ class DependencyExecutor:
         if ids.size and (ids.min() < 0 or ids.max() >= self.num_robots):
             raise ExecutionError("a report names a robot that does not exist")
         outcome = np.zeros(ids.shape[0], dtype=np.int8)
-        _reports(ids, cells, stamps, self.cells, self.moves, self.n_done, self.n_released,
+        received = stamps if now is None else np.full(ids.shape[0], float(now))
+        _reports(ids, cells, received, self.cells, self.moves, self.n_done, self.n_released,
                  self.n_planned, self.last_report, self.lost, outcome)
         self.refused += int((outcome == 2).sum())
         return outcome

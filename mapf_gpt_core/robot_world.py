@@ -214,7 +214,7 @@ class RobotWorld:
         ex = self.executor
         sent_at = ex.released_at[ids].copy()
         lost_before = ex.lost[ids].copy()
-        outcome = ex.report(ids, flat, stamps)
+        outcome = ex.report(ids, flat, stamps, now)
         arrived = outcome == 1
         if arrived.any():
             delays = np.asarray(stamps, dtype=np.float64)[arrived] - sent_at[arrived]

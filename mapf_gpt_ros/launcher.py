@@ -30,8 +30,8 @@ from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions, add
 from mapf_gpt_core.config import ConfigError, add_options, from_args
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
-from mapf_gpt_ros.robots_options import (add_robots_arguments, fake_robots_argv,
-                                         robots_from_args, world_argv)
+from mapf_gpt_ros.robots_options import (add_robots_arguments, execution_line,
+                                         fake_robots_argv, robots_from_args, world_argv)
 from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, MAX_RESTARTS, FleetOptionError,
                                         FleetOptions, ReloadOptions, SimulatorOptions,
                                         agent_topics_on, default_shards)
@@ -413,6 +413,8 @@ def main(args) -> int:
         except OutputError as exc:
             failures.append(f"{exc} (the simulator's result is kept in {result_json})")
         print(metrics_table(summary), flush=True)
+        if (line := execution_line(summary)) is not None:
+            print(line, flush=True)
     else:
         failures.append("the simulator wrote no result")
     for f in failures:

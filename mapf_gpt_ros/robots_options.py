@@ -83,3 +83,17 @@ def world_argv(python: str, options: RobotsOptions, execution, simulator_module:
     from mapf_gpt_ros.nodecli import argv_of
 
     return [python, "-m", WORLD_MODULE, *argv_of(execution)]
+
+
+def execution_line(summary: dict) -> str | None:
+    """One line on delays, losses and refused reports of a robots-world result (else None)."""
+    ex = summary.get("execution")
+    if ex is None:
+        return None
+    d = ex["arrival_delay_s"]
+    lost = sorted({e["robot"] for e in ex["lost"]})
+    refused = ", ".join(f"{v} {k}" for k, v in ex["refused_reports"].items()) or "none"
+    return (f"[fleet] robots: {d['count']} moves, arrival delay mean {d['mean']:.2f} s / max "
+            f"{d['max']:.2f} s, {ex['late_arrivals']} late; lost robots {lost or 'none'}"
+            f"{' (still lost: ' + str(ex['lost_now']) + ')' if ex['lost_now'] else ''}; "
+            f"refused reports: {refused}")

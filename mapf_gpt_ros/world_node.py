@@ -16,8 +16,11 @@ lost (its cells stay blocked, the others route around it) and rejoins when it re
 
 Refused and counted (the robot's last good state kept, one log line per reason and robot):
 a pose outside the map or on an obstacle, in another frame, stamped in the future or too far
-in the past or before the robot's last report, from a second publisher on the robot's topic,
-of a cell the robot was not sent to; a `reported_pose` topic of a robot the fleet does not
+in the past or before the robot's last report, of a cell the robot was not sent to; every
+report on a robot's topic while a second publisher is there (its one publisher is registered
+by GID, as the simulator registers action publishers: rclpy does not say which writer sent a
+message, so while two are there no report can be trusted and the robot is held, then lost,
+and rejoins once the second publisher is gone); a `reported_pose` topic of a robot the fleet does not
 have is counted and logged once.
 """
 from __future__ import annotations
@@ -34,6 +37,7 @@ from mapf_gpt_msgs.msg import FleetState
 from mapf_gpt_ros import simulator_node as sim
 from mapf_gpt_ros.naming import agent_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_ros.publisher_registry import PublisherRegistry
 from mapf_gpt_ros.robot_interface import (FRAME_ID, REPORT_QOS, REPORT_TOPIC, TARGET_QOS,
                                           TARGET_TOPIC, CellGeometry, stamp_seconds)
 
@@ -43,7 +47,8 @@ COMMAND = NodeCommand(
     description=__doc__.split("\n\n")[0],
     params=list(sim.COMMAND.params) + EXECUTION_PARAMS,
 )
-FOREIGN_FRAME, SECOND_PUBLISHER = "not in frame map", "from a second publisher"
+FOREIGN_FRAME, SECOND_PUBLISHER = "not in frame map", "a second publisher on the robot's topic"
+UNSEEN_PUBLISHER = "from a publisher the graph does not show yet"
 
 
 class RobotWorldNode(sim.SimulatorNode):
@@ -64,15 +69,17 @@ class RobotWorldNode(sim.SimulatorNode):
                                                   TARGET_QOS) for k in range(n)]
         self.report_subs = [self.create_subscription(
             conv_pose_type(), agent_topic(k, n, REPORT_TOPIC),
-            lambda msg, info, k=k: self._on_report(k, msg, info), REPORT_QOS) for k in range(n)]
+            lambda msg, k=k: self._on_report(k, msg), REPORT_QOS) for k in range(n)]
+        # each robot's one publisher, registered by its GID from the graph (rclpy does not
+        # say who sent a message): while another is on the topic, its reports are refused
+        self.report_registry = PublisherRegistry(self, self.report_subs)
         self.world = None
         self.reports: list[tuple[int, int, int, float]] = []
         self.report_log: list[list] = []             # every accepted report (the output JSON)
         self.last_stamp = np.full(n, -math.inf)
-        self.publisher_of = [None] * n               # the GID of each robot's publisher
         self.logged: set = set()
         self.unknown_topics: set = set()
-        self.refused_before_start = 0
+        self.early_refusals: dict[str, int] = {}
         self._last_scan = 0.0
 
     def warm_up(self) -> None:
@@ -95,22 +102,15 @@ class RobotWorldNode(sim.SimulatorNode):
     def _refuse(self, k: int, reason: str, detail: str = "") -> None:
         if self.world is not None:
             self.world.refuse(reason)
-        else:
-            self.refused_before_start += 1
+        else:  # before the episode: counted the same way once it starts
+            self.early_refusals[reason] = self.early_refusals.get(reason, 0) + 1
         self._log_once((k, reason), f"refused a report of robot {k}: {reason}{detail}")
 
-    def _on_report(self, k: int, msg, info) -> None:
-        gid = None
-        if isinstance(info, dict):
-            gid = info.get("publisher_gid")
-            gid = bytes(gid["data"]) if isinstance(gid, dict) and "data" in gid else gid
-        if gid is not None:
-            if self.publisher_of[k] is None:
-                self.publisher_of[k] = gid
-            elif self.publisher_of[k] != gid:
-                return self._refuse(k, SECOND_PUBLISHER)
-        elif self.report_subs[k].get_publisher_count() > 1:
-            return self._refuse(k, SECOND_PUBLISHER, " (the topic has several publishers)")
+    def _on_report(self, k: int, msg) -> None:
+        why = self.report_registry.refusal(k)
+        if why is not None:
+            reason = SECOND_PUBLISHER if "unregistered" in why else UNSEEN_PUBLISHER
+            return self._refuse(k, reason, f" ({why})")
         if msg.header.frame_id != FRAME_ID:
             return self._refuse(k, FOREIGN_FRAME, f" ({msg.header.frame_id!r})")
         row, col = self.geometry.cell_of(msg.pose.position.x, msg.pose.position.y)
@@ -197,9 +197,7 @@ class RobotWorldNode(sim.SimulatorNode):
         inbox = self.inbox
         world = self.world = RobotWorld(self.instance, int(self.instance_options.max_steps),
                                         self.shield, self.execution, now=self.now())
-        world.refusals["before the episode"] = self.refused_before_start
-        if not self.refused_before_start:
-            del world.refusals["before the episode"]
+        world.refusals.update(self.early_refusals)
         self._apply_reports()
         latencies, missed_log = [], []
         self.publish_state(world, FleetState.STATUS_RUNNING, None, 0.0)

@@ -1,0 +1,210 @@
+"""Robots in the loop over real DDS: `mapf-gpt fleet --world robots` with fake robots in
+separate processes that lag, drop, repeat and stop, checked from the robots' own reports; the
+docs' robot adapter; bad reports counted and survived."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+MAP, SEED = "random:12x12:0.1", 0
+
+
+class Reports:
+    """An rclpy node in the test process that records every report of robots 0..n-1 (and, as
+    robot `play`, can serve one robot itself)."""
+
+    def __init__(self, n: int):
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+
+        from mapf_gpt_ros.robot_interface import REPORT_QOS
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("test_report_recorder", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.records: list[tuple[int, float, float, float, int]] = []
+        for k in range(n):
+            self.node.create_subscription(PoseStamped, f"agent_{k}/reported_pose",
+                                          lambda m, k=k: self._on(k, m), REPORT_QOS)
+
+    def _on(self, k, msg):
+        s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.records.append((k, msg.pose.position.x, msg.pose.position.y, s, len(self.records)))
+
+    def spin(self, seconds: float):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self):
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def replay(records, n: int, cell: float = 1.0):
+    """Replay reports in the order of their stamps (when the robots got there): no two robots
+    ever reported in one cell, no two swapped cells. -> the last cell of each robot."""
+    where = {}
+    occupant = {}
+    for k, x, y, _s, _order in sorted(records, key=lambda r: (r[3], r[4])):
+        c = (int(np.floor(y / cell)), int(np.floor(x / cell)))
+        old = where.get(k)
+        if old == c:
+            continue
+        other = occupant.get(c)
+        assert other is None, f"robots {other} and {k} both reported in cell {c}"
+        if old is not None:
+            del occupant[old]
+        occupant[c] = k
+        where[k] = c
+    return where
+
+
+def run_with(reports: Reports, fleet, timeout: float, during=None):
+    deadline = time.monotonic() + timeout
+    while fleet.proc.poll() is None and time.monotonic() < deadline:
+        reports.spin(0.1)
+        if during is not None:
+            during()
+    return fleet.wait(timeout=max(5.0, deadline - time.monotonic()))
+
+
+def test_sixteen_fake_robots_that_lag_drop_repeat_and_stop(ros, helpers, tmp_path):
+    n = 16
+    reports = Reports(n)
+    logs = tmp_path / "logs"
+    try:
+        fleet = helpers["Fleet"](
+            ["--world", "robots", "--fake-robots", "--fake-robot-processes", "4",
+             "--agents", str(n), "--map", MAP, "--seed", str(SEED), "--shield", "cs-pibt",
+             "--greedy", "--max-steps", "128", "--report-wait", "0.5", "--robot-timeout", "1.5",
+             "--delay-prob", "0.2", "--delay-min", "0.2", "--delay-max", "1.0",
+             "--drop-prob", "0.1", "--repeat-prob", "0.1", "--stop-prob", "0.02",
+             "--stop-seconds", "3", "--log-dir", str(logs)],
+            ros["env"], tmp_path / "out.json")
+        rc, out = run_with(reports, fleet, 400)
+    finally:
+        reports.close()
+    assert rc == 0, out[-3000:]
+    result = json.loads((tmp_path / "out.json").read_text())
+    assert result["world"] == "robots" and result["status"] == "success", out[-2000:]
+    # checked from the robots' own reports, independently of the world node
+    last = replay(reports.records, n)
+    goals = [tuple(g) for g in result["goals"]]
+    assert [last.get(k) for k in range(n)] == goals, "not every robot reported on its goal"
+    stats = [json.loads(line) for line in (logs / "fake_robots.log").read_text().splitlines()
+             if line.startswith("{")]
+    assert len(stats) == 4, "four fake-robot processes"
+    total = {k: sum(s[k] for s in stats) for k in ("delayed_moves", "stops", "dropped_reports",
+                                                   "repeated_reports")}
+    assert all(v > 0 for v in total.values()), total
+    ex = result["execution"]
+    assert ex["arrival_delay_s"]["count"] > 0 and ex["late_arrivals"] > 0
+    assert ex["arrival_delay_s"]["max"] >= 0.2
+    assert ex["lost"], "a robot that stops for 3 s with a 1.5 s timeout is lost"
+    assert all(e["rejoined"] is not None for e in ex["lost"]) and not ex["lost_now"]
+    assert "[fleet] robots:" in out and "lost robots [" in out
+
+
+def test_the_docs_robot_adapter_drives_a_fleet_and_bad_reports_are_survived(ros, helpers,
+                                                                             tmp_path):
+    """Robots 1..3: docs/examples/robot_adapter.py processes. Robot 0: served from here, with
+    every kind of bad report first; an intruder publishes on robot 1's topic for a while and
+    a robot the fleet does not have reports too. All counted, the episode still succeeds."""
+    from geometry_msgs.msg import PoseStamped
+
+    from mapf_gpt_core.instances import make_instance
+    from mapf_gpt_ros.robot_interface import REPORT_QOS, TARGET_QOS, CellGeometry, seconds_stamp
+
+    n = 4
+    instance = make_instance("random:8x8:0.15", n, 3)
+    obstacle = np.argwhere(instance.grid)[0]
+    geometry = CellGeometry()
+    reports = Reports(n)
+    node = reports.node
+    now = lambda: node.get_clock().now().nanoseconds * 1e-9  # noqa: E731
+    me = node.create_publisher(PoseStamped, "agent_0/reported_pose", REPORT_QOS)
+    unknown = node.create_publisher(PoseStamped, "agent_9/reported_pose", REPORT_QOS)
+    state = {"bad_sent": False, "intruder": None, "intruder_until": None, "pose": None}
+
+    def send(pub, row, col, stamp, frame="map", x=None):
+        msg = geometry.pose(row, col, seconds_stamp(stamp))
+        msg.header.frame_id = frame
+        if x is not None:
+            msg.pose.position.x = x
+        pub.publish(msg)
+
+    def on_target(msg):
+        row, col = geometry.cell_of(msg.pose.position.x, msg.pose.position.y)
+        t = now()
+        if not state["bad_sent"]:
+            state["bad_sent"] = True
+            send(me, row, col, t, x=-5.0)                               # outside the map
+            send(me, int(obstacle[0]), int(obstacle[1]), t)            # on an obstacle
+            send(me, row, col, t, frame="odom")                        # another frame
+            send(me, row, col, t + 60.0)                               # from the future
+            send(me, row, col, t - 600.0)                              # far in the past
+        state["pose"] = (row, col)
+        send(me, row, col, t)                                          # the good report
+        send(me, row, col, t - 0.2)                                    # older than the last
+
+    node.create_subscription(PoseStamped, "agent_0/target", on_target, TARGET_QOS)
+    adapters = [subprocess.Popen([sys.executable, str(REPO / "docs/examples/robot_adapter.py"),
+                                  "--robot", str(k)], env=ros["env"], cwd=REPO)
+                for k in range(1, n)]
+
+    def during():
+        t = now()
+        if state["pose"] is not None:
+            send(me, *state["pose"], t)                                # robot 0's pose stream
+            send(unknown, 0, 0, t)
+        if state["pose"] is not None and state["intruder"] is None:
+            state["intruder"] = node.create_publisher(PoseStamped, "agent_1/reported_pose",
+                                                      REPORT_QOS)
+            state["intruder_until"] = time.monotonic() + 2.0
+        if state["intruder"] is not None and state["intruder_until"] is not None:
+            if time.monotonic() < state["intruder_until"]:
+                send(state["intruder"], 0, 0, t)
+            else:
+                node.destroy_publisher(state["intruder"])
+                state["intruder_until"] = None
+
+    try:
+        fleet = helpers["Fleet"](
+            ["--world", "robots", "--agents", str(n), "--map", "random:8x8:0.15", "--seed", "3",
+             "--shield", "cs-pibt", "--greedy", "--max-steps", "64", "--report-wait", "1.0",
+             "--robot-timeout", "5"], ros["env"], tmp_path / "out.json")
+        rc, out = run_with(reports, fleet, 300, during)
+    finally:
+        for p in adapters:
+            p.terminate()
+        codes = [p.wait(timeout=20) for p in adapters]
+        reports.close()
+    assert rc == 0, out[-3000:]
+    assert codes == [0] * (n - 1), "the adapter ends cleanly on SIGTERM"
+    result = json.loads((tmp_path / "out.json").read_text())
+    assert result["status"] == "success", out[-2000:]
+    refused = result["execution"]["refused_reports"]
+    for reason in ("outside the map", "on an obstacle", "not in frame map",
+                   "stamped in the future", "stamped too far in the past",
+                   "older than the robot's last report"):
+        assert refused.get(reason, 0) >= 1, (reason, refused)
+    intruder = (refused.get("a second publisher on the robot's topic", 0)
+                + refused.get("from a publisher the graph does not show yet", 0))
+    assert intruder >= 1, refused
+    assert "/agent_9/reported_pose" in result["execution"]["unknown_robot_topics"]
+    # the world's accepted reports: never two robots in one cell
+    accepted = [(k, c + 0.5, r + 0.5, s, i) for i, (k, r, c, s) in enumerate(result["reports"])]
+    replay(accepted, n)
