@@ -208,3 +208,48 @@ def test_the_docs_robot_adapter_drives_a_fleet_and_bad_reports_are_survived(ros,
     # the world's accepted reports: never two robots in one cell
     accepted = [(k, c + 0.5, r + 0.5, s, i) for i, (k, r, c, s) in enumerate(result["reports"])]
     replay(accepted, n)
+
+
+def has_rotation(before, after):
+    """A cycle of robots entering each other's cells (the robots world waits instead)."""
+    where = {tuple(p): i for i, p in enumerate(before)}
+    nxt = {i: where.get(tuple(after[i])) for i in range(len(before))
+           if tuple(after[i]) != tuple(before[i])}
+    for start in nxt:
+        seen, k = set(), start
+        while k is not None and k in nxt and k not in seen:
+            seen.add(k)
+            k = nxt[k]
+        if k == start:
+            return True
+    return False
+
+
+@pytest.mark.parametrize("shield,extra", [("none", ["--shards", "0", "--agents-per-process", "4"]),
+                                          ("cs-pibt", ["--shards", "2"])])
+def test_robots_on_time_follow_the_in_process_rollout(ros, helpers, tmp_path, shield, extra):
+    """Robots that report at once: the policy nodes see the same observations as in the
+    in-process rollout, so the same decisions and the same trajectory step for step."""
+    from mapf_gpt_core.instances import make_instance
+    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.rollout import rollout
+
+    weights = helpers["random_checkpoint"](tmp_path / "random.pt", seed=1)
+    n, steps, spec, seed = 8, 24, "random:10x10:0.1", 4
+    rc, out, result = helpers["run_fleet"](
+        ["--world", "robots", "--fake-robots", "--move-time", "0", "--map", spec,
+         "--agents", str(n), "--seed", str(seed), "--max-steps", str(steps),
+         "--weights", str(weights), "--greedy", "--shield", shield, *extra],
+        ros["env"], tmp_path / "out.json", timeout=300)
+    assert rc == 0, out
+    reference = rollout(make_instance(spec, n, seed=seed), Policy(str(weights), greedy=True),
+                        max_steps=steps, shield=shield)
+    ref = reference.trajectory
+    rotations = [t for t in range(len(ref) - 1) if has_rotation(ref[t], ref[t + 1])]
+    upto = rotations[0] + 1 if rotations else len(ref)
+    ours = np.asarray(result["trajectory"])
+    np.testing.assert_array_equal(ours[:upto], ref[:upto])
+    chosen = reference.actions if reference.policy_actions is None else reference.policy_actions
+    np.testing.assert_array_equal(np.asarray(result["policy_actions"])[:upto - 1], chosen[:upto - 1])
+    assert np.any(ref[-1] != ref[0]), "the random model must move robots"
+    assert result["metrics"]["missed_actions"] == 0
