@@ -253,3 +253,11 @@ def test_robots_on_time_follow_the_in_process_rollout(ros, helpers, tmp_path, sh
     np.testing.assert_array_equal(np.asarray(result["policy_actions"])[:upto - 1], chosen[:upto - 1])
     assert np.any(ref[-1] != ref[0]), "the random model must move robots"
     assert result["metrics"]["missed_actions"] == 0
+
+
+def test_the_docs_show_the_adapter_as_it_is_in_the_example_file():
+    doc = (REPO / "docs" / "ROS.md").read_text()
+    section = doc.split("## Driving real robots", 1)[1]
+    block = section.split("```python\n", 1)[1].split("```", 1)[0]
+    assert block.startswith("class RobotAdapter(Node):")
+    assert block in (REPO / "docs" / "examples" / "robot_adapter.py").read_text()
