@@ -12,7 +12,8 @@ only in the tokenizer's action history, as in Episode). `release(now)` gives the
 may be sent now, `report(...)` takes the robots' reports. With robots that report at once,
 the trajectory is the in-process Episode's step for step (tested); a rotation (robots that
 would enter each other's cells in a cycle) is the one joint move a real fleet cannot execute,
-so its robots wait instead.
+so its robots wait instead. The shield sees lost robots' cells and the targets of robots still
+on their way as obstacles, so it routes the ready robots around them.
 
 Bad reports never reach the graph: `check_report` names what is wrong (outside the map, on an
 obstacle, a stamp from the future or too old, older than the robot's last report), the caller
@@ -27,6 +28,7 @@ import numpy as np
 
 from mapf_gpt_core.config import ConfigError, option
 from mapf_gpt_core.execution import DependencyExecutor
+from mapf_gpt_core.expert.grid import build_neighbors
 from mapf_gpt_core.instances import Instance
 from mapf_gpt_core.shield import ShieldConfig, check_probabilities, make_shield, one_hot, shield_config
 from mapf_gpt_core.simulator import soft_step
@@ -113,6 +115,8 @@ class RobotWorld:
         self.trajectory = [self.executor.positions()]
         self.actions, self.policy_actions, self.ready_log = [], [], []
         self._tokens = None
+        self._blocked_key = np.zeros(self.grid.size, dtype=bool).tobytes()
+        self._shield_nbr = None
         self.refusals: dict[str, int] = {}
         self.arrival_delays: list[float] = []      # seconds from a target sent to its arrival
         self.late_arrivals = 0                      # arrivals later than report_wait
@@ -170,9 +174,10 @@ class RobotWorld:
         if self.step_count > 0:  # the state this decision is taken on
             self.trajectory.append(positions)
         wanted = np.where(ready, actions, 0)           # the others stay where they reported
-        if self.shield is None:
+        if self.shield is None:  # POGEMA's soft step: waiting robots already block their cells
             _, executed = soft_step(self.grid, positions, wanted, return_executed=True)
         else:
+            self._block_for_shield()
             p = one_hot(wanted) if probabilities is None else probabilities.copy()
             p[~ready] = one_hot(np.zeros(int((~ready).sum()), np.int64))
             executed = self.shield.step(positions, wanted, p, self._tokens)
@@ -184,6 +189,25 @@ class RobotWorld:
         self.last_actions = actions.copy()                # intended, as Episode keeps them
         self.step_count += 1
         return admitted
+
+    def _block_for_shield(self) -> None:
+        """The shield sees lost robots' cells and the targets of robots on their way as
+        obstacles (its neighbour table without them; distances unchanged), so it routes the
+        others around them instead of planning moves the dependency graph would refuse. With
+        nobody lost or late the table is the episode's own."""
+        ex = self.executor
+        blocked = np.zeros(self.grid.size, dtype=bool)
+        blocked[ex.cells[ex.lost]] = True
+        moving = np.flatnonzero(ex.moving)
+        blocked[ex.moves[moving, ex.n_done[moving]]] = True
+        key = blocked.tobytes()
+        if key == self._blocked_key:
+            return
+        self._blocked_key = key
+        if self._shield_nbr is None:
+            self._shield_nbr = self.shield.nbr
+        self.shield.nbr = (self._shield_nbr if not blocked.any() else
+                           build_neighbors(self.grid | blocked.reshape(self.grid.shape)))
 
     def release(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         """(ids, (K, 2) cells): targets that may be sent now (their dependencies reported)."""
