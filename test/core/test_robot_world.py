@@ -115,3 +115,29 @@ def test_bad_reports_are_named():
     assert world.check_report(0, 0, 1.0, 1.0, 0.8) is None
     world.report([0], [[1, 0]], [1.0], 1.0)        # a cell robot 0 was never sent to
     assert world.refusals and world.positions[0].tolist() == [0, 0]
+
+
+@pytest.mark.parametrize("shield", ["naive", "cs-pibt"])
+def test_the_shield_routes_around_a_lost_robot(shield):
+    """Robot 1 goes silent in a corridor cell and is lost: the shield sees its cell as an
+    obstacle (no plan of a ready robot enters it), and the world never sends anyone there."""
+    from mapf_gpt_core.instances import Instance
+
+    grid = np.zeros((3, 5), dtype=bool)
+    starts = np.array([[1, 0], [1, 2]])
+    goals = np.array([[1, 4], [0, 2]])
+    world = RobotWorld(Instance(grid, starts, goals), shield=shield,
+                       options=ExecutionOptions(robot_timeout=1.0))
+    world.report([0], [[1, 0]], [1.5], 1.5)          # robot 0 alive, robot 1 silent
+    assert list(world.update(2.0)) == [1]
+    lost_cell = 1 * 5 + 2
+    for step in range(6):
+        world.observe()
+        world.decide(np.array([4, 0]))             # robot 0 wants to go right, through (1,2)
+        ids, cells = world.release(2.0 + step)
+        assert lost_cell not in (cells[:, 0] * 5 + cells[:, 1]).tolist()
+        if len(ids):
+            world.report(ids, cells, np.full(len(ids), 2.0 + step), 2.0 + step)
+        world.report([0], [world.positions[0]], [2.0 + step], 2.0 + step)
+        assert (world.shield.nbr[:, :] != lost_cell).all()   # nobody's neighbour any more
+    assert world.positions[1].tolist() == [1, 2]
