@@ -64,17 +64,6 @@ def add_robots_arguments(parser) -> None:
     add_options(g, FakeRobotOptions)
 
 
-def robots_from_args(args):
-    """(RobotsOptions, ExecutionOptions, FakeRobotOptions) of parsed `mapf-gpt fleet` options;
-    ConfigError for values out of range."""
-    from mapf_gpt_core.config import from_args
-    from mapf_gpt_core.fake_robots import FakeRobotOptions
-    from mapf_gpt_core.robot_world import ExecutionOptions
-
-    return (from_args(RobotsOptions, args), from_args(ExecutionOptions, args),
-            from_args(FakeRobotOptions, args))
-
-
 def world_argv(python: str, options: RobotsOptions, execution, simulator_module: str) -> list[str]:
     """The start of the world process's command line: the simulator, or the robots world node
     with its execution options."""

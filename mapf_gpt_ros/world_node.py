@@ -32,6 +32,7 @@ import time
 
 import numpy as np
 
+from mapf_gpt_core.episode import RolloutResult
 from mapf_gpt_core.robot_world import ExecutionOptions, RobotWorld, check_report
 from mapf_gpt_msgs.msg import FleetState
 from mapf_gpt_ros import simulator_node as sim
@@ -198,6 +199,7 @@ class RobotWorldNode(sim.SimulatorNode):
         world = self.world = RobotWorld(self.instance, int(self.instance_options.max_steps),
                                         self.shield, self.execution, now=self.now())
         world.refusals.update(self.early_refusals)
+        self.step0_unix_time = time.time()  # wall clock: the launcher's start-up time ends here
         self._apply_reports()
         latencies, missed_log = [], []
         self.publish_state(world, FleetState.STATUS_RUNNING, None, 0.0)
@@ -259,27 +261,26 @@ class RobotWorldNode(sim.SimulatorNode):
             max_step_latency_ms=float(lat.max()) if lat.size else 0.0)
         execution = world.execution_summary()
         execution["unknown_robot_topics"] = sorted(self.unknown_topics)
-        return {
-            "status": sim.STATUS_NAMES[status], "status_code": int(status),
-            "world": "robots", "metrics": metrics, "num_agents": self.num_agents,
-            "map": self.instance_options.map or "", "scen": self.instance_options.scen or "",
-            "seed": int(self.instance_options.seed),
+        n = self.num_agents
+        o = self.instance_options
+        result = RolloutResult(metrics, world.trajectory_array(),
+                               np.asarray(world.actions, dtype=np.int64).reshape(-1, n), {},
+                               np.asarray(world.policy_actions, dtype=np.int64).reshape(-1, n))
+        record = result.to_record(self.instance, map_spec=o.map, scen=o.scen, seed=o.seed,
+                                  max_steps=o.max_steps, shield=self.shield,
+                                  status=sim.STATUS_NAMES[status])
+        record.update({
+            "status_code": int(status), "world": "robots",
             "mode": "per-agent" if self.num_shards == 0 else f"{self.num_shards} shards",
-            "grid_shape": list(self.grid.shape),
-            "starts": np.asarray(self.instance.starts).tolist(),
-            "goals": np.asarray(self.instance.goals).tolist(),
-            "trajectory": world.trajectory_array().tolist(),
-            "shield": self.shield.describe(),
-            "actions": np.asarray(world.actions, dtype=np.int64).reshape(-1, self.num_agents).tolist(),
-            "policy_actions": np.asarray(world.policy_actions, dtype=np.int64).reshape(
-                -1, self.num_agents).tolist(),
-            "ready": np.asarray(world.ready_log, dtype=bool).reshape(-1, self.num_agents).tolist(),
+            "ready": np.asarray(world.ready_log, dtype=bool).reshape(-1, n).tolist(),
             "checkpoint_ids": list(inbox.checkpoint_ids),
             "execution": execution,
             "reports": self.report_log,
             "missed_per_step": missed_log,
             "step_latency_ms": [round(x, 4) for x in latencies],
-        }
+            "step0_unix_time": self.step0_unix_time,
+        })
+        return record
 
 
 def conv_pose_type():
