@@ -231,7 +231,7 @@ def _run_in_worker(task: Task) -> dict:
 # ---------------------------------------------------------------------------------------------
 # Results file: append-only, resumable
 
-def finished_keys(path: Path) -> set[tuple]:
+def finished_keys(path: Path, columns: tuple = COLUMNS) -> set[tuple]:
     """Key columns of every complete row of a results file. A last line cut by an interrupt
     (no newline) is removed first, so appending continues on a clean line."""
     if not path.exists():
@@ -246,18 +246,18 @@ def finished_keys(path: Path) -> set[tuple]:
     if not lines:
         return set()
     reader = csv.DictReader(lines)
-    if tuple(reader.fieldnames or ()) != COLUMNS:
-        raise BenchmarkError(f"{path} has columns {reader.fieldnames}, expected {list(COLUMNS)}")
+    if tuple(reader.fieldnames or ()) != tuple(columns):
+        raise BenchmarkError(f"{path} has columns {reader.fieldnames}, expected {list(columns)}")
     return {tuple(row[c] for c in KEY_COLUMNS) for row in reader}
 
 
 class ResultsWriter:
     """Appends rows to results.csv, header first when the file is new; flushed per row."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, columns: tuple = COLUMNS):
         new = not path.exists() or path.stat().st_size == 0
         self._file = open(path, "a", newline="")
-        self._writer = csv.DictWriter(self._file, fieldnames=COLUMNS, lineterminator="\n")
+        self._writer = csv.DictWriter(self._file, fieldnames=columns, lineterminator="\n")
         if new:
             self._writer.writeheader()
             self._file.flush()
@@ -350,8 +350,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="comma-separated agent counts for every chosen suite (default: each suite's own)")
     p.add_argument("--instances", type=int, default=None,
                    help="per suite and agent count: the suite's first N instances (default: all)")
-    p.add_argument("--algorithms", default=",".join(BASE_ALGORITHMS),
-                   help="comma-separated: policy, lacam*, pibt, baseline")
+    p.add_argument("--lifelong", action="store_true",
+                   help="the published lifelong scenarios (on_target restart, throughput); "
+                        "see training/benchmark_lifelong.py")
+    p.add_argument("--algorithms", default=None,
+                   help="comma-separated: policy, policy+naive, policy+cs-pibt, lacam*, pibt, baseline "
+                        f"(default {','.join(BASE_ALGORITHMS)}); with --lifelong: policy, "
+                        "policy+naive, policy+cs-pibt, pibt, search (default policy+cs-pibt,pibt,search)")
     p.add_argument("--weights", default=None,
                    help="checkpoint for `policy` (default: the shipped weights/default.pt)")
     p.add_argument("--lacam-time-limit", type=float, default=2.0, help="LaCAM* seconds per instance")
@@ -359,25 +364,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-seed", type=int, default=0, help="policy: seed of the action sampler (reset every episode)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads per worker")
-    p.add_argument("--out", default="out/benchmark", help="output folder: results.csv, plots, summary.md")
+    p.add_argument("--search-window", type=int, default=8,
+                   help="--lifelong search: steps planned ahead every step")
+    p.add_argument("--search-iterations", type=int, default=48,
+                   help="--lifelong search: LNS rounds per step")
+    p.add_argument("--search-neighbourhood", type=int, default=8,
+                   help="--lifelong search: agents replanned together per LNS round")
+    p.add_argument("--out", default=None,
+                   help="output folder: results.csv, plots, summary.md (default out/benchmark, "
+                        "with --lifelong out/benchmark-lifelong)")
     p.add_argument("--no-views", action="store_true", help="skip the plots and the summary")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
-    weights, weights_id = None, ""
-    if any(a.kind == "policy" for a in algorithms):
-        from mapf_gpt_core.model import read_checkpoint
-        from mapf_gpt_core.policy import ID_LENGTH
+def weights_and_id(path: str | None, needed: bool) -> tuple[str | None, str]:
+    """The weights file (the shipped one by default) and its id, when a policy runs."""
+    if not needed:
+        return None, ""
+    from mapf_gpt_core.model import read_checkpoint
+    from mapf_gpt_core.policy import ID_LENGTH
 
-        if args.weights is None:
-            from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
-            weights = str(DEFAULT_WEIGHTS)
-        else:
-            weights = args.weights
-        if not os.path.isfile(weights):
-            raise BenchmarkError(f"weights file {weights} does not exist")
-        weights_id = read_checkpoint(weights).sha256[:ID_LENGTH]  # CheckpointError if unusable
+    if path is None:
+        from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+        path = str(DEFAULT_WEIGHTS)
+    if not os.path.isfile(path):
+        raise BenchmarkError(f"weights file {path} does not exist")
+    return path, read_checkpoint(path).sha256[:ID_LENGTH]  # CheckpointError if unusable
+
+
+def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
+    weights, weights_id = weights_and_id(args.weights, any(a.kind == "policy" for a in algorithms))
     return Settings(weights, weights_id, float(args.lacam_time_limit), bool(args.greedy),
                     int(args.policy_seed), int(args.threads))
 
@@ -386,6 +402,9 @@ def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.model import CheckpointError
     from training.benchmark_suites import SuiteError, get_suite
 
+    if getattr(args, "lifelong", False):
+        from training.benchmark_lifelong import main as lifelong_main
+        return lifelong_main(args)
     try:
         suites = [s.strip() for s in args.suite.split(",") if s.strip()]
         if not suites:
@@ -393,7 +412,7 @@ def main(args: argparse.Namespace) -> int:
         for s in suites:
             get_suite(s)
         agents = parse_agents(args.agents)
-        algorithms = parse_algorithms(args.algorithms)
+        algorithms = parse_algorithms(args.algorithms or ",".join(BASE_ALGORITHMS))
         if args.instances is not None and args.instances < 1:
             raise BenchmarkError("--instances must be >= 1")
         if args.workers < 1 or args.threads < 1:
@@ -402,7 +421,7 @@ def main(args: argparse.Namespace) -> int:
             raise BenchmarkError("--lacam-time-limit must be positive")
         settings = _settings(args, algorithms)
         tasks = plan_tasks(suites, agents, args.instances, algorithms)
-        out = Path(args.out)
+        out = Path(args.out or "out/benchmark")
         out.mkdir(parents=True, exist_ok=True)
         check_settings(out, settings)
         results = out / RESULTS_FILE

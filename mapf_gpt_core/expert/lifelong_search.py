@@ -51,8 +51,8 @@ class SearchError(ValueError):
 @dataclass(frozen=True)
 class SearchConfig:
     """The `search` planner's settings (module docstring). Chosen on generated maps."""
-    window: int = 10          # steps planned ahead
-    iterations: int = 64      # LNS rounds per step
+    window: int = 8           # steps planned ahead
+    iterations: int = 48      # LNS rounds per step
     neighbourhood: int = 8    # agents replanned together in one round
     seed: int = 0             # the planner's own random stream
 

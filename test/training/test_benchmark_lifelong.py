@@ -1,0 +1,126 @@
+"""`mapf-gpt benchmark --lifelong`: the published scenarios, the results file, resume, the
+comparison with the published results."""
+import argparse
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from training import benchmark as bm
+from training import benchmark_lifelong as bl
+from training import benchmark_lifelong_views as views
+
+
+def _args(*argv):
+    p = argparse.ArgumentParser()
+    bm.add_arguments(p)
+    return p.parse_args(["--lifelong", *argv])
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_puzzle_scenarios_are_read_seed_major_with_their_settings():
+    data = bl.load_suite("puzzles")
+    assert data.agents == (2, 3, 4) and data.max_steps == 256
+    assert len(data.scenarios) == 160
+    keys = [(s.seed, s.map) for s in data.scenarios]
+    assert keys[:3] == [(0, "puzzle-00"), (0, "puzzle-01"), (0, "puzzle-02")]
+    assert keys[16] == (1, "puzzle-00") and keys == sorted(keys)
+    assert bl.load_suite("mazes").max_steps == 128  # as the published file says
+
+
+def test_an_instance_takes_the_first_n_starts_and_sequences():
+    sc = bl.load_suite("puzzles").scenarios[5]
+    inst = bl.build_instance("puzzles", sc, 3)
+    np.testing.assert_array_equal(inst.starts, sc.starts[:3])
+    np.testing.assert_array_equal(inst.goals, [t[0] for t in sc.targets[:3]])
+    for i in range(3):
+        np.testing.assert_array_equal(inst.source.sequence(i), sc.targets[i])
+
+
+def test_published_rows_name_each_instance():
+    rows = bl.published_rows("puzzles")
+    rhcr = [r for r in rows if r["algorithm"] == "RHCR"]
+    assert len(rhcr) == 480 and {r["agents"] for r in rhcr} == {2, 3, 4}
+    assert {(r["map"], r["seed"]) for r in rhcr} == {(s.map, s.seed) for s in bl.load_suite("puzzles").scenarios}
+
+
+def test_ratio_and_peers_use_only_the_instances_we_ran():
+    rows = [dict(suite="puzzles", map="puzzle-00", seed=0, agents=2, algorithm="search",
+                 runtime=2.56, throughput=0.5),
+            dict(suite="puzzles", map="puzzle-01", seed=0, agents=2, algorithm="search",
+                 runtime=2.56, throughput=0.3)]
+    published = {"puzzles": [
+        dict(algorithm="RHCR", map="puzzle-00", seed=0, agents=2, throughput=0.25),
+        dict(algorithm="RHCR", map="puzzle-01", seed=0, agents=2, throughput=0.15),
+        dict(algorithm="RHCR", map="puzzle-02", seed=0, agents=2, throughput=9.0),   # not run
+        dict(algorithm="Follower", map="puzzle-00", seed=0, agents=2, throughput=0.1),
+        dict(algorithm="RHCR", map="puzzle-00", seed=0, agents=3, throughput=9.0)]}  # other n
+    comp = views.compare(rows, published)
+    p = comp["puzzles"][2]
+    assert p["peers"]["RHCR"] == {("puzzle-00", 0): 0.25, ("puzzle-01", 0): 0.15}
+    assert views.ratio_to_reference(p["ours"]["search"], p["peers"]["RHCR"]) == (pytest.approx(2.0), 2)
+    assert views.ratio_to_reference(p["ours"]["search"], p["peers"]["Follower"]) == (pytest.approx(5.0), 1)
+    assert p["step_ms"]["search"] == pytest.approx(10.0)
+    text = views.summary_markdown(comp)
+    assert "| 2 | 2 | 0.400 | 2.000 | 10.0 | 0.200 | 0.100 (1) |" in text
+    assert math.isnan(views.ratio_to_reference({}, p["peers"]["RHCR"])[0])
+
+
+def test_tiny_lifelong_run_writes_rows_views_and_resumes(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    common = ("--suite", "puzzles", "--agents", "3", "--algorithms", "pibt,search",
+              "--search-iterations", "8", "--search-window", "5", "--out", str(out), "--quiet")
+    assert bm.main(_args(*common, "--instances", "2")) == 0
+    rows = _rows(out / "results.csv")
+    assert tuple(rows[0]) == bl.COLUMNS
+    assert [(r["map"], r["algorithm"]) for r in rows] == [
+        (m, a) for m in ("puzzle-00", "puzzle-01") for a in ("pibt", "search")]
+    for r in rows:
+        assert r["suite"] == "puzzles" and r["agents"] == "3" and r["weights"] == ""
+        # throughput is goals per step of the 256-step episode: a whole number of goals
+        assert float(r["throughput"]) * 256 == pytest.approx(round(float(r["throughput"]) * 256), abs=1e-3)
+        assert float(r["runtime"]) > 0
+    assert (out / "throughput.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = (out / "summary.md").read_text()
+    assert "## Puzzles" in summary and "search x RHCR" in summary and "RHCR" in summary
+    first = (out / "results.csv").read_text()
+    (out / "results.csv").write_text(first + "puzzles,puzzle-02,3,0,pibt,,0.0")  # a cut row
+    ran = []
+    real = bl.LifelongRunner.run
+    monkeypatch.setattr(bl.LifelongRunner, "run", lambda self, t: ran.append(t) or real(self, t))
+    assert bm.main(_args(*common, "--instances", "3", "--no-views")) == 0
+    assert [(t.map, t.algorithm) for t in ran] == [("puzzle-02", "pibt"), ("puzzle-02", "search")]
+    assert (out / "results.csv").read_text().startswith(first)
+    ran.clear()
+    assert bm.main(_args(*common, "--instances", "3", "--no-views")) == 0
+    assert ran == []
+    # other search settings: refused on the same folder
+    other = ("--suite", "puzzles", "--agents", "3", "--algorithms", "pibt,search",
+             "--search-iterations", "9", "--search-window", "5", "--out", str(out), "--quiet")
+    assert bm.main(_args(*other, "--instances", "3")) == 2
+
+
+def test_the_same_episode_gives_the_same_row():
+    settings = bl.LifelongSettings(None, "", False, 0, 1, 5, 8, 4)
+    task = bl.plan_tasks(["puzzles"], [4], 1, ["search"])[0]
+    a = bl.LifelongRunner(settings).run(task)
+    b = bl.LifelongRunner(settings).run(task)
+    assert a["throughput"] == b["throughput"] and a["SoC"] == b["SoC"]
+
+
+@pytest.mark.parametrize("argv,message", [
+    (("--suite", "forest"), "unknown suite 'forest'"),
+    (("--algorithms", "search,lacam*"), "unknown lifelong algorithm 'lacam*'"),
+    (("--algorithms", "pibt,pibt"), "names an algorithm twice"),
+    (("--suite", "puzzles", "--agents", "5", "--algorithms", "pibt"), "holds 4 agents, asked for 5"),
+    (("--suite", "puzzles", "--algorithms", "search", "--search-window", "0"), "window must be >= 1"),
+])
+def test_bad_lifelong_requests_are_one_line_errors(tmp_path, capsys, argv, message):
+    assert bm.main(_args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1

@@ -1,0 +1,400 @@
+"""`mapf-gpt benchmark --lifelong`: the POGEMA benchmark's published lifelong MAPF scenarios.
+
+The scenarios are the POGEMA benchmark's own (benchmarks/maps/pogema/lmapf/NN-suite-lmapf.yaml):
+per suite a list of scenarios, each one map, 64 or more starts (`agents_xy`) and one goal
+sequence per start (`targets_xy`). An instance with n agents takes the first n starts and
+sequences of a scenario; the episode follows POGEMA 1.4's lifelong rules (`on_target:
+restart`, soft collisions; mapf_gpt_core.lifelong) for the suite's `max_episode_steps` (256;
+128 for mazes, as the published files say), and its score is `avg_throughput`, goals reached
+per step.
+
+| suite | scenarios | agents | steps |
+| --- | --- | --- | --- |
+| random | 128 maps | 8, 16, 24, 32, 48, 64 | 256 |
+| mazes | 128 maps | 8, 16, 24, 32, 48, 64 | 128 |
+| warehouse | wfi_warehouse, seeds 0..127 | 32, 64, 96, 128, 160, 192 | 256 |
+| cities | 128 cities tiles | 64, 128, 192, 256 | 256 |
+| puzzles | 16 maps x seeds 0..9 | 2, 3, 4 | 256 |
+
+Scenarios are ordered seed-major (every map with seed 0 in the file's map order, then seed
+1, ...), so "the first N" of a suite covers as many maps as it can, as in the one-shot protocol.
+
+Algorithms: `policy` (the weights, sampled actions re-seeded per episode), `policy+naive` /
+`policy+cs-pibt` (through a collision shield), `pibt` (lifelong PIBT) and `search` (windowed
+PIBT + LNS; mapf_gpt_core.expert.lifelong_search documents the method, --search-* its
+settings). One CSV row per episode in DIR/results.csv: the one-shot columns (suite, map,
+agents, seed, algorithm, weights, CSR, ISR, SoC, makespan, runtime: wall seconds of the
+episode, planning or policy included) and `throughput`. Rows are appended and flushed as
+episodes finish; a rerun with the same DIR skips the rows it has. The plots and the summary
+(training/benchmark_lifelong_views.py) compare with the published per-episode results
+(benchmarks/published/lmapf/) on the same instances.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS_DIR = ROOT / "benchmarks" / "maps" / "pogema" / "lmapf"
+PUBLISHED_DIR = ROOT / "benchmarks" / "published" / "lmapf"
+
+ALGORITHMS = ("policy", "policy+naive", "policy+cs-pibt", "pibt", "search")
+DEFAULT_ALGORITHMS = "policy+cs-pibt,pibt,search"
+COLUMNS = ("suite", "map", "agents", "seed", "algorithm", "weights", "CSR", "ISR", "SoC",
+           "makespan", "runtime", "throughput")
+
+
+@dataclass(frozen=True)
+class LifelongSuite:
+    name: str
+    file: str           # scenarios file in SCENARIOS_DIR
+    published: str      # folder of PUBLISHED_DIR
+    maps_suite: str     # training.benchmark_suites suite whose map file holds the maps
+
+
+LIFELONG_SUITES: dict[str, LifelongSuite] = {s.name: s for s in (
+    LifelongSuite("random", "01-random-lmapf.yaml", "01-random", "random"),
+    LifelongSuite("mazes", "02-mazes-lmapf.yaml", "02-mazes", "mazes"),
+    LifelongSuite("warehouse", "03-warehouse-lmapf.yaml", "03-warehouse", "warehouse"),
+    LifelongSuite("cities", "04-movingai-lmapf.yaml", "04-movingai", "cities"),
+    LifelongSuite("puzzles", "05-puzzles-lmapf.yaml", "05-puzzles", "puzzles"),
+)}
+
+
+class LifelongBenchmarkError(ValueError):
+    """A lifelong benchmark request that cannot run (suite, agents, algorithm, files)."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    map: str
+    seed: int
+    starts: np.ndarray      # (M, 2) (row, col)
+    targets: tuple          # M goal sequences, each (L, 2)
+
+
+@dataclass(frozen=True)
+class SuiteData:
+    agents: tuple[int, ...]
+    max_steps: int
+    scenarios: tuple[Scenario, ...]   # seed-major order
+
+
+def get_lifelong_suite(name: str) -> LifelongSuite:
+    try:
+        return LIFELONG_SUITES[name]
+    except KeyError:
+        raise LifelongBenchmarkError(f"unknown suite {name!r}; choose from "
+                                     f"{', '.join(LIFELONG_SUITES)}") from None
+
+
+def _grid_values(value) -> list:
+    if isinstance(value, dict) and "grid_search" in value:
+        return list(value["grid_search"])
+    return [value]
+
+
+@functools.lru_cache(maxsize=None)
+def load_suite(name: str, scenarios_dir: str | None = None) -> SuiteData:
+    """A suite's agent counts, episode length and scenarios from its published YAML file."""
+    import yaml
+
+    suite = get_lifelong_suite(name)
+    path = Path(scenarios_dir or SCENARIOS_DIR) / suite.file
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise LifelongBenchmarkError(f"cannot read the {name} scenarios {path}: {e.strerror}") from None
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    data = yaml.load(text, Loader=loader)
+    try:
+        env = data["environment"]
+        agents = tuple(int(a) for a in _grid_values(env["num_agents"]))
+        steps = int(env["max_episode_steps"])
+        if env.get("on_target") != "restart":
+            raise LifelongBenchmarkError(f"{path}: on_target is {env.get('on_target')!r}, not restart")
+        map_order = [str(m) for m in _grid_values(env["map_name"])]
+        raw = data["scenarios"]
+        scenarios = []
+        for key, sc in raw.items():
+            starts = np.asarray(sc["agents_xy"], dtype=np.int64).reshape(-1, 2)
+            targets = tuple(np.asarray(t, dtype=np.int64).reshape(-1, 2) for t in sc["targets_xy"])
+            if len(targets) != len(starts):
+                raise LifelongBenchmarkError(f"{path}: {key} has {len(starts)} starts but "
+                                             f"{len(targets)} goal sequences")
+            scenarios.append(Scenario(str(sc["map_name"]), int(sc["seed"]), starts, targets))
+    except (KeyError, TypeError) as e:
+        raise LifelongBenchmarkError(f"{path}: not a POGEMA lifelong scenario file ({e!r})") from None
+    rank = {m: i for i, m in enumerate(map_order)}
+    scenarios.sort(key=lambda s: (s.seed, rank.get(s.map, len(rank)), s.map))
+    return SuiteData(agents, steps, tuple(scenarios))
+
+
+def build_instance(suite_name: str, scenario: Scenario, agents: int):
+    """The LifelongInstance of a scenario's first `agents` starts and goal sequences."""
+    from mapf_gpt_core.lifelong import GoalSequences, LifelongInstance
+    from training.benchmark_suites import load_maps
+
+    suite = get_lifelong_suite(suite_name)
+    maps = load_maps(suite.maps_suite)
+    if scenario.map not in maps:
+        raise LifelongBenchmarkError(f"suite {suite_name}: map {scenario.map} is not in the map set")
+    if agents > len(scenario.starts):
+        raise LifelongBenchmarkError(f"suite {suite_name}: scenario of {scenario.map} seed "
+                                     f"{scenario.seed} has {len(scenario.starts)} agents, asked for {agents}")
+    return LifelongInstance(maps[scenario.map].grid, scenario.starts[:agents], None,
+                            GoalSequences(scenario.targets[:agents]),
+                            name=f"{scenario.map}#{scenario.seed}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Episodes
+
+@dataclass(frozen=True)
+class LifelongSettings:
+    """What every worker needs; `recorded()` is what a resumed DIR must agree on."""
+    weights: str | None
+    weights_id: str
+    greedy: bool
+    policy_seed: int
+    threads: int
+    search_window: int = 8
+    search_iterations: int = 48
+    search_neighbourhood: int = 8
+
+    def recorded(self) -> dict:
+        return {"lifelong": True, "greedy": self.greedy, "policy_seed": self.policy_seed,
+                "search_window": self.search_window, "search_iterations": self.search_iterations,
+                "search_neighbourhood": self.search_neighbourhood}
+
+    def search_config(self):
+        from mapf_gpt_core.expert.lifelong_search import SearchConfig
+        return SearchConfig(self.search_window, self.search_iterations, self.search_neighbourhood)
+
+
+@dataclass(frozen=True)
+class LifelongTask:
+    suite: str
+    index: int        # scenario index in the suite's seed-major order
+    map: str
+    agents: int
+    seed: int
+    algorithm: str
+    max_steps: int
+
+    def key(self, weights_id: str) -> tuple:
+        w = weights_id if self.algorithm.startswith("policy") else ""
+        return (self.suite, self.map, str(self.agents), str(self.seed), self.algorithm, w)
+
+
+def planner_episode(instance, planner, max_steps: int) -> dict:
+    """Drive a LifelongSimulator with a planner's `step(positions, goals) -> actions`."""
+    from mapf_gpt_core.lifelong import LifelongSimulator
+
+    sim = LifelongSimulator(instance, max_steps, keep_history=False)
+    while not sim.done:
+        sim.step(planner.step(sim.positions, sim.goals))
+    return sim.metrics()
+
+
+def make_planner(algorithm: str, grid, settings: LifelongSettings):
+    from mapf_gpt_core.expert.lifelong_search import LifelongPIBT, WindowedSearch
+
+    if algorithm == "pibt":
+        return LifelongPIBT(grid, seed=0)
+    if algorithm == "search":
+        return WindowedSearch(grid, settings.search_config())
+    raise LifelongBenchmarkError(f"{algorithm!r} is not a planner")
+
+
+class LifelongRunner:
+    """Runs tasks in one process; the policy loaded once, each kernel compiled before timing."""
+
+    def __init__(self, settings: LifelongSettings):
+        self.settings = settings
+        self._policy = None
+        self._warm: set[str] = set()
+
+    def policy(self):
+        if self._policy is None:
+            import torch
+
+            from mapf_gpt_core.policy import Policy
+
+            torch.set_num_threads(self.settings.threads)
+            self._policy = Policy(self.settings.weights, device="cpu", greedy=self.settings.greedy,
+                                  seed=self.settings.policy_seed)
+        return self._policy
+
+    def _episode(self, algorithm: str, instance, max_steps: int) -> dict:
+        if algorithm.startswith("policy"):
+            from mapf_gpt_core.rollout import rollout
+
+            shield = algorithm.partition("+")[2] or None
+            return rollout(instance, self.policy(), max_steps=max_steps, keep_trajectory=False,
+                           shield=shield).metrics
+        return planner_episode(instance, make_planner(algorithm, instance.grid, self.settings),
+                               max_steps)
+
+    def run(self, task: LifelongTask) -> dict:
+        scenario = load_suite(task.suite).scenarios[task.index]
+        instance = build_instance(task.suite, scenario, task.agents)
+        if task.algorithm not in self._warm:
+            self._episode(task.algorithm, instance, min(task.max_steps, 4))
+            self._warm.add(task.algorithm)
+        t0 = time.perf_counter()
+        m = self._episode(task.algorithm, instance, task.max_steps)
+        runtime = time.perf_counter() - t0
+        weights = self.settings.weights_id if task.algorithm.startswith("policy") else ""
+        return {"suite": task.suite, "map": task.map, "agents": task.agents, "seed": task.seed,
+                "algorithm": task.algorithm, "weights": weights, "CSR": float(m["CSR"]),
+                "ISR": round(float(m["ISR"]), 6), "SoC": int(m["SoC"]),
+                "makespan": int(m["makespan"]), "runtime": round(runtime, 4),
+                "throughput": round(float(m["avg_throughput"]), 6)}
+
+
+_WORKER: LifelongRunner | None = None
+
+
+def _init_worker(settings: LifelongSettings) -> None:
+    global _WORKER
+    _WORKER = LifelongRunner(settings)
+
+
+def _run_in_worker(task: LifelongTask) -> dict:
+    return _WORKER.run(task)
+
+
+def plan_tasks(suites: list[str], agents: list[int] | None, instances: int | None,
+               algorithms: list[str]) -> list[LifelongTask]:
+    """Every (scenario, agents, algorithm) of the request; an agent count above what a
+    scenario holds is an error before anything runs."""
+    tasks = []
+    for name in suites:
+        data = load_suite(name)
+        counts = agents or list(data.agents)
+        chosen = list(enumerate(data.scenarios))[:instances]
+        for n in counts:
+            for idx, sc in chosen:
+                if n > len(sc.starts):
+                    raise LifelongBenchmarkError(f"suite {name}: the scenario of {sc.map} seed "
+                                                 f"{sc.seed} holds {len(sc.starts)} agents, asked for {n}")
+            tasks += [LifelongTask(name, idx, sc.map, n, sc.seed, a, data.max_steps)
+                      for idx, sc in chosen for a in algorithms]
+    return tasks
+
+
+def parse_algorithms(text: str) -> list[str]:
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    if not names:
+        raise LifelongBenchmarkError("--algorithms is empty")
+    for n in names:
+        if n not in ALGORITHMS:
+            raise LifelongBenchmarkError(f"unknown lifelong algorithm {n!r}; choose from "
+                                         f"{', '.join(ALGORITHMS)}")
+    if len(set(names)) != len(names):
+        raise LifelongBenchmarkError(f"--algorithms names an algorithm twice: {text!r}")
+    return names
+
+
+def run_tasks(tasks, settings: LifelongSettings, writer, workers: int, progress: bool = True) -> int:
+    from tqdm import tqdm
+
+    done = 0
+    with tqdm(total=len(tasks), unit="episode", disable=not progress, file=sys.stderr,
+              dynamic_ncols=True, smoothing=0.05,
+              mininterval=0.5 if sys.stderr.isatty() else 30.0) as bar:
+        if workers <= 1:
+            runner = LifelongRunner(settings)
+            for task in tasks:
+                writer.write(runner.run(task))
+                done += 1
+                bar.update(1)
+            return done
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(settings,)) as pool:
+            for row in pool.imap_unordered(_run_in_worker, tasks, chunksize=1):
+                writer.write(row)
+                done += 1
+                bar.update(1)
+    return done
+
+
+def main(args) -> int:
+    """`mapf-gpt benchmark --lifelong` (the options of training.benchmark.add_arguments)."""
+    from mapf_gpt_core.expert.lifelong_search import SearchError
+    from mapf_gpt_core.model import CheckpointError
+    from training.benchmark import (BenchmarkError, ResultsWriter, check_settings, finished_keys,
+                                    parse_agents, weights_and_id)
+    from training.benchmark_suites import SuiteError
+
+    try:
+        suites = [s.strip() for s in args.suite.split(",") if s.strip()]
+        if not suites:
+            raise LifelongBenchmarkError("--suite is empty")
+        for s in suites:
+            get_lifelong_suite(s)
+        agents = parse_agents(args.agents)
+        algorithms = parse_algorithms(args.algorithms or DEFAULT_ALGORITHMS)
+        if args.instances is not None and args.instances < 1:
+            raise LifelongBenchmarkError("--instances must be >= 1")
+        if args.workers < 1 or args.threads < 1:
+            raise LifelongBenchmarkError("--workers and --threads must be >= 1")
+        weights, weights_id = weights_and_id(args.weights, any(a.startswith("policy") for a in algorithms))
+        settings = LifelongSettings(weights, weights_id, bool(args.greedy), int(args.policy_seed),
+                                    int(args.threads), int(args.search_window),
+                                    int(args.search_iterations), int(args.search_neighbourhood))
+        settings.search_config()  # SearchError on bad settings
+        tasks = plan_tasks(suites, agents, args.instances, algorithms)
+        out = Path(args.out or "out/benchmark-lifelong")
+        out.mkdir(parents=True, exist_ok=True)
+        check_settings(out, settings)
+        results = out / "results.csv"
+        finished = finished_keys(results, COLUMNS)
+    except (LifelongBenchmarkError, BenchmarkError, SuiteError, CheckpointError, SearchError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    todo = [t for t in tasks if t.key(settings.weights_id) not in finished]
+    print(f"lifelong: {len(tasks)} episodes requested, {len(tasks) - len(todo)} already in "
+          f"{results}, running {len(todo)} with {args.workers} worker(s)"
+          + (f"; weights {settings.weights} (id {settings.weights_id})" if settings.weights else ""),
+          flush=True)
+    writer = ResultsWriter(results, COLUMNS)
+    t0 = time.perf_counter()
+    try:
+        run_tasks(todo, settings, writer, args.workers, progress=not args.quiet)
+    finally:
+        writer.close()
+    print(f"finished in {time.perf_counter() - t0:.1f} s", flush=True)
+    if not args.no_views:
+        from training.benchmark_lifelong_views import load_results, write_views
+
+        written = write_views(load_results(results), out)
+        print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def published_rows(suite_name: str, published_dir: str | None = None) -> list[dict]:
+    """The published per-episode results of a suite: dicts of algorithm, map, seed, agents,
+    throughput (fields a file leaves out are the suite's fixed environment values)."""
+    suite = get_lifelong_suite(suite_name)
+    folder = Path(published_dir or PUBLISHED_DIR) / suite.published
+    data = load_suite(suite_name)
+    fixed_maps = {s.map for s in data.scenarios}
+    default_map = next(iter(fixed_maps)) if len(fixed_maps) == 1 else None
+    out = []
+    for path in sorted(folder.glob("*.json")):
+        for r in json.loads(path.read_text()):
+            env = r["env_grid_search"]
+            out.append({"algorithm": str(r["algorithm"]), "map": str(env.get("map_name", default_map)),
+                        "seed": int(env.get("seed", 0)), "agents": int(env["num_agents"]),
+                        "throughput": float(r["metrics"]["avg_throughput"])})
+    return out
