@@ -9,6 +9,7 @@
 set -u
 cd "$(dirname "$0")/.."
 OUT=runs/lifelong
+export MAPF_GPT_LMAPF_CACHE="$PWD/$OUT/cache"
 mkdir -p "$OUT"
 run() {  # DIR ALGORITHMS INSTANCES
   .venv/bin/mapf-gpt benchmark --lifelong --algorithms "$2" --instances "$3" \

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -100,17 +101,77 @@ def _grid_values(value) -> list:
     return [value]
 
 
-@functools.lru_cache(maxsize=None)
+CACHE_ENV = "MAPF_GPT_LMAPF_CACHE"  # folder for parsed scenario files (the run's --out sets it)
+
+
+def _cache_path(cache_dir, path: Path, digest: str) -> Path | None:
+    return None if not cache_dir else Path(cache_dir) / f".{path.stem}-{digest[:16]}.npz"
+
+
+def _save_cache(target: Path, data: SuiteData) -> None:
+    """The parsed scenarios as flat arrays (the YAML takes tens of seconds to parse)."""
+    sc = data.scenarios
+    lens = np.array([len(t) for s in sc for t in s.targets], dtype=np.int64)
+    tmp = target.with_name(target.name + ".tmp.npz")
+    np.savez(tmp, agents=np.array(data.agents), max_steps=np.array(data.max_steps),
+             maps=np.array([s.map for s in sc]), seeds=np.array([s.seed for s in sc]),
+             counts=np.array([len(s.starts) for s in sc]),
+             starts=np.concatenate([s.starts for s in sc]), lens=lens,
+             targets=np.concatenate([t for s in sc for t in s.targets]))
+    tmp.replace(target)
+
+
+def _load_cache(target: Path) -> SuiteData:
+    z = np.load(target)
+    counts, lens, starts, targets = z["counts"], z["lens"], z["starts"], z["targets"]
+    a_off = np.concatenate([[0], np.cumsum(counts)])
+    t_off = np.concatenate([[0], np.cumsum(lens)])
+    scenarios = []
+    for k, (m, seed) in enumerate(zip(z["maps"], z["seeds"])):
+        ids = range(a_off[k], a_off[k + 1])
+        scenarios.append(Scenario(str(m), int(seed), starts[a_off[k]:a_off[k + 1]],
+                                  tuple(targets[t_off[i]:t_off[i + 1]] for i in ids)))
+    return SuiteData(tuple(int(a) for a in z["agents"]), int(z["max_steps"]), tuple(scenarios))
+
+
 def load_suite(name: str, scenarios_dir: str | None = None) -> SuiteData:
-    """A suite's agent counts, episode length and scenarios from its published YAML file."""
+    """A suite's agent counts, episode length and scenarios from its published YAML file
+    (parsed once per process; with $MAPF_GPT_LMAPF_CACHE set, once per file content: the
+    parsed arrays are kept there, keyed by the file's SHA-256)."""
+    return _load_suite(name, scenarios_dir, os.environ.get(CACHE_ENV) or None)
+
+
+@functools.lru_cache(maxsize=None)
+def _load_suite(name: str, scenarios_dir: str | None, cache_dir: str | None) -> SuiteData:
+    import hashlib
+
     import yaml
 
     suite = get_lifelong_suite(name)
     path = Path(scenarios_dir or SCENARIOS_DIR) / suite.file
     try:
-        text = path.read_text()
+        raw_bytes = path.read_bytes()
     except OSError as e:
         raise LifelongBenchmarkError(f"cannot read the {name} scenarios {path}: {e.strerror}") from None
+    cached = _cache_path(cache_dir, path, hashlib.sha256(raw_bytes).hexdigest())
+    if cached is not None and cached.exists():
+        try:
+            return _load_cache(cached)
+        except (OSError, ValueError, KeyError):
+            pass  # unreadable: parse again and rewrite it
+    data = _parse_suite(path, raw_bytes.decode())
+    if cached is not None:
+        try:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            _save_cache(cached, data)
+        except OSError:
+            pass  # a cache that cannot be written only costs time
+    return data
+
+
+def _parse_suite(path: Path, text: str) -> SuiteData:
+    import yaml
+
     loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     data = yaml.load(text, Loader=loader)
     try:
@@ -353,9 +414,10 @@ def main(args) -> int:
                                     int(args.threads), int(args.search_window),
                                     int(args.search_iterations), int(args.search_neighbourhood))
         settings.search_config()  # SearchError on bad settings
-        tasks = plan_tasks(suites, agents, args.instances, algorithms)
         out = Path(args.out or "out/benchmark-lifelong")
         out.mkdir(parents=True, exist_ok=True)
+        os.environ.setdefault(CACHE_ENV, str(out.resolve()))  # inherited by the workers
+        tasks = plan_tasks(suites, agents, args.instances, algorithms)
         check_settings(out, settings)
         results = out / "results.csv"
         finished = finished_keys(results, COLUMNS)

@@ -211,3 +211,44 @@ def write_views(rows: list[dict], out_dir, published: dict | None = None) -> lis
     path.write_text(summary_markdown(comp))
     written.append(path)
     return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Merge lifelong results files (e.g. one per algorithm run side by side) into one
+    results.csv under --out and write the views there."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m training.benchmark_lifelong_views",
+                                description=main.__doc__)
+    p.add_argument("results", nargs="+", help="results.csv files of `mapf-gpt benchmark --lifelong`")
+    p.add_argument("--out", required=True, help="folder for the merged results.csv and the views")
+    args = p.parse_args(argv)
+    rows, header = [], None
+    for path in args.results:
+        try:
+            with open(path, newline="") as f:
+                reader = csv.DictReader(f)
+                if header is None:
+                    header = reader.fieldnames
+                elif reader.fieldnames != header:
+                    print(f"error: {path} has columns {reader.fieldnames}, expected {header}",
+                          file=sys.stderr)
+                    return 2
+                rows += list(reader)
+        except OSError as e:
+            print(f"error: cannot read {path}: {e.strerror}", file=sys.stderr)
+            return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=header, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    written = write_views(load_results(out / "results.csv"), out)
+    print("wrote " + ", ".join(str(p) for p in [out / "results.csv", *written]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
