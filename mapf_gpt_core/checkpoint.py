@@ -31,6 +31,16 @@ _WRAPPER_PREFIXES = ("_orig_mod.", "module.")
 # published MAPF-GPT (85M) has 12 layers of width 768 and 12 heads.
 MAX_SIZES = {"n_layer": 256, "n_embd": 16384, "n_head": 1024}
 
+# The only tensors a state dict may hold: dense, strided CPU-loadable storage of the float
+# dtypes the model computes in. Sparse, quantized, meta, nested and float8 tensors are
+# refused before any value is looked at (torch's own checks crash on several of them).
+WEIGHT_DTYPES = (torch.float32, torch.float16, torch.bfloat16)
+
+# The largest magnitude a weight may have. Trained MAPF-GPT weights stay below 10 (the
+# shipped 2M model's largest is about 5); past this bound the products of a forward pass
+# overflow to inf and the softmax to NaN, so a file holding such values is refused at load.
+MAX_ABS_WEIGHT = 1e4
+
 
 class CheckpointError(ValueError):
     """A weights file that cannot be used: missing, unreadable, foreign, or mismatched."""
@@ -126,6 +136,10 @@ def _check_state_dict(path: Path, config: GPTConfig, state: object) -> dict:
     bad = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
     if bad:
         raise CheckpointError(f"{path}: state dict entries are not tensors: {bad[:3]}")
+    kinds = [f"{k} ({_tensor_kind(v)})" for k, v in state.items() if _tensor_kind(v) is not None]
+    if kinds:
+        raise CheckpointError(f"{path}: only dense float32/float16/bfloat16 tensors are "
+                              f"accepted, found {', '.join(kinds[:3])}")
     # Old nanoGPT runs (no flash attention) saved the causal-mask buffer `attn.bias`; it is
     # not a parameter of the non-causal model and is ignored when bias=False.
     if not config.bias:
@@ -154,10 +168,32 @@ def _check_state_dict(path: Path, config: GPTConfig, state: object) -> dict:
               for k, v in expected.items() if state[k].shape != v]
     if shapes:
         raise CheckpointError(f"{path}: tensor shapes do not match model_args: {shapes[:3]}")
-    nonfinite = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    nonfinite = [k for k, v in state.items() if not torch.isfinite(v).all()]
     if nonfinite:
         raise CheckpointError(f"{path}: non-finite values (NaN/inf) in {nonfinite[:3]}")
+    huge = [f"{k} (|w| up to {float(v.abs().max()):.3g})" for k, v in state.items()
+            if v.numel() and float(v.abs().max()) > MAX_ABS_WEIGHT]
+    if huge:
+        raise CheckpointError(f"{path}: weights beyond the sane magnitude {MAX_ABS_WEIGHT:g} "
+                              f"(a forward pass would overflow): {huge[:3]}")
     return state
+
+
+def _tensor_kind(t: torch.Tensor) -> str | None:
+    """None for a dense strided tensor of a WEIGHT_DTYPES dtype, else what it is instead."""
+    if t.is_meta or t.device.type == "meta":
+        return "meta tensor, no data"
+    if t.layout != torch.strided or t.is_sparse:
+        return f"layout {str(t.layout).replace('torch.', '')}"
+    if getattr(t, "is_nested", False):
+        return "nested tensor"
+    if t.is_quantized:
+        return f"quantized {str(t.dtype).replace('torch.', '')}"
+    if type(t) not in (torch.Tensor, torch.nn.Parameter):
+        return f"tensor subclass {type(t).__name__}"
+    if t.dtype not in WEIGHT_DTYPES:
+        return f"dtype {str(t.dtype).replace('torch.', '')}"
+    return None
 
 
 def _check_file(path: Path) -> None:

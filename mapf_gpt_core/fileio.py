@@ -5,7 +5,13 @@ no temporary file behind.
 `check_writable` / `check_writable_folder` let a command refuse an output it could never write
 before it starts the work; both raise `OutputError`, an OSError whose message names the path
 and the reason (a directory where a file should be, a file where a folder should be, no
-permission, a read-only file system).
+permission, a read-only file system). `check_distinct` refuses an output that is, or aliases
+(the same inode through a hard or symbolic link), an input or another output of the same
+command, so a result never replaces what it was computed from.
+
+Inputs: `check_input_file` accepts only a regular file no larger than a bound, before a byte
+is read (a FIFO, a device such as /dev/zero, a folder or a huge sparse file is one
+`InputFileError`); `read_bounded` reads such a file whole.
 """
 from __future__ import annotations
 
@@ -13,6 +19,7 @@ import errno
 import hashlib
 import json
 import os
+import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -25,6 +32,109 @@ class OutputError(OSError):
     def __init__(self, message: str, code: int | None = None):
         super().__init__(message)
         self.errno = code
+
+
+class InputFileError(ValueError):
+    """An input file that is not read: missing, not a regular file, or larger than its bound.
+    str() is one line naming the path and the reason."""
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def check_input_file(path, what: str = "input", max_bytes: int | None = None) -> os.stat_result:
+    """The stat of `path` (symbolic links followed) when it is a regular file of at most
+    `max_bytes` bytes; else InputFileError naming it. Nothing is opened, so a FIFO cannot
+    block and a device cannot stream without end."""
+    path = os.fspath(path)
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise InputFileError(f"cannot read {what} {path!r}: {e.strerror or e}") from e
+    if not stat.S_ISREG(st.st_mode):
+        raise InputFileError(f"{what} {path!r} is {_kind(st.st_mode)}, not a regular file")
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise InputFileError(f"{what} {path!r} is {st.st_size:,} bytes, more than the limit of "
+                             f"{max_bytes:,} bytes")
+    return st
+
+
+def read_bounded(path, what: str, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most `max_bytes` (`check_input_file`), opened without
+    blocking and checked again on the open file (it may have been swapped since the stat)."""
+    check_input_file(path, what, max_bytes)
+    try:
+        fd = os.open(os.fspath(path), os.O_RDONLY | os.O_NONBLOCK)
+    except OSError as e:
+        raise InputFileError(f"cannot read {what} {os.fspath(path)!r}: {e.strerror or e}") from e
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise InputFileError(f"{what} {os.fspath(path)!r} is {_kind(st.st_mode)}, not a "
+                                 f"regular file")
+        data = f.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise InputFileError(f"{what} {os.fspath(path)!r} is more than the limit of "
+                             f"{max_bytes:,} bytes")
+    return data
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def read_json(path, what: str, max_bytes: int):
+    """A JSON file read through `read_bounded`; NaN / Infinity (not JSON, though Python's
+    json module writes and reads them) and malformed text are InputFileError."""
+    data = read_bounded(path, what, max_bytes)
+    try:
+        return json.loads(data, parse_constant=_refuse_constant)
+    except (ValueError, UnicodeDecodeError) as e:
+        raise InputFileError(f"{what} {os.fspath(path)!r} is not valid JSON: {e}") from e
+
+
+def finite_json(obj):
+    """`obj` with every non-finite float (inf, NaN, which JSON cannot hold) replaced by None."""
+    if isinstance(obj, float):
+        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    return obj
+
+
+def _identity(path) -> tuple:
+    """What makes two paths one file: the (device, inode) of an existing one (hard and
+    symbolic links alike), else its resolved path."""
+    try:
+        st = os.stat(path)
+        return ("inode", st.st_dev, st.st_ino)
+    except OSError:
+        return ("path", os.path.realpath(path))
+
+
+def check_distinct(outputs: dict, inputs: dict | None = None) -> None:
+    """OutputError when an output path (option -> path; None skipped) is, or aliases, one of
+    `inputs` or another output: writing it would replace what the command reads or writes."""
+    seen: dict[tuple, str] = {}
+    for option, path in (inputs or {}).items():
+        if path is not None and os.path.exists(path):  # (a generator spec names no file)
+            seen.setdefault(_identity(path), f"the input {option} {path}")
+    for option, path in outputs.items():
+        if path is None:
+            continue
+        key = _identity(path)
+        if key in seen:
+            raise OutputError(f"cannot write {option} {path}: it is {seen[key]} (the same file); "
+                              f"choose another path", errno.EEXIST)
+        seen[key] = f"the output {option} {path}"
 
 
 def _reason(exc: OSError, folder) -> str:
@@ -166,8 +276,13 @@ def atomic_write(path, write, mode: int = 0o644) -> Path:
 
 
 def atomic_write_json(path, obj, indent: int | None = 1) -> Path:
-    """`obj` as JSON (one trailing newline) through `atomic_write`."""
-    data = (json.dumps(obj, indent=indent) + "\n").encode()
+    """`obj` as JSON (one trailing newline) through `atomic_write`. Always valid JSON: a
+    non-finite float (inf, NaN) is written as null."""
+    try:
+        text = json.dumps(obj, indent=indent, allow_nan=False)
+    except ValueError:  # inf or NaN somewhere: JSON has no such number
+        text = json.dumps(finite_json(obj), indent=indent, allow_nan=False)
+    data = (text + "\n").encode()
     return atomic_write(path, lambda f: f.write(data))
 
 

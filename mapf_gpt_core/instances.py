@@ -20,13 +20,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .fileio import atomic_write
+from .fileio import atomic_write, read_bounded
 from .maps import MapData, connected_components, load_map
 
 _MAX_ROUNDS = 64
 # .scen columns after the map name, and the bound on the integer ones (cells are int32 elsewhere)
 _SCEN_COLUMNS = ("bucket", "map width", "map height", "start_x", "start_y", "goal_x", "goal_y", "optimal")
 _SCEN_INT_LIMIT = 2 ** 31
+# The largest .scen read: a regular file of at most this many bytes (a MovingAI line is about
+# 40 bytes, so this is millions of agents); checked before a byte is read.
+MAX_SCEN_BYTES = 256 << 20
 
 
 @dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
@@ -431,8 +434,7 @@ def read_scen(path, num_agents: int | None = None) -> ScenData:
     """Read a MovingAI `.scen`; with `num_agents`, only its first N agent lines."""
     path = os.fspath(path)
     try:
-        with open(path) as f:
-            lines = f.read().splitlines()
+        lines = read_bounded(path, "scen file", MAX_SCEN_BYTES).decode().splitlines()
     except (OSError, UnicodeDecodeError) as e:
         raise ValueError(f"cannot read scen file {path!r}: {e}") from e
     body = [(i + 1, line) for i, line in enumerate(lines) if line.strip()]
@@ -495,12 +497,26 @@ def write_scen(path, instance: Instance, map_file: str, optimal=None, bucket_siz
     atomic_write(path, lambda f: f.write(data))
 
 
+def check_agent_count(num_agents) -> int:
+    """ValueError unless `num_agents` is an integer from 1 to MAX_CELLS (no map has more free
+    cells), checked before any array is sized by it."""
+    from .maps import MAX_CELLS
+
+    if isinstance(num_agents, bool) or not isinstance(num_agents, (int, np.integer)):
+        raise ValueError(f"the number of agents must be an integer, got {num_agents!r}")
+    if not 1 <= int(num_agents) <= MAX_CELLS:
+        raise ValueError(f"the number of agents must be from 1 to {MAX_CELLS:,} (the most cells a map "
+                         f"may have), got {int(num_agents):,}")
+    return int(num_agents)
+
+
 def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_distance: int | None = None) -> Instance:
     """What every CLI uses for --map / --scen / --agents / --seed.
 
     With `scen`, the first `num_agents` agents of that file on `map_spec` (or, when `map_spec`
     is None, on the map file the scen names, looked up beside the scen). Without, a generated
     instance on `load_map(map_spec, seed)`."""
+    check_agent_count(num_agents)
     if scen is not None:
         data = read_scen(scen, num_agents)
         if map_spec is None:

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .fileio import atomic_write
+from .fileio import atomic_write, read_bounded
 
 GENERATORS = ("random", "maze", "perfect-maze", "warehouse", "empty")
 
@@ -243,8 +243,7 @@ def read_movingai_map(path) -> MapData:
     path = os.fspath(path)
     _check_file_size(path)
     try:
-        with open(path) as f:
-            lines = f.read().splitlines()
+        lines = read_bounded(path, "MovingAI map", _MAX_FILE_BYTES).decode().splitlines()
     except (OSError, UnicodeDecodeError) as e:
         raise ValueError(f"cannot read MovingAI map {path!r}: {e}") from e
     header: dict[str, str] = {}
@@ -669,8 +668,7 @@ def _load_file(path: str) -> MapData:
                          f"nor an existing file")
     _check_file_size(path)
     try:
-        with open(path) as f:
-            text = f.read()
+        text = read_bounded(path, "map file", _MAX_FILE_BYTES).decode()
     except (OSError, UnicodeDecodeError) as e:
         raise ValueError(f"cannot read map file {path!r}: {e}") from e
     first = next((line.strip() for line in text.splitlines() if line.strip()), "")

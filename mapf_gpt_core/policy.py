@@ -40,6 +40,12 @@ PRECISIONS = ("auto", "float32", "bfloat16", "bfloat16-full")
 DEFAULT_BATCH_SIZE = {"cpu": 256, "cuda": 8192, "mps": 1024}
 
 
+class PolicyOutputError(ArithmeticError):
+    """The model's output is not a distribution (non-finite logits): the weights overflow on
+    this input. The caller reports it (a command: one line; a node: its log) and acts no
+    further on that batch."""
+
+
 def resolve_device(device: Union[str, torch.device, None] = None) -> torch.device:
     """None -> CUDA, then MPS, then CPU. A named device that is not available is an error."""
     if device is None or str(device) == "auto":
@@ -318,6 +324,7 @@ class Policy:
         with self._lock, torch.inference_mode():
             # sampled in the same chunks as the batches, so the generator is drawn alike
             for logits in self._all_logits(tokens).split(self.batch_size):
+                self._check_logits(logits)
                 softmax = torch.softmax(logits, dim=1)
                 if want_probabilities:
                     probabilities.append(softmax)
@@ -330,6 +337,13 @@ class Policy:
             dist = torch.cat(probabilities).cpu().numpy() if want_probabilities else None
         return out.numpy(), dist
 
+    def _check_logits(self, logits: torch.Tensor) -> None:
+        bad = ~torch.isfinite(logits).all(dim=1)
+        if bool(bad.any()):
+            raise PolicyOutputError(
+                f"checkpoint {self._checkpoint_id}: the policy's output is not a distribution "
+                f"(non-finite logits for {int(bad.sum())} of {logits.shape[0]} observations)")
+
     def __repr__(self) -> str:
         c = self._model.config
         precision = str(self.precision).replace("torch.", "") + ("-full" if self.full_bf16 else "")
@@ -338,5 +352,5 @@ class Policy:
                 f"checkpoint_id={self._checkpoint_id})")
 
 
-__all__ = ["Policy", "CheckpointError", "distinct_rows", "resolve_device", "native_bf16",
+__all__ = ["Policy", "CheckpointError", "PolicyOutputError", "distinct_rows", "resolve_device", "native_bf16",
            "resolve_precision"]

@@ -212,7 +212,9 @@ def main(args) -> int:
             return 2
     # before the instance, the weights or any process: a result that cannot be written is refused
     if status := check_outputs(files={"--output": fleet.output, "--record": fleet.record},
-                               folders={"--log-dir": fleet.log_dir}):
+                               folders={"--log-dir": fleet.log_dir},
+                               inputs={"--weights": policy_options.weights or DEFAULT_WEIGHTS, "--map": instance_options.map,
+                                       "--scen": instance_options.scen}):
         return status
     try:
         instance = instance_options.make()

@@ -192,8 +192,9 @@ def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.fileio import OutputError, atomic_write_json
+    from mapf_gpt_core.policy import PolicyOutputError
 
-    if status := check_outputs(files={"--json": args.json}):  # before any episode is played
+    if status := check_outputs(files={"--json": args.json}, inputs={"--weights": args.weights}):  # before any episode is played
         return status
     from mapf_gpt_core.shield import shield_config
     try:
@@ -228,7 +229,7 @@ def main(args: argparse.Namespace) -> int:
         print(table_header(expert is not None), flush=True)
         rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
                                expert, progress=True, shield=shield)
-    except (CheckpointError, ConfigError, OutputError) as e:
+    except (CheckpointError, ConfigError, OutputError, PolicyOutputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.json:

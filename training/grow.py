@@ -48,6 +48,10 @@ def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.fileio import OutputError
 
+    from mapf_gpt_core.commands.outputs import check_outputs
+
+    if status := check_outputs(files={"--out": args.out}, inputs={"--weights": args.weights}):
+        return status
     try:
         path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)
     except (CheckpointError, ConfigError, OutputError) as e:

@@ -77,6 +77,36 @@ def export_weights(src: Path, dst: Path) -> None:
     save_checkpoint(dst, ckpt.model, **keep)
 
 
+def check_resume_agrees(cfg: TrainConfig, resume: str, ckpt) -> None:
+    """ConfigError when an option that decides the model disagrees with the checkpoint being
+    resumed (it would otherwise be silently ignored): --init-from must be the one the run
+    started from, and a non-default --preset or any --n-layer/--n-head/--n-embd must describe
+    the checkpoint's model."""
+    from mapf_gpt_core.model import PRESETS
+
+    started = ckpt.metadata.get("config", {}) if isinstance(ckpt.metadata.get("config"), dict) else {}
+    if cfg.init_from is not None:
+        before = started.get("init_from")
+        if before is None or os.path.realpath(str(before)) != os.path.realpath(cfg.init_from):
+            raise ConfigError(
+                f"--init-from {cfg.init_from} conflicts with resuming {resume}, which "
+                + (f"started from {before}" if before else "did not start from --init-from")
+                + ": drop one of them (or use another --out)")
+    overrides = {k: getattr(cfg, k) for k in ("n_layer", "n_head", "n_embd") if getattr(cfg, k) is not None}
+    if not overrides and cfg.preset == TrainConfig.preset:  # nothing said about the model
+        return
+    base = PRESETS.get(cfg.preset)
+    if base is None:
+        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
+    wanted = {k: overrides.get(k, getattr(base, k)) for k in ("n_layer", "n_head", "n_embd")}
+    have = {k: getattr(ckpt.config, k) for k in wanted}
+    if wanted != have:
+        diff = ", ".join(f"{k} {wanted[k]} vs {have[k]}" for k in wanted if wanted[k] != have[k])
+        raise ConfigError(f"--preset {cfg.preset}" + "".join(f" --{k.replace('_', '-')} {v}" for k, v in overrides.items())
+                          + f" conflicts with resuming {resume}, whose model differs ({diff}): the model of a "
+                          f"resumed run is the checkpoint's; drop these options or use another --out")
+
+
 def build_model(cfg: TrainConfig):
     from mapf_gpt_core.model import GPT, PRESETS
 
@@ -211,6 +241,7 @@ def train(cfg: TrainConfig) -> dict:
         raw = None
         if resume:
             ckpt = read_checkpoint(resume)
+            check_resume_agrees(cfg, resume, ckpt)
             model, raw = ckpt.model, ckpt.metadata
         elif cfg.init_from:
             model = load_checkpoint(cfg.init_from)
@@ -409,8 +440,15 @@ def main(args: argparse.Namespace) -> int:
 
     from training.shards import DatasetError
 
-    if status := check_outputs(files={"--export": args.export[1] if args.export else None},
-                               folders={"--out": None if args.export else args.out}):
+    export = args.export or [None, None]
+    if export[1] is not None and Path(export[1]).name == CHECKPOINT_NAME:
+        print(f"error: --export {export[1]}: an export holds no optimizer or data position, so "
+              f"it cannot resume; it may not be named {CHECKPOINT_NAME} like a run's checkpoint "
+              f"(name it e.g. weights.pt)", file=sys.stderr)
+        return 2
+    if status := check_outputs(files={"--export": export[1]},
+                               folders={"--out": None if args.export else args.out},
+                               inputs={"CKPT of --export": export[0]}):
         return status
     try:
         cfg = TrainConfig.from_args(args)

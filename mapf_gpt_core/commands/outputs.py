@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from mapf_gpt_core.fileio import OutputError, check_writable, check_writable_folder
+from mapf_gpt_core.fileio import OutputError, check_distinct, check_writable, check_writable_folder
 
 EXIT_BAD_OUTPUT = 2
 
@@ -20,10 +20,13 @@ def report(error: OutputError) -> int:
     return EXIT_BAD_OUTPUT
 
 
-def check_outputs(files: dict | None = None, folders: dict | None = None) -> int:
+def check_outputs(files: dict | None = None, folders: dict | None = None,
+                  inputs: dict | None = None) -> int:
     """0 when every given output can be written, else `report` of the first that cannot.
-    `files` / `folders` map an option ("--output") to its path; a None path is skipped."""
+    `files` / `folders` map an option ("--output") to its path; a None path is skipped. No
+    output may be (or alias) one of `inputs` (option -> path) or another output."""
     try:
+        check_distinct({**(files or {}), **(folders or {})}, inputs)
         for option, path in (files or {}).items():
             if path is not None:
                 check_writable(path, option)

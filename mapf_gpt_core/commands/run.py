@@ -175,7 +175,9 @@ def main(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if status := check_outputs(files={"--output": args.output, "--record": args.record,
-                                      "--animation": args.animation}):
+                                      "--animation": args.animation},
+                               inputs={"--weights": args.weights or DEFAULT_WEIGHTS, "--map": args.map,
+                                       "--scen": args.scen}):
         return status
     map_spec = args.map
     if map_spec is None and args.scen is None:
@@ -192,9 +194,15 @@ def main(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
 
+    from mapf_gpt_core.policy import PolicyOutputError
+
     t0 = time.perf_counter()
-    result = rollout(inst, policy, max_steps=args.max_steps, keep_trajectory=True,
-                     progress=not args.quiet, shield=shield)
+    try:
+        result = rollout(inst, policy, max_steps=args.max_steps, keep_trajectory=True,
+                         progress=not args.quiet, shield=shield)
+    except PolicyOutputError as e:  # weights that overflow on this instance
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - t0
     metrics = result.metrics
     steps = metrics["ep_length"]

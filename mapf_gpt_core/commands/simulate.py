@@ -36,7 +36,8 @@ def main(args) -> int:
     if args.max_steps < 1:
         print("error: --max-steps must be at least 1", file=sys.stderr)
         return 2
-    if status := check_outputs(files={"--output": args.output}):
+    if status := check_outputs(files={"--output": args.output},
+                               inputs={"--map": args.map, "--scen": args.scen}):
         return status
     map_spec = args.map
     if map_spec is None and args.scen is None:

@@ -82,7 +82,8 @@ def main(args) -> int:
         return _error("--time-limit must be positive")
     if args.max_steps is not None and args.max_steps < 1:
         return _error("--max-steps must be at least 1")
-    if status := check_outputs(files={"--output": args.output}):
+    if status := check_outputs(files={"--output": args.output},
+                               inputs={"--map": args.map, "--scen": args.scen}):
         return status
     map_spec = args.map if (args.map is not None or args.scen is not None) else DEFAULT_MAP
     agents = args.agents if (args.agents is not None or args.scen is not None) else DEFAULT_AGENTS

@@ -507,3 +507,239 @@ def test_train_on_a_full_disk_is_one_line_and_exit_2(tmp_path):
     line = _one_error_line(got["err"])
     assert line.startswith("error: cannot write disk/run/") and "No space left on device" in line
     assert "Traceback" not in got["err"]
+
+
+# ------------------------------------------------------------------------------ checkpoints that crash
+
+def _tiny_model():
+    from mapf_gpt_core.model import random_model
+
+    return random_model("tiny", seed=0)
+
+
+def _save_raw(path: Path, state: dict, model) -> Path:
+    import torch
+
+    torch.save({"model": state, "model_args": model.config.to_dict()}, path)
+    return path
+
+
+def _state(model):
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def _bad_tensor_files(tmp_path: Path) -> dict:
+    """One checkpoint per tensor kind the model cannot use, each otherwise a valid file."""
+    import torch
+
+    model = _tiny_model()
+    key = "transformer.h.0.mlp.c_fc.weight"
+    makers = {
+        "sparse": lambda t: t.to_sparse(),
+        "meta": lambda t: torch.empty_like(t, device="meta"),
+        "qint8": lambda t: torch.quantize_per_tensor(t, 0.1, 0, torch.qint8),
+        "float8": lambda t: t.to(torch.float8_e4m3fn),
+        "float64": lambda t: t.double(),
+        "int64": lambda t: t.long(),
+    }
+    files = {}
+    for name, make in makers.items():
+        state = _state(model)
+        state[key] = make(state[key])
+        files[name] = _save_raw(tmp_path / f"{name}.pt", state, model)
+    return files
+
+
+def test_checkpoints_with_tensors_the_model_cannot_use_are_refused(tmp_path):
+    from mapf_gpt_core.checkpoint import CheckpointError, read_checkpoint
+
+    for name, path in _bad_tensor_files(tmp_path).items():
+        with pytest.raises(CheckpointError) as info:
+            read_checkpoint(path)
+        text = str(info.value)
+        assert str(path) in text and "only dense float32/float16/bfloat16 tensors" in text, (name, text)
+        assert "transformer.h.0.mlp.c_fc.weight" in text, (name, text)
+
+
+def test_run_with_such_weights_is_one_line(tmp_path, capsys):
+    for name, path in _bad_tensor_files(tmp_path).items():
+        assert cli.main(["run", *SMALL, "--quiet", "--weights", str(path)]) == 2, name
+        _one_error_line(capsys.readouterr().err)
+
+
+def test_weights_beyond_a_sane_magnitude_are_refused_at_load(tmp_path, capsys):
+    from mapf_gpt_core.checkpoint import MAX_ABS_WEIGHT, CheckpointError, read_checkpoint
+
+    model = _tiny_model()
+    state = {k: v * 1e38 for k, v in _state(model).items()}   # finite, but overflows in a forward
+    path = _save_raw(tmp_path / "huge.pt", state, model)
+    with pytest.raises(CheckpointError, match="beyond the sane magnitude"):
+        read_checkpoint(path)
+    state = _state(model)
+    state["lm_head.weight"] = state["transformer.wte.weight"] = state["transformer.wte.weight"] * 0 + 2 * MAX_ABS_WEIGHT
+    with pytest.raises(CheckpointError, match="beyond the sane magnitude"):
+        read_checkpoint(_save_raw(tmp_path / "edge.pt", state, model))
+    assert cli.main(["run", *SMALL, "--quiet", "--weights", str(path)]) == 2
+    assert "beyond the sane magnitude" in _one_error_line(capsys.readouterr().err)
+
+
+def test_a_policy_whose_output_is_no_distribution_raises_a_precise_error():
+    import torch
+
+    from mapf_gpt_core.policy import Policy, PolicyOutputError
+
+    model = _tiny_model()
+    with torch.no_grad():
+        model.lm_head.weight.mul_(1e38)                  # in memory: past every load-time check
+    policy = Policy(model, device="cpu", greedy=False, seed=0)
+    tokens = np.zeros((3, 256), dtype=np.uint8)
+    with pytest.raises(PolicyOutputError, match="not a distribution"):
+        policy.decide(tokens)
+    with pytest.raises(PolicyOutputError):
+        policy.act(tokens)
+
+
+# ------------------------------------------------------------------------------ inputs that hang
+
+def _cli_run(argv: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run(f"{CLI} {argv}", shell=True, capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO)
+
+
+def test_a_scen_that_is_a_fifo_a_device_or_huge_is_refused_unread(tmp_path):
+    fifo = tmp_path / "pipe.scen"
+    os.mkfifo(fifo)
+    sparse = tmp_path / "sparse.scen"
+    with open(sparse, "wb") as f:
+        f.truncate(3 << 30)                              # 3 GB of holes: no disk used
+    for path, reason in ((fifo, "is a FIFO (named pipe), not a regular file"),
+                         ("/dev/zero", "is a character device, not a regular file"),
+                         (sparse, "more than the limit of")):
+        got = _cli_run(f"simulate --map empty:8x8 --agents 2 --scen {path}", timeout=60)
+        assert got.returncode == 2, got.stderr[-2000:]
+        line = _one_error_line(got.stderr)
+        assert str(path) in line and reason in line, line
+
+
+def test_read_bounded_refuses_what_is_not_a_regular_file(tmp_path):
+    os.mkfifo(tmp_path / "fifo")
+    for path in (tmp_path / "fifo", tmp_path, Path("/dev/zero")):
+        with pytest.raises(fileio.InputFileError, match="not a regular file"):
+            fileio.read_bounded(path, "input", 1 << 20)
+    (tmp_path / "big").write_bytes(b"x" * 101)
+    with pytest.raises(fileio.InputFileError, match="101 bytes, more than the limit of 100"):
+        fileio.read_bounded(tmp_path / "big", "input", 100)
+    assert fileio.read_bounded(tmp_path / "big", "input", 101) == b"x" * 101
+
+
+@pytest.mark.parametrize("command", ["simulate", "run", "solve"])
+@pytest.mark.parametrize("agents", ["99999999999999999999", str(2 ** 63), str(2 ** 63 - 1), str(2 ** 28 + 1)])
+def test_absurd_agent_counts_are_one_line(capsys, command, agents):
+    argv = [command, "--map", "empty:8x8", "--agents", agents] + (["--quiet"] if command == "run" else [])
+    assert cli.main(argv) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "number of agents must be from 1 to 268,435,456" in line, line
+
+
+def test_agent_count_rule():
+    from mapf_gpt_core.instances import check_agent_count
+
+    assert check_agent_count(maps.MAX_CELLS) == maps.MAX_CELLS
+    for bad in (0, -1, maps.MAX_CELLS + 1, 2 ** 70, 1.5, True):
+        with pytest.raises(ValueError):
+            check_agent_count(bad)
+
+
+# ------------------------------------------------------------------------------ outputs that overwrite inputs
+
+def _aliases(path: Path) -> list[Path]:
+    """`path` itself, a symbolic link to it and a hard link to it."""
+    sym, hard = path.with_name("sym_" + path.name), path.with_name("hard_" + path.name)
+    sym.symlink_to(path)
+    os.link(path, hard)
+    return [path, sym, hard]
+
+
+def _fingerprint(path: Path) -> bytes:
+    return path.read_bytes()
+
+
+def test_check_distinct_sees_equal_and_aliased_paths(tmp_path):
+    src = tmp_path / "in.pt"
+    src.write_bytes(b"weights")
+    for alias in _aliases(src):
+        with pytest.raises(fileio.OutputError, match="it is the input --weights"):
+            fileio.check_distinct({"--output": alias}, {"--weights": src})
+    with pytest.raises(fileio.OutputError, match="it is the output --output"):
+        fileio.check_distinct({"--output": tmp_path / "a.json", "--record": tmp_path / "." / "a.json"})
+    fileio.check_distinct({"--output": tmp_path / "b.json"}, {"--weights": src, "--map": "empty:8x8"})
+
+
+def test_commands_refuse_an_output_that_is_an_input(tmp_path, capsys):
+    from mapf_gpt_core.model import save_checkpoint
+    from mapf_gpt_core.instances import make_instance, write_scen
+    from mapf_gpt_core.maps import write_movingai_map
+
+    weights = tmp_path / "w.pt"
+    save_checkpoint(weights, _tiny_model())
+    inst = make_instance("empty:8x8", 2, 0)
+    write_movingai_map(tmp_path / "m.map", inst.grid)
+    write_scen(tmp_path / "m.scen", inst, "m.map")
+    cases = [
+        (["run", *SMALL, "--quiet", "--weights", str(weights), "--output"], weights, "--weights"),
+        (["evaluate", "--weights", str(weights), "--instances", "1", "--json"], weights, "--weights"),
+        (["grow", "--weights", str(weights), "--n-layer", "2", "--out"], weights, "--weights"),
+        (["solve", "--map", str(tmp_path / "m.map"), "--agents", "2", "--output"], tmp_path / "m.map", "--map"),
+        (["simulate", "--scen", str(tmp_path / "m.scen"), "--agents", "2", "--output"], tmp_path / "m.scen", "--scen"),
+        (["fleet", "--map", "empty:8x8", "--agents", "2", "--weights", str(weights), "--output"], weights, "--weights"),
+    ]
+    for argv, target, option in cases:
+        before = target.read_bytes()
+        for alias in _aliases(target):
+            assert cli.main([*argv, str(alias)]) == 2, argv
+            captured = capsys.readouterr()
+            line = _one_error_line(captured.err)
+            assert f"it is the input {option}" in line, line
+            assert target.read_bytes() == before
+            if alias != target:
+                alias.unlink()
+
+
+def test_run_refuses_one_file_for_two_outputs(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert cli.main(["run", *SMALL, "--quiet", "--output", str(out), "--record", str(out)]) == 2
+    assert "it is the output --output" in _one_error_line(capsys.readouterr().err)
+    assert not out.exists()
+
+
+def test_train_export_may_not_replace_its_checkpoint_nor_look_like_one(tmp_path, capsys):
+    from mapf_gpt_core.model import save_checkpoint
+
+    ckpt = tmp_path / "ckpt.pt"
+    save_checkpoint(ckpt, _tiny_model(), optimizer={"state": {}, "param_groups": []}, iter_num=3)
+    before = ckpt.read_bytes()
+    assert cli.main(["train", "--export", str(ckpt), str(ckpt)]) == 2
+    assert "cannot resume" in _one_error_line(capsys.readouterr().err)
+    assert cli.main(["train", "--export", str(ckpt), str(tmp_path / "w.pt")]) == 0
+    capsys.readouterr()
+    (tmp_path / "link.pt").symlink_to(ckpt)
+    assert cli.main(["train", "--export", str(tmp_path / "link.pt"), str(ckpt)]) == 2
+    capsys.readouterr()
+    assert cli.main(["train", "--export", str(ckpt), str(tmp_path / "hard.pt")]) == 0
+    os.unlink(tmp_path / "hard.pt")
+    os.link(ckpt, tmp_path / "hard.pt")
+    assert cli.main(["train", "--export", str(ckpt), str(tmp_path / "hard.pt")]) == 2
+    assert "it is the input CKPT of --export" in _one_error_line(capsys.readouterr().err)
+    assert ckpt.read_bytes() == before
+
+
+# ------------------------------------------------------------------------------ JSON
+
+def test_json_outputs_are_json_even_with_non_finite_numbers(tmp_path):
+    fileio.atomic_write_json(tmp_path / "a.json", {"x": float("inf"), "y": [1.0, float("nan")], "z": 2})
+    text = (tmp_path / "a.json").read_text()
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in JSON")) == \
+        {"x": None, "y": [1.0, None], "z": 2}
+    (tmp_path / "b.json").write_text('{"n": NaN}')
+    with pytest.raises(fileio.InputFileError, match="NaN is not a JSON number"):
+        fileio.read_json(tmp_path / "b.json", "manifest", 1000)
