@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.fileio import atomic_write
-from training.shards import (NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE, DatasetError, check_pairs, read_stamps,
-                             write_stamps)
+from mapf_gpt_core.fileio import InputFileError, atomic_write, check_input_file
+from training.shards import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE, DatasetError, check_pairs
 
 
 def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -18,7 +17,8 @@ def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     The file is memory-mapped, and for the usual fixed-stride layout the arrays are views into it
     (no copy). Every value is checked here, at open: tokens must lie in the vocabulary and
     actions in 0..4, as integers (a wider or float column is never wrapped or truncated into
-    range). A file that passed keeps its result by size and mtime, so the scan is paid once."""
+    range), on every open: no stamp of a file proves its bytes unchanged. List offsets must
+    lie inside the values buffer, and a file must be a regular file."""
     import pyarrow as pa
     import pyarrow.ipc as ipc
 
@@ -26,17 +26,24 @@ def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     if not path.exists():
         raise DatasetError(f"Arrow file {path} does not exist")
     try:
+        check_input_file(path, "Arrow file")
+    except InputFileError as e:
+        raise DatasetError(str(e)) from None
+    try:
         source = pa.memory_map(str(path), "r")
         reader = ipc.open_file(source)
+        return _read_batches(path, reader)
     except (OSError, pa.ArrowInvalid) as e:
         raise DatasetError(f"{path} is not a readable Arrow IPC file: {e}") from e
+
+
+def _read_batches(path: Path, reader) -> list[tuple[np.ndarray, np.ndarray]]:
+    import pyarrow as pa
+
     names = reader.schema.names
     if "input_tensors" not in names or "gt_actions" not in names:
         raise DatasetError(f"{path}: expected columns input_tensors and gt_actions, found {names}")
-    stamps = read_stamps(path.parent)
-    st = path.stat()
-    stamp = [st.st_size, st.st_mtime_ns, "values in range"]
-    check = stamps.get(path.name) != stamp
+    check = True
     out = []
     for b in range(reader.num_record_batches):
         batch = reader.get_batch(b)
@@ -52,8 +59,13 @@ def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
             raise DatasetError(f"{path}: input_tensors must be a list column, got {col.type}")
         if pa.types.is_fixed_size_list(col.type):
             flat = col.flatten()
+            if col.type.list_size != NUM_TOKENS or len(flat) != n * NUM_TOKENS:
+                raise DatasetError(f"{path}: batch {b}: rows of {col.type.list_size} tokens, expected {NUM_TOKENS}")
         else:
-            offsets = col.offsets.to_numpy(zero_copy_only=False)
+            offsets = col.offsets.to_numpy(zero_copy_only=False).astype(np.int64)
+            if n and (offsets[0] < 0 or offsets[-1] > len(col.values)):
+                raise DatasetError(f"{path}: batch {b}: list offsets {int(offsets[0])}..{int(offsets[-1])} "
+                                   f"lie outside the {len(col.values):,} values")
             lengths = np.diff(offsets)
             if n and not np.all(lengths == NUM_TOKENS):
                 bad = int(np.flatnonzero(lengths != NUM_TOKENS)[0])
@@ -63,9 +75,6 @@ def read_arrow(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
         tokens = _as_uint8(flat.to_numpy(zero_copy_only=False), VOCAB_SIZE, "token", where, check)
         actions = _as_uint8(acts.to_numpy(zero_copy_only=False), NUM_ACTIONS, "action", where, check)
         out.append((tokens.reshape(n, NUM_TOKENS), actions))
-    if check:
-        stamps[path.name] = stamp
-        write_stamps(path.parent, stamps)
     return out
 
 

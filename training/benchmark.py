@@ -315,6 +315,9 @@ def run_tasks(tasks: list[Task], settings: Settings, writer: ResultsWriter, work
     finishes. Returns the number of rows written."""
     from tqdm import tqdm
 
+    from training.workers import capped_workers
+
+    workers = capped_workers(workers, len(tasks))
     done = 0
     # off a terminal (a log file) the bar is redrawn every 30 s, not every episode
     with tqdm(total=len(tasks), unit="episode", disable=not progress, file=sys.stderr,

@@ -318,6 +318,9 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
             bar.update(1)
             bar.set_postfix(samples=new_samples, samples_per_s=f"{new_samples / max(time.time() - t0, 1e-9):.0f}")
 
+    from training.workers import capped_workers
+
+    workers = capped_workers(workers, len(jobs)) if pool is None else workers
     try:
         with _stop_on_sigterm():
             if pool is not None:

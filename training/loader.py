@@ -30,7 +30,7 @@ def open_sources(spec: str | Path, split: str = "train", checksums: bool = True)
     `spec` may be a dataset folder with a manifest (its `split` is used), a folder of `.arrow` files
     (MAPF-GPT's published dataset: all files in it, sorted), a single `.arrow` file, or a
     `DIR/train`-style subfolder of .npy shards without a manifest. With a manifest, each shard
-    file of the split is checked against its recorded sha256 (once per file version, see
+    file of the split is checked against its recorded sha256 (by content, every time:
     `shards.verify_shards`) unless `checksums` is False."""
     root = Path(spec)
     if not root.exists():

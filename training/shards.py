@@ -14,17 +14,23 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import tokenize
 from pathlib import Path
 
 import numpy as np
 
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
-from mapf_gpt_core.fileio import atomic_write, atomic_write_json, file_digest
+from mapf_gpt_core.fileio import (InputFileError, atomic_write, atomic_write_json, check_input_file,
+                                  file_digest, read_json)
 MANIFEST = "manifest.json"
-# Shard files whose checksum matched the manifest, by (size, mtime): a run pays for hashing a
-# file once, until the file changes.
-VERIFIED = ".verified.json"
+# The largest manifest read (a million shards' entries); a shard file may be no larger than
+# its manifest entry's rows take (plus the .npy header).
+MAX_MANIFEST_BYTES = 256 << 20
+NPY_HEADER_BYTES = 1 << 16
+# No cache of checksums: a file's size, mtime, ctime or inode are no proof that its bytes are
+# the ones that passed (bit rot keeps them all), so every run hashes every shard it opens
+# (benchmarks/bench_checksum.py measures what that costs).
 FORMAT_NAME = "mapf-gpt-shards"
 FORMAT_VERSION = 1
 SPLITS = ("train", "val")
@@ -92,9 +98,11 @@ def read_manifest(root: Path) -> dict:
     if not path.exists():
         raise DatasetError(f"no dataset at {root}: {MANIFEST} is missing")
     try:
-        manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        manifest = read_json(path, "manifest", MAX_MANIFEST_BYTES)
+    except InputFileError as e:
         raise DatasetError(f"corrupt manifest {path}: {e}") from e
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"corrupt manifest {path}: not a JSON object")
     if manifest.get("format") != FORMAT_NAME:
         raise DatasetError(f"{path} is not a {FORMAT_NAME} manifest (format={manifest.get('format')!r})")
     if manifest.get("version") != FORMAT_VERSION:
@@ -137,6 +145,7 @@ def verify_dataset(root: Path, checksums: bool = True) -> dict:
                 path = root / s[kind]
                 if not path.exists():
                     raise DatasetError(f"{root}: shard file {s[kind]} listed in the manifest is missing")
+                check_shard_file(path, s, kind)
                 if checksums and file_digest(path) != s["sha256"][kind]:
                     raise DatasetError(f"{root}: shard file {s[kind]} is corrupt (sha256 mismatch)")
             tokens, actions = open_npy_pair(root / s["tokens"], root / s["actions"])
@@ -147,60 +156,63 @@ def verify_dataset(root: Path, checksums: bool = True) -> dict:
 
 
 def verify_shards(root: Path, entries: list[dict]) -> None:
-    """Check the files of these manifest entries against their recorded sha256; a file that
-    passed before and still has the same size and mtime is not hashed again (VERIFIED).
-    DatasetError names the first missing or corrupt file."""
+    """Check the files of these manifest entries against their recorded sha256, by content,
+    every time (a file's size, mtime or inode prove nothing about its bytes). DatasetError
+    names the first missing or corrupt file."""
     bad = find_bad_shards(root, entries)
     if bad:
         raise DatasetError(f"{root}: {bad[0][1]}")
 
 
 def find_bad_shards(root: Path, entries: list[dict]) -> list[tuple[dict, str]]:
-    """(entry, reason) for each entry with a missing file or a file whose sha256 differs from
-    the manifest's, hashing only files changed since they last passed."""
+    """(entry, reason) for each entry with a missing file, a file that is not a regular file
+    of at most its rows' size, or a file whose sha256 differs from the manifest's."""
     root = Path(root)
-    cache = read_stamps(root)
-    bad, changed = [], False
+    bad = []
     for s in entries:
         for kind in ("tokens", "actions"):
             want = s.get("sha256", {}).get(kind)
-            try:
-                st = (root / s[kind]).stat()
-            except FileNotFoundError:
+            path = root / s[kind]
+            if not os.path.lexists(path):
                 bad.append((s, f"shard file {s[kind]} listed in the manifest is missing"))
                 break
-            if want is None:
-                continue
-            stamp = [st.st_size, st.st_mtime_ns, want]
-            if cache.get(s[kind]) == stamp:
-                continue
-            if file_digest(root / s[kind]) != want:
+            try:
+                check_shard_file(path, s, kind)
+            except DatasetError as e:
+                bad.append((s, str(e)))
+                break
+            if want is not None and file_digest(path) != want:
                 bad.append((s, f"shard file {s[kind]} is corrupt (its sha256 differs from the manifest's)"))
                 break
-            cache[s[kind]] = stamp
-            changed = True
-    if changed:
-        write_stamps(root, cache)
     return bad
 
 
-def read_stamps(folder: Path) -> dict:
-    """The files of `folder` that passed a check, name -> [size, mtime_ns, what was checked]."""
+def shard_bytes(entry: dict, kind: str) -> int:
+    """The most bytes the `kind` file of a manifest entry may have: its rows, plus a header."""
     try:
-        stamps = json.loads((Path(folder) / VERIFIED).read_text())
-    except (OSError, ValueError):  # none yet, or a damaged one: check everything again
-        return {}
-    return stamps if isinstance(stamps, dict) else {}
+        rows = int(entry["num_samples"])
+    except (KeyError, TypeError, ValueError, OverflowError):
+        raise DatasetError(f"manifest entry {entry.get(kind)!r} has no valid num_samples") from None
+    if rows < 0:
+        raise DatasetError(f"manifest entry {entry.get(kind)!r}: num_samples {rows} is negative")
+    return NPY_HEADER_BYTES + rows * (NUM_TOKENS if kind == "tokens" else 1)
 
 
-def write_stamps(folder: Path, stamps: dict) -> None:
+def check_shard_file(path: Path, entry: dict, kind: str) -> None:
+    """DatasetError unless `path` is a regular file no larger than its entry's rows take (a
+    FIFO or a device named in a manifest is refused before it is opened)."""
     try:
-        atomic_write_json(Path(folder) / VERIFIED, stamps, indent=None)
-    except OSError:  # a read-only dataset: checked all the same, only not remembered
-        pass
+        check_input_file(path, "shard file", shard_bytes(entry, kind))
+    except InputFileError as e:
+        raise DatasetError(str(e)) from None
 
 
 def open_npy_pair(tokens_path: Path, actions_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    for path in (tokens_path, actions_path):
+        try:
+            check_input_file(path, "shard file")
+        except InputFileError as e:
+            raise DatasetError(str(e)) from None
     try:
         tokens = np.load(tokens_path, mmap_mode="r", allow_pickle=False)
         actions = np.load(actions_path, mmap_mode="r", allow_pickle=False)
