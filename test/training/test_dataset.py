@@ -189,9 +189,8 @@ def test_a_flipped_byte_is_refused_with_the_shard_name_when_a_run_opens_it(tmp_p
     assert len(loader.open_sources(root, "val")) == 1  # the val split is intact
 
 
-def test_checksums_are_paid_once_per_file_version(tmp_path, monkeypatch):
-    import os
-
+def test_checksums_are_paid_on_every_open(tmp_path, monkeypatch):
+    """No stamp of a file (size, mtime, inode) proves its bytes: every open hashes them."""
     root = tmp_path / "d"
     _dataset(root)
     hashed = []
@@ -201,12 +200,8 @@ def test_checksums_are_paid_once_per_file_version(tmp_path, monkeypatch):
     assert len(hashed) == 6  # three shards, two files each
     hashed.clear()
     loader.open_sources(root, "train")
-    assert hashed == []  # unchanged size and mtime: the earlier verification stands
+    assert len(hashed) == 6  # unchanged stamps: hashed again all the same
     path = root / "train" / "shard_000002.tokens.npy"
-    st = path.stat()
-    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # touched: checked again
-    loader.open_sources(root, "train")
-    assert hashed == ["shard_000002.tokens.npy"]
     _flip_a_data_byte(path)  # rewritten in place with the same size: caught
     with pytest.raises(shards.DatasetError, match="shard_000002.tokens.npy.*corrupt"):
         loader.open_sources(root, "train")
@@ -315,9 +310,7 @@ def test_arrow_with_wider_integer_columns_in_range_still_reads(tmp_path):
     np.testing.assert_array_equal(a, actions)
 
 
-def test_an_arrow_file_is_range_checked_once_per_file_version(tmp_path, monkeypatch):
-    import os
-
+def test_an_arrow_file_is_range_checked_on_every_open(tmp_path, monkeypatch):
     tokens, actions = _pairs(30, seed=8)
     path = tmp_path / "part.arrow"
     arrow_ipc.write_arrow(path, tokens, actions)
@@ -326,7 +319,4 @@ def test_an_arrow_file_is_range_checked_once_per_file_version(tmp_path, monkeypa
     monkeypatch.setattr(arrow_ipc, "_as_uint8", lambda v, b, w, where, check: checks.append(check) or real(v, b, w, where, check))
     loader.open_sources(path)
     loader.open_sources(path)
-    st = path.stat()
-    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
-    loader.open_sources(path)
-    assert checks == [True, True, False, False, True, True]  # tokens and actions per open
+    assert checks == [True, True, True, True]  # tokens and actions, on each open
