@@ -36,10 +36,13 @@ MAX_SIZES = {"n_layer": 256, "n_embd": 16384, "n_head": 1024}
 # refused before any value is looked at (torch's own checks crash on several of them).
 WEIGHT_DTYPES = (torch.float32, torch.float16, torch.bfloat16)
 
-# The largest magnitude a weight may have. Trained MAPF-GPT weights stay below 10 (the
-# shipped 2M model's largest is about 5); past this bound the products of a forward pass
+# The largest magnitude a weight may have. Trained MAPF-GPT weights stay far below it (the
+# shipped 2M model's largest is 1.27); past this bound the products of a forward pass
 # overflow to inf and the softmax to NaN, so a file holding such values is refused at load.
 MAX_ABS_WEIGHT = 1e4
+
+# The largest checkpoint file read: the 85M MAPF-GPT with its optimizer state is about 1 GB.
+MAX_CHECKPOINT_BYTES = 8 << 30
 
 
 class CheckpointError(ValueError):
@@ -201,6 +204,10 @@ def _check_file(path: Path) -> None:
         raise CheckpointError(f"{path}: no such weights file")
     if not path.is_file():
         raise CheckpointError(f"{path}: not a regular file")
+    size = path.stat().st_size
+    if size > MAX_CHECKPOINT_BYTES:
+        raise CheckpointError(f"{path}: {size:,} bytes, more than the {MAX_CHECKPOINT_BYTES:,} "
+                              f"bytes a weights file may have")
 
 
 def _load_dict(path: Path, map_location) -> dict:
@@ -229,7 +236,11 @@ def read_checkpoint(path: str | os.PathLike, map_location="cpu") -> Checkpoint:
     config = _config_from_args(path, data["model_args"])
     state = _check_state_dict(path, config, data["model"])
     model = GPT(config)  # only now: its tensors are exactly the file's, checked above
-    model.load_state_dict(state, strict=True)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:  # whatever the checks above missed is still this file's fault
+        raise CheckpointError(f"{path}: its tensors do not load into the model: "
+                              f"{str(exc).strip().splitlines()[0]}") from exc
     model.to(map_location if map_location is not None else "cpu")
     model.eval()
     metadata = {k: v for k, v in data.items() if k not in ("model", "model_args")}

@@ -5,8 +5,12 @@ counted); an answer with the wrong agent or shard id on a topic, for a future st
 action outside 0..4, agent ids outside the shard, probabilities that are not distributions
 (wrong length, NaN, negative, sum not 1), or a second answer for an agent is rejected
 (counted, with the reason); the first valid answer of each agent is kept with the checkpoint
-that chose it and its probabilities (what a collision shield ranks by). Pure Python over the message fields (no ROS calls), so the rules are tested
-in-process; the simulator node moves the messages and logs the reasons.
+that chose it and its probabilities (what a collision shield ranks by). A message's
+`decision_ms` must be a finite number from 0 to MAX_DECISION_MS and its `checkpoint_id` at
+most MAX_CHECKPOINT_ID characters, and an episode keeps at most MAX_CHECKPOINT_IDS distinct
+ids: what the output JSON stores is bounded whatever a sender writes. Pure Python over the
+message fields (no ROS calls), so the rules are tested in-process; the simulator node moves
+the messages and logs the reasons.
 """
 from __future__ import annotations
 
@@ -15,6 +19,10 @@ import numpy as np
 from mapf_gpt_core import NUM_ACTIONS
 from mapf_gpt_core.shield import check_probabilities, one_hot
 from mapf_gpt_ros import conversions as conv
+
+MAX_DECISION_MS = 3.6e6      # an hour: a policy answer slower than that is no answer
+MAX_CHECKPOINT_ID = 64       # characters (Policy.checkpoint_id has 12)
+MAX_CHECKPOINT_IDS = 64      # distinct checkpoints an episode records (reloads are rarer)
 
 
 class ActionInbox:
@@ -71,6 +79,9 @@ class ActionInbox:
                                 f"0..{NUM_ACTIONS - 1}")
         if self.received[agent]:
             return self.reject(f"agent {agent} answered step {msg.step} twice")
+        why = self._check_fields(msg, f"agent {agent} step {msg.step}")
+        if why is not None:
+            return self.reject(why)
         probabilities, why = self._probabilities(msg, 1, f"agent {agent} step {msg.step}")
         if why is not None:
             return self.reject(why)
@@ -94,6 +105,9 @@ class ActionInbox:
             return self.reject(f"shard {shard} step {msg.step}: agent ids outside {lo}..{hi - 1}")
         if np.unique(ids).size != ids.size or self.received[ids].any():
             return self.reject(f"shard {shard} step {msg.step}: duplicate agent ids")
+        why = self._check_fields(msg, f"shard {shard} step {msg.step}")
+        if why is not None:
+            return self.reject(why)
         probabilities, why = self._probabilities(msg, ids.size, f"shard {shard} step {msg.step}")
         if why is not None:
             return self.reject(why)
@@ -106,6 +120,21 @@ class ActionInbox:
         return why
 
     # ------------------------------------------------------------------ internals
+
+    def _check_fields(self, msg, what: str) -> str | None:
+        """Why `decision_ms` or `checkpoint_id` cannot be recorded, or None."""
+        ms = float(msg.decision_ms)
+        if not (np.isfinite(ms) and 0.0 <= ms <= MAX_DECISION_MS):
+            return f"{what}: decision_ms {ms!r} is not a number from 0 to {MAX_DECISION_MS:g}"
+        checkpoint_id = msg.checkpoint_id
+        if len(checkpoint_id) > MAX_CHECKPOINT_ID:
+            return (f"{what}: checkpoint_id of {len(checkpoint_id):,} characters "
+                    f"(at most {MAX_CHECKPOINT_ID})")
+        if checkpoint_id not in self._checkpoint_index and \
+                len(self.checkpoint_ids) >= MAX_CHECKPOINT_IDS:
+            return (f"{what}: checkpoint {checkpoint_id[:16]!r} would be distinct checkpoint "
+                    f"{len(self.checkpoint_ids) + 1} of the episode (at most {MAX_CHECKPOINT_IDS})")
+        return None
 
     @staticmethod
     def _probabilities(msg, n: int, what: str):

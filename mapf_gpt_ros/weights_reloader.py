@@ -9,6 +9,13 @@ checked at once, but swapped in only when an
 observation for the requested step (by default the node's next one) arrives: all callbacks
 run on one thread, so a step is never served by two models. A bad file keeps the old weights
 and the answer (or the parameter rejection) says why.
+
+Several reloads may be staged at once, each for its own step (at most MAX_STAGED): each is
+swapped in at its step, so every success answer stays true. A second request for the step of
+a staged one replaces it, and its answer says which one it replaced; a staged reload whose
+step has passed unused (the node missed steps) is logged as skipped. The steps a node counts
+come from observations its sender check accepted (the fleet's simulator), never from a
+request.
 """
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ from mapf_gpt_core.model import CheckpointError, read_checkpoint
 from mapf_gpt_core.policy import ID_LENGTH
 
 NUM_TOKENS = 256
+MAX_STAGED = 16  # reloads waiting for their step at one time
 THREADS_PER_PROCESS = 1  # an unset `threads` in a fleet: its processes share the cores
 
 
@@ -44,7 +52,7 @@ class WeightsReloader:
         # One forward pass now, so step 0 does not pay torch's first-call costs (oneDNN
         # kernel selection, autocast). Policy.logits does not touch the sampler.
         self.policy.logits(np.zeros((1, NUM_TOKENS), dtype=np.uint8))
-        self.staged = None  # (path, from_step, checkpoint_id): checked, not yet in use
+        self.staged: list[tuple[int, str, str]] = []  # (from_step, path, checkpoint_id), by step
         self.last_step = -1
         self._watch_sig = file_signature(self.weights_path)
         self._syncing_parameter = False
@@ -72,11 +80,23 @@ class WeightsReloader:
             log.error(message)
             return False, message, self.policy.checkpoint_id, self.last_step + 1
         new_id = checkpoint.sha256[:ID_LENGTH]
-        self.staged = (path, effective, new_id)
+        same = [s for s in self.staged if s[0] == effective]
+        if not same and len(self.staged) >= MAX_STAGED:
+            message = (f"kept checkpoint {self.policy.checkpoint_id}: {MAX_STAGED} reloads are "
+                       f"already staged (steps {[s[0] for s in self.staged]})")
+            log.error(message)
+            return False, message, self.policy.checkpoint_id, self.last_step + 1
+        self.staged = sorted([s for s in self.staged if s[0] != effective] + [(effective, path, new_id)])
         self.weights_path = path
         self._watch_sig = file_signature(path)
         self._sync_parameter(path)
         message = f"loaded {path} (checkpoint {new_id}); in use from step {effective}"
+        if same:
+            message += f"; replaces checkpoint {same[0][2]} staged for that step"
+        later = [s for s in self.staged if s[0] > effective]
+        if later:
+            message += (f"; until step {later[0][0]}, when the staged checkpoint "
+                        f"{later[0][2]} takes over")
         log.info(message)
         return True, message, new_id, effective
 
@@ -84,11 +104,16 @@ class WeightsReloader:
         """Swap at a step boundary. Policy.load_weights keeps the sampling generator, so a
         reload does not restart the random stream; it re-reads the (atomically written)
         file, and if that fails now the old weights stay."""
-        if self.staged is None or step < self.staged[1]:
+        due = [s for s in self.staged if s[0] <= step]
+        if not due:
             return
-        path, _, expected = self.staged
-        self.staged = None
+        self.staged = [s for s in self.staged if s[0] > step]
         log = self.node.get_logger()
+        for skipped in due[:-1]:
+            log.warning(f"step {step}: checkpoint {skipped[2]} staged for step {skipped[0]} was "
+                        f"never used (no observation of that step): checkpoint {due[-1][2]}, "
+                        f"staged for step {due[-1][0]}, follows it")
+        _, path, expected = due[-1]
         try:
             got = self.policy.load_weights(path)
         except (CheckpointError, OSError) as exc:
@@ -97,6 +122,10 @@ class WeightsReloader:
             return
         if got != expected:
             log.warning(f"{path} changed again after it was checked: using {got}")
+        if path != self.weights_path and not self.staged:  # the last staged one: it names the weights
+            self.weights_path = path
+            self._watch_sig = file_signature(path)
+            self._sync_parameter(path)
         log.info(f"step {step}: now deciding with checkpoint {got}")
 
     def served(self, step: int) -> None:
