@@ -186,7 +186,9 @@ def main(args) -> int:
               file=sys.stderr)
         return 2
     if status := check_outputs(files={"--output": args.output, "--record": args.record,
-                                      "--animation": args.animation}):
+                                      "--animation": args.animation},
+                               inputs={"--weights": args.weights or DEFAULT_WEIGHTS, "--map": args.map,
+                                       "--scen": args.scen}):
         return status
     map_spec = args.map
     if map_spec is None and args.scen is None:
@@ -212,10 +214,16 @@ def main(args) -> int:
 
     from mapf_gpt_core.planners import run_planner
 
+    from mapf_gpt_core.policy import PolicyOutputError
+
     t0 = time.perf_counter()
-    result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
-                         shield=shield, seed=args.seed, keep_trajectory=True,
-                         progress=not args.quiet)
+    try:
+        result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
+                             shield=shield, seed=args.seed, keep_trajectory=True,
+                             progress=not args.quiet)
+    except PolicyOutputError as e:  # weights that overflow on this instance
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - t0
     metrics = result.metrics
     steps = metrics["ep_length"]
