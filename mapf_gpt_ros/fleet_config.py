@@ -22,14 +22,18 @@ from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.config import ConfigError
 from mapf_gpt_core.policy_options import OptionError, PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
+from mapf_gpt_core.fake_robots import FakeRobotOptions
+from mapf_gpt_core.robot_world import ExecutionOptions
 from mapf_gpt_ros.fleet_options import FleetOptionError, FleetOptions, ReloadOptions, SimulatorOptions
 from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
+from mapf_gpt_ros.robots_options import RobotsOptions
 
 # (part, fields it leaves to another part): PolicyOptions' seed is the instance seed.
 PARTS: tuple[tuple[type, tuple[str, ...]], ...] = (
     (InstanceOptions, ()), (PolicyOptions, ("seed",)), (ReloadOptions, ()),
     (SimulatorOptions, ()), (ShieldConfig, ()), (LifelongOptions, ()),
-    (LifelongFleetOptions, ()), (FleetOptions, ()))
+    (LifelongFleetOptions, ()), (FleetOptions, ()),
+    (RobotsOptions, ()), (ExecutionOptions, ()), (FakeRobotOptions, ()))
 
 
 def _fields() -> list[tuple]:

@@ -29,6 +29,7 @@ from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 from mapf_gpt_ros.fleet_options import FleetOptions, ReloadOptions, SimulatorOptions
 from mapf_gpt_ros.fleet_plan import default_agents_per_process, topics_line  # noqa: F401 (public)
 from mapf_gpt_ros.fleet_processes import CONFIG_ERROR, node_exit_failure  # noqa: F401 (public)
+from mapf_gpt_ros.robots_options import add_robots_arguments, execution_line
 
 DESCRIPTION = __doc__
 
@@ -47,6 +48,7 @@ def add_arguments(parser) -> None:
     add_options(parser, LifelongFleetOptions)
     g = parser.add_argument_group("fleet")
     add_options(g, FleetOptions)
+    add_robots_arguments(parser)  # --world robots, its execution and fake-robot options
 
 
 # ------------------------------------------------------------------------------ summary
@@ -108,6 +110,8 @@ def main(args) -> int:
         # summarize
         if result is not None:
             print(metrics_table(result.record), flush=True)
+            if (line := execution_line(result.record)) is not None:
+                print(line, flush=True)
             failures = result.failures
         for f in failures:
             print(f"[fleet] FAILED: {f}", file=sys.stderr, flush=True)

@@ -186,7 +186,9 @@ def main(args) -> int:
               file=sys.stderr)
         return 2
     if status := check_outputs(files={"--output": args.output, "--record": args.record,
-                                      "--animation": args.animation}):
+                                      "--animation": args.animation},
+                               inputs={"--weights": args.weights or DEFAULT_WEIGHTS, "--map": args.map,
+                                       "--scen": args.scen}):
         return status
     map_spec = args.map
     if map_spec is None and args.scen is None:
@@ -212,10 +214,16 @@ def main(args) -> int:
 
     from mapf_gpt_core.planners import run_planner
 
+    from mapf_gpt_core.policy import PolicyOutputError
+
     t0 = time.perf_counter()
-    result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
-                         shield=shield, seed=args.seed, keep_trajectory=True,
-                         progress=not args.quiet)
+    try:
+        result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
+                             shield=shield, seed=args.seed, keep_trajectory=True,
+                             progress=not args.quiet)
+    except PolicyOutputError as e:  # weights that overflow on this instance
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - t0
     metrics = result.metrics
     steps = metrics["ep_length"]
@@ -255,12 +263,9 @@ def _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield,
     if args.output is not None:
         record = result.to_record(inst, map_spec=map_spec, scen=args.scen, seed=args.seed,
                                   max_steps=args.max_steps, shield=shield,
-                                  status="truncated" if lifelong else None)
-        record.update({
-            "planner": planner,
-            "terminated": terminated, "truncated": not terminated,
-            "wall_s": wall, "timings": result.timings,
-        })
+                                  status=None if not lifelong else "truncated")
+        record.update({"planner": planner, "terminated": terminated, "truncated": not terminated,
+                       "wall_s": wall, "timings": result.timings})
         if policy is not None:
             record.update({
                 "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
