@@ -110,11 +110,25 @@ def _config_from_args(path: Path, args: object) -> GPTConfig:
     return config
 
 
+_SHAPES: dict[tuple, dict] = {}  # per config: a process that reads one checkpoint for many nodes
+CPU_SHAPES_PARAMS = 32_000_000  # up to ~this many parameters the shapes come from a CPU build
+
+
 def _expected_shapes(config: GPTConfig) -> dict[str, torch.Size]:
-    """Every tensor name and shape of a model with `config`, without allocating it: the module
-    tree is built on the meta device (parameters without storage)."""
-    with torch.device("meta"):
-        return {k: v.shape for k, v in GPT(config).state_dict().items()}
+    """Every tensor name and shape of a model with `config`, once per config. A small model
+    is built on the CPU with torch's random state saved and restored (so reading a checkpoint
+    draws nothing from it); a large one on the meta device (parameters without storage), which
+    costs seconds of one-time set-up in a fresh process but allocates nothing."""
+    key = tuple(sorted(vars(config).items()))
+    if key not in _SHAPES:
+        approx = 12 * config.n_layer * config.n_embd ** 2 + (config.vocab_size + config.block_size) * config.n_embd
+        if approx <= CPU_SHAPES_PARAMS:
+            with torch.random.fork_rng(devices=[]):
+                _SHAPES[key] = {k: v.shape for k, v in GPT(config).state_dict().items()}
+        else:
+            with torch.device("meta"):
+                _SHAPES[key] = {k: v.shape for k, v in GPT(config).state_dict().items()}
+    return dict(_SHAPES[key])
 
 
 def _check_state_dict(path: Path, config: GPTConfig, state: object) -> dict:

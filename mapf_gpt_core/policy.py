@@ -235,6 +235,18 @@ class Policy:
             self.weights_path = None
         return ident
 
+    def sibling(self, seed: int) -> "Policy":
+        """A policy over this one's prepared model (shared, not copied) with its own sampler
+        seeded `seed`, its own lock and counters: the policy nodes of one process share one
+        model's memory and set-up. `load_weights` on either swaps only its own model."""
+        other = copy.copy(self)
+        other.seed = int(seed)
+        other._lock = threading.RLock()
+        other._generator = torch.Generator(device=self.device)
+        other._generator.manual_seed(other.seed)
+        other.rows_seen = other.rows_computed = 0
+        return other
+
     def reset(self, seed: int | None = None) -> None:
         """Re-seed the sampling generator (the reference does this per episode)."""
         with self._lock:

@@ -31,7 +31,8 @@ class AgentPolicyNode(Node):
     CheckpointError / OptionError when it cannot serve, NameTakenError when another fleet
     already serves this agent in this namespace."""
 
-    def __init__(self, agent: int, flags: dict, open_topics: bool = True, **node_kwargs):
+    def __init__(self, agent: int, flags: dict, open_topics: bool = True, share_with=None,
+                 **node_kwargs):
         own = {**flags, "agent_id": int(agent), "agent_ids": [int(agent)]}
         self.created = time.monotonic()
         super().__init__(agent_name(agent), parameter_overrides=COMMAND.overrides_for(own),
@@ -40,7 +41,12 @@ class AgentPolicyNode(Node):
         self.config.serving.check()
         self.agent = int(agent)
         self.batcher = None  # an AgentBatcher when several per-agent nodes share the process
-        self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload)
+        # `share_with`: a node of this process with the same policy options, whose model this
+        # one shares (its own sampler seed; a reload swaps only its own): 0.4 s less per node.
+        if share_with is not None and share_with.config.policy != self.config.policy:
+            share_with = None
+        self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload,
+                                        share_with=None if share_with is None else share_with.reloader)
         self.obs_sub = None
         if open_topics:
             refuse_taken_name(self, self.created, NAME_TOPIC)  # before any topic exists

@@ -49,7 +49,9 @@ def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
     agents = serving.agents()
     started = time.monotonic()
     nodes = []
-    for make in ([lambda a=a: AgentPolicyNode(a, flags, open_topics=False) for a in agents]
+    for make in ([lambda a=a: AgentPolicyNode(a, flags, open_topics=False,
+                                              share_with=nodes[0] if nodes else None)
+                  for a in agents]
                  or [lambda: ShardPolicyNode(serving.shard_id, flags, open_topics=False)]):
         nodes.append(make())
         if executor is not None:

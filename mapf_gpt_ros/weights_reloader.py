@@ -35,15 +35,18 @@ class WeightsReloader:
     """`WeightsReloader(node, policy_options, seed_offset)`: builds the node's Policy
     (`.policy`), stages reloads (`reload`) and swaps them in at a step boundary (`apply`)."""
 
-    def __init__(self, node, policy_options, seed_offset: int, reload_options):
+    def __init__(self, node, policy_options, seed_offset: int, reload_options, share_with=None):
         self.node = node
         self.weights_path = os.path.abspath(policy_options.weights)
         options = policy_options.replace(weights=self.weights_path,
                                          seed=policy_options.seed + seed_offset)
-        self.policy = options.build(threads_default=THREADS_PER_PROCESS)  # CheckpointError
-        # One forward pass now, so step 0 does not pay torch's first-call costs (oneDNN
-        # kernel selection, autocast). Policy.logits does not touch the sampler.
-        self.policy.logits(np.zeros((1, NUM_TOKENS), dtype=np.uint8))
+        if share_with is not None:  # another node of this process, same options: its model
+            self.policy = share_with.policy.sibling(options.seed)
+        else:
+            self.policy = options.build(threads_default=THREADS_PER_PROCESS)  # CheckpointError
+            # One forward pass now, so step 0 does not pay torch's first-call costs (oneDNN
+            # kernel selection, autocast). Policy.logits does not touch the sampler.
+            self.policy.logits(np.zeros((1, NUM_TOKENS), dtype=np.uint8))
         self.staged = None  # (path, from_step, checkpoint_id): checked, not yet in use
         self.last_step = -1
         self._watch_sig = file_signature(self.weights_path)
