@@ -21,6 +21,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/mapf_gpt_ros"]),
         ("share/mapf_gpt_ros", ["package.xml"]),
+        ("share/mapf_gpt_ros/rviz", ["rviz/mapf_gpt_fleet.rviz"]),
     ],
     entry_points={
         # Each layer registers its own subcommand table; mapf_gpt_core.cli discovers them.

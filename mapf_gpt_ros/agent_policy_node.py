@@ -17,6 +17,7 @@ from mapf_gpt_msgs.msg import AgentAction, AgentObservation
 
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
+from mapf_gpt_ros.clock_watch import ClockWatch
 from mapf_gpt_ros.name_guard import refuse_taken_name
 from mapf_gpt_ros.naming import agent_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
@@ -58,6 +59,7 @@ class AgentPolicyNode(Node):
         self.obs_sub = self.create_subscription(AgentObservation, "~/observation",
                                                 self._on_observation, qos.STEP_QOS)
         self.reloader.attach()
+        self.clock_watch = ClockWatch(self)  # a /clock jumping back: one log line
         self.get_logger().info(f"serving agent {self.agent} with {self.reloader.weights_path} "
                                f"(checkpoint {self.policy.checkpoint_id})")
 

@@ -58,10 +58,10 @@ def _header(msg, stamp):
 
 
 def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = FRAME_ID,
-                      resolution: float = CELL_SIZE):
+                      resolution: float = CELL_SIZE, origin=(0.0, 0.0)):
     """nav_msgs/OccupancyGrid of a (H, W) bool grid (True = obstacle): 100 occupied, 0 free,
     `resolution` m cells, data row-major with cell (row, col) at index row * W + col (so +x
-    is +col and +y is +row, origin at the map's corner)."""
+    is +col and +y is +row), the map's corner at `origin` (x, y) metres."""
     from nav_msgs.msg import OccupancyGrid
 
     grid = np.asarray(grid, dtype=bool)
@@ -73,6 +73,7 @@ def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = FRAME_ID,
         msg.header.stamp = stamp
     msg.info.resolution = float(resolution)
     msg.info.height, msg.info.width = int(grid.shape[0]), int(grid.shape[1])
+    msg.info.origin.position.x, msg.info.origin.position.y = (float(v) for v in origin)
     msg.info.origin.orientation.w = 1.0
     msg.data = array.array("b", np.where(grid, OCCUPIED, FREE).astype(np.int8).tobytes())
     return msg

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from mapf_gpt_core.config import option
+from mapf_gpt_ros.geometry import parse_origin
 
 
 class FleetOptionError(ValueError):
@@ -39,6 +40,11 @@ class SimulatorOptions:
     step_period: float = option(0.0, "minimum seconds per step (0: as fast as the policies answer)")
     cell_size: float = option(1.0, "metres per grid cell: the resolution of NS/map, so RViz, "
                                    "Foxglove and the markers draw the grid at this scale")
+    origin: str = option("0,0", "x,y in metres of the map's corner (cell (0, 0)'s outer corner) "
+                                "in frame map: NS/map's info.origin; poses, paths and markers "
+                                "are cell centres from there")
+    sim_step: float = option(1.0, "with --use-sim-time: simulated seconds per step (the "
+                                  "/clock the simulator publishes advances this much per step)")
 
     def __post_init__(self):
         if self.shards is not None and self.shards < 0:
@@ -51,6 +57,12 @@ class SimulatorOptions:
             raise FleetOptionError(f"step_period must be >= 0, got {self.step_period}")
         if not self.cell_size > 0:
             raise FleetOptionError(f"cell_size must be > 0, got {self.cell_size}")
+        if not self.sim_step > 0:
+            raise FleetOptionError(f"sim_step must be > 0, got {self.sim_step}")
+        try:
+            parse_origin(self.origin)
+        except ValueError as exc:
+            raise FleetOptionError(str(exc)) from None
 
     def shards_for(self, num_agents: int) -> int:
         shards = default_shards(num_agents) if self.shards is None else int(self.shards)
@@ -114,6 +126,10 @@ class FleetOptions:
     markers: bool = option(False, "also run the marker node: NS/fleet/markers "
                                   "(visualization_msgs/MarkerArray of agents, goals, obstacles)")
     timeout: float = option(0.0, "abort the whole fleet after this many seconds (0: no limit)")
+    use_sim_time: bool = option(
+        False, "simulated time: the simulator publishes rosgraph_msgs/Clock on /clock (NS/clock "
+        "in a namespace), sim_step seconds per step, and every node of the fleet runs with "
+        "use_sim_time, so every stamp is simulated time")
     agent_topics: str = option(
         "auto", "shard mode: the shard nodes also publish agent_<k>/action for each of their "
         f"agents, as per-agent nodes do (auto: up to {AGENT_TOPICS_LIMIT} agents; on; off). "

@@ -125,6 +125,20 @@ def resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
     return str(path), f"random-init {policy.preset} (seed {policy.seed})"
 
 
+def ros_arguments(namespace: str, use_sim_time: bool) -> list[str]:
+    """The --ros-args every node of the fleet gets: its namespace (every name is relative)
+    and, with simulated time, use_sim_time and /clock moved into the namespace (so two
+    fleets' clocks never meet)."""
+    args = []
+    if namespace != "/":
+        args += ["-r", f"__ns:={namespace}"]
+    if use_sim_time:
+        args += ["-p", "use_sim_time:=true"]
+        if namespace != "/":
+            args += ["-r", f"/clock:={namespace}/clock"]
+    return ["--ros-args", *args] if args else []
+
+
 def plan_fleet(config: FleetConfig) -> FleetPlan:
     """The FleetPlan of `config` (see the module docstring for what it raises)."""
     from mapf_gpt_ros.nodecli import argv_of
@@ -187,11 +201,13 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     node_instance = dataclasses.replace(
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
-    ros_ns = [] if namespace == "/" else ["--ros-args", "-r", f"__ns:={namespace}"]
+    ros_ns = ros_arguments(namespace, fleet.use_sim_time)
     sim_argv = [py, "-m", SIMULATOR_MODULE,
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
                 "--output", str(plan.result_json),
-                "--expect-recorder", "true" if fleet.record else "false", *ros_ns]
+                "--expect-recorder", "true" if fleet.record else "false",
+                "--publish-clock", "true" if fleet.use_sim_time else "false",
+                "--agent-topics", "true" if plan.agent_topics else "false", *ros_ns]
     plan.processes.append(ProcessSpec("simulator", sim_argv, "simulator"))
     if reload_options.weights_dir:
         reload_options = dataclasses.replace(

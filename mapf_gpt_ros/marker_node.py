@@ -1,5 +1,5 @@
 """The marker node: NS/map and NS/fleet/state in, NS/fleet/markers (visualization_msgs/
-MarkerArray: obstacles, goals, agents; markers.py) out, one array per fleet state, stamped
+MarkerArray: obstacles, goals, agents, per-agent labels and trails; markers.py) out, one array per fleet state, stamped
 with that state's header stamp so a viewer can match them. The cell size is NS/map's
 resolution (the simulator's `cell_size`), so the markers sit exactly on the grid RViz draws.
 A separate process (`mapf-gpt fleet --markers`): building a marker per agent is Python work
@@ -39,7 +39,8 @@ class MarkerNode(Node):
         except conv.MessageError as exc:
             self.get_logger().warning(f"ignored map: {exc}")
             return
-        self.builder = FleetMarkers(grid, msg.info.resolution)
+        origin = msg.info.origin.position
+        self.builder = FleetMarkers(grid, msg.info.resolution, (origin.x, origin.y))
         if self.pending is not None:
             self._on_state(self.pending)
 

@@ -15,6 +15,9 @@ RELOAD_TOPIC = "fleet/reload_weights"
 WEIGHTS_STATUS_TOPIC = "fleet/weights_status"
 MARKERS_TOPIC = "fleet/markers"
 FLEET_ACTIONS_TOPIC = "fleet/actions"  # ActionArray of every agent, once per step, every mode
+FLEET_POSES_TOPIC = "fleet/poses"      # geometry_msgs/PoseArray, agent order
+CLOCK_TOPIC = "/clock"  # rosgraph_msgs/Clock with --use-sim-time (absolute, as ROS wants it;
+#                         a fleet in namespace NS remaps it to NS/clock on every node)
 RELOAD_SERVICE = "reload_weights"  # private: ~/reload_weights on every policy node
 
 # Published once, kept for late joiners (the recorder, RViz, a user's node started later).
@@ -51,6 +54,17 @@ FLEET_ACTIONS_QOS = STATE_QOS
 MARKERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+
+# Poses: as RViz subscribes by default (reliable, volatile), a short history.
+GEOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+# Paths: the latest is the whole story; kept for a viewer that starts later.
+PATH_QOS = MAP_QOS
+# /clock: what rclpy's TimeSource subscribes with (reliable enough for a step clock).
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
 
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                          reliability=ReliabilityPolicy.RELIABLE,

@@ -20,6 +20,7 @@ from mapf_gpt_msgs.msg import ActionArray, AgentAction, ObservationArray
 
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
+from mapf_gpt_ros.clock_watch import ClockWatch
 from mapf_gpt_ros.name_guard import refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
@@ -60,6 +61,7 @@ class ShardPolicyNode(Node):
         self.obs_sub = self.create_subscription(ObservationArray, "~/observation",
                                                 self._on_observation, qos.STEP_QOS)
         self.reloader.attach()
+        self.clock_watch = ClockWatch(self)  # a /clock jumping back: one log line
         self.get_logger().info(f"serving shard {self.shard} with {self.reloader.weights_path} "
                                f"(checkpoint {self.policy.checkpoint_id})")
 

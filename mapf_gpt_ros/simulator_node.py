@@ -36,6 +36,7 @@ from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.action_inbox import ActionInbox
 from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
+from mapf_gpt_ros.geometry import GeometryPublisher, parse_origin
 from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, check_not_taken, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
@@ -49,6 +50,11 @@ class SimulatorNodeOptions:
 
     expect_recorder: bool = option(False, "also wait for a /fleet/state subscriber before step 0")
     output: str | None = option(None, "write the result JSON (metrics, trajectories, actions) here")
+    publish_clock: bool = option(False, "publish rosgraph_msgs/Clock on /clock (sim_step seconds "
+                                        "per step) and stamp everything with it: for fleets whose "
+                                        "nodes run with use_sim_time")
+    agent_topics: bool = option(True, "publish agent_<k>/pose, agent_<k>/path and agent_<k>/plan "
+                                      "(fleet/poses always)")
 
 
 LIVE = ("step_period",)
@@ -121,6 +127,14 @@ class SimulatorNode(Node):
         self.result_pub = self.create_publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
         self.actions_pub = self.create_publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC,
                                                  qos.FLEET_ACTIONS_QOS)
+        self.geometry = GeometryPublisher(self, n, self.options.cell_size, self.options.origin,
+                                          per_agent=self.node_options.agent_topics)
+        self.sim_step_count = 0
+        self.clock_pub = None
+        if self.node_options.publish_clock:
+            from rosgraph_msgs.msg import Clock
+
+            self.clock_pub = self.create_publisher(Clock, qos.CLOCK_TOPIC, qos.CLOCK_QOS)
         if self.num_shards == 0:
             self.bounds = None
             self.obs_pubs = [self.create_publisher(
@@ -154,9 +168,31 @@ class SimulatorNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ set-up
+    def now(self):
+        """The stamp of what the simulator publishes now: simulated time (step x sim_step)
+        with publish_clock, else this node's clock."""
+        if self.node_options.publish_clock:
+            return self.sim_time(self.sim_step_count)
+        return self.get_clock().now().to_msg()
+
+    def sim_time(self, step: int):
+        from builtin_interfaces.msg import Time
+
+        ns = int(round(step * float(self.options.sim_step) * 1e9))
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def publish_clock(self, step: int) -> None:
+        """/clock at `step` (simulated time never goes back: steps only grow)."""
+        self.sim_step_count = int(step)
+        if self.clock_pub is not None:
+            from rosgraph_msgs.msg import Clock
+
+            self.clock_pub.publish(Clock(clock=self.sim_time(step)))
+
     def publish_map(self) -> None:
-        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.get_clock().now().to_msg(),
-                                                    resolution=self.options.cell_size))
+        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.now(),
+                                                    resolution=self.options.cell_size,
+                                                    origin=parse_origin(self.options.origin)))
 
     def warm_up(self) -> None:
         """Compile/load the tokenizer and simulator kernels now, not inside step 0, whose
@@ -233,7 +269,7 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ episode
     def _publish_observations(self, step: int, tokens: np.ndarray):
         """Every observation of the step, under one stamp (returned: fleet/actions reuses it)."""
-        stamp = self.get_clock().now().to_msg()
+        stamp = self.now()
         if self.num_shards == 0:
             for i, pub in enumerate(self.obs_pubs):
                 pub.publish(conv.make_observation(i, step, tokens[i], stamp))
@@ -284,11 +320,14 @@ class SimulatorNode(Node):
                 executor.spin_once(timeout_sec=0)
 
     def publish_state(self, episode, status: int, executed, latency_ms: float) -> None:
+        """fleet/state and the poses of the episode's current step (the clock first)."""
+        self.publish_clock(episode.step_count)
+        stamp = self.now()
         inbox = self.inbox
         self.state_pub.publish(conv.make_fleet_state(
             episode.step_count, episode.positions, episode.goals, episode.on_goal, executed,
-            status, inbox.missed, inbox.rejected, inbox.late, latency_ms,
-            stamp=self.get_clock().now().to_msg()))
+            status, inbox.missed, inbox.rejected, inbox.late, latency_ms, stamp=stamp))
+        self.geometry.publish(episode.positions, stamp)
 
     def _final_status(self, episode) -> int:
         return FleetState.STATUS_SUCCESS if bool(np.all(episode.on_goal)) else FleetState.STATUS_TRUNCATED
@@ -322,6 +361,7 @@ class SimulatorNode(Node):
             if self.stop_requested:
                 status = FleetState.STATUS_ABORTED
                 break
+            self.geometry.publish_plans(episode.positions, inbox.actions, stamp)
             missing = inbox.close()
             if missing:
                 self.get_logger().warning(
@@ -394,7 +434,7 @@ class SimulatorNode(Node):
 
     def publish_result(self, summary: dict) -> None:
         self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"],
-                                                         stamp=self.get_clock().now().to_msg()))
+                                                         stamp=self.now()))
 
     def flush(self, timeout: float = 5.0) -> None:
         """Give reliable subscribers (the recorder) the last messages before exiting."""

@@ -67,6 +67,11 @@ def register(prefix: Path) -> list[Path]:
         manifest.unlink()
     manifest.symlink_to(ROOT / "package.xml")
     written += [marker, share / "package.xml"]
+    rviz = share / "rviz"            # share/mapf_gpt_ros/rviz/*.rviz, as setup.py installs them
+    if rviz.is_symlink() or rviz.exists():
+        rviz.unlink() if rviz.is_symlink() else shutil.rmtree(rviz)
+    rviz.symlink_to(ROOT / "rviz")
+    written.append(rviz)
 
     lib = prefix / "lib" / PACKAGE
     lib.mkdir(parents=True, exist_ok=True)

@@ -58,7 +58,11 @@ def test_markers_match_the_fleet_state(ros, helpers, tmp_path):
     matched = 0
     for array in arrays:
         by_ns = {m.ns: m for m in array.markers}
-        assert set(by_ns) == {"agents", "goals", "obstacles"}
+        assert set(by_ns) == {"agents", "goals", "obstacles", "labels", "paths"}
+        labels = [m for m in array.markers if m.ns == "labels"]
+        paths = [m for m in array.markers if m.ns == "paths"]
+        assert [(m.id, m.text) for m in labels] == [(k, f"agent_{k}") for k in range(5)]
+        assert [m.id for m in paths] == list(range(5))
         assert {m.header.frame_id for m in array.markers} == {"map"}
         stamp = by_ns["agents"].header.stamp
         state = states.get((stamp.sec, stamp.nanosec))
@@ -71,6 +75,10 @@ def test_markers_match_the_fleet_state(ros, helpers, tmp_path):
         np.testing.assert_allclose(marker_points(by_ns["goals"]), cell_centres(s["goals"], 0.5))
         np.testing.assert_allclose(marker_points(by_ns["obstacles"]), cell_centres(np.argwhere(grid), 0.5))
         np.testing.assert_array_equal(s["positions"], trajectory[s["step"]])
+        np.testing.assert_allclose(np.array([[m.pose.position.x, m.pose.position.y] for m in labels]),
+                                   cell_centres(s["positions"], 0.5))
+        for k, m in enumerate(paths):  # the trail ends where the agent is
+            np.testing.assert_allclose(marker_points(m)[-1], cell_centres(s["positions"][k], 0.5)[0])
     assert matched >= 10
     stamps = sorted(states)
     assert stamps == sorted(set(stamps)) and len(stamps) >= 10  # one distinct stamp per state
