@@ -20,10 +20,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions
-from mapf_gpt_core.fileio import check_writable, check_writable_folder
+from mapf_gpt_core.fileio import check_distinct, check_writable, check_writable_folder
 from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
+from mapf_gpt_core.fake_robots import FakeRobotOptions
+from mapf_gpt_core.robot_world import ExecutionOptions
 from mapf_gpt_ros.fleet_config import FleetConfig
+from mapf_gpt_ros.robots_options import RobotsOptions, fake_robots_argv, world_argv
 from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, FleetOptionError, FleetOptions,
                                         ReloadOptions, SimulatorOptions, agent_topics_on)
 
@@ -155,7 +158,11 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     for name in ("agents", "max_steps"):
         if getattr(instance_options, name) < 1:
             raise FleetOptionError(f"--{name.replace('_', '-')} must be >= 1")
-    # before the instance, the weights or any process: a result that cannot be written is refused
+    # before the instance, the weights or any process: a result that cannot be written, or that
+    # would overwrite an input, is refused
+    check_distinct({"--output": fleet.output, "--record": fleet.record, "--log-dir": fleet.log_dir},
+                   {"--weights": policy_options.weights or DEFAULT_WEIGHTS, "--map": instance_options.map,
+                    "--scen": instance_options.scen})
     for option, path in (("--output", fleet.output), ("--record", fleet.record)):
         if path is not None:
             check_writable(path, option)
@@ -202,7 +209,8 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
     ros_ns = ros_arguments(namespace, fleet.use_sim_time)
-    sim_argv = [py, "-m", SIMULATOR_MODULE,
+    robots = config.part(RobotsOptions)
+    sim_argv = [*world_argv(py, robots, config.part(ExecutionOptions), SIMULATOR_MODULE),
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
                 "--output", str(plan.result_json),
                 "--expect-recorder", "true" if fleet.record else "false",
@@ -234,4 +242,8 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
             "recorder"))
     if fleet.markers:
         plan.processes.append(ProcessSpec("markers", [py, "-m", MARKER_MODULE, *ros_ns], "markers"))
+    if robots.fake_robots:
+        plan.processes.append(ProcessSpec("fake_robots", fake_robots_argv(
+            py, robots, config.part(FakeRobotOptions), n, instance_options.seed, namespace,
+            fleet.domain_id, fleet.allow_network), "robots"))
     return plan

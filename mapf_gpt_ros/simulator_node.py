@@ -89,10 +89,14 @@ class SimulatorNode(Node):
     ParameterError / InstanceError when the parameters make no episode, NameTakenError when
     another simulator runs in this namespace."""
 
+    node_name = NODE_NAME   # the robots world node (world_node.py) is a SimulatorNode too
+    command = COMMAND
+
     def __init__(self, flags: dict, **node_kwargs):
         created = time.monotonic()
-        super().__init__(NODE_NAME, parameter_overrides=COMMAND.overrides_for(flags), **node_kwargs)
-        values = COMMAND.declare(self)
+        super().__init__(self.node_name, parameter_overrides=self.command.overrides_for(flags),
+                         **node_kwargs)
+        values = self.command.declare(self)
         try:
             self.instance_options = to_options(InstanceOptions, values)
             self.options = to_options(SimulatorOptions, values)
@@ -127,7 +131,7 @@ class SimulatorNode(Node):
         self.result_pub = self.create_publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
         self.actions_pub = self.create_publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC,
                                                  qos.FLEET_ACTIONS_QOS)
-        self.geometry = GeometryPublisher(self, n, self.options.cell_size, self.options.origin,
+        self.poses = GeometryPublisher(self, n, self.options.cell_size, self.options.origin,
                                           per_agent=self.node_options.agent_topics)
         self.sim_step_count = 0
         self.clock_pub = None
@@ -168,7 +172,7 @@ class SimulatorNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ set-up
-    def now(self):
+    def stamp_now(self):
         """The stamp of what the simulator publishes now: simulated time (step x sim_step)
         with publish_clock, else this node's clock."""
         if self.node_options.publish_clock:
@@ -190,7 +194,7 @@ class SimulatorNode(Node):
             self.clock_pub.publish(Clock(clock=self.sim_time(step)))
 
     def publish_map(self) -> None:
-        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.now(),
+        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.stamp_now(),
                                                     resolution=self.options.cell_size,
                                                     origin=parse_origin(self.options.origin)))
 
@@ -269,7 +273,7 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ episode
     def _publish_observations(self, step: int, tokens: np.ndarray):
         """Every observation of the step, under one stamp (returned: fleet/actions reuses it)."""
-        stamp = self.now()
+        stamp = self.stamp_now()
         if self.num_shards == 0:
             for i, pub in enumerate(self.obs_pubs):
                 pub.publish(conv.make_observation(i, step, tokens[i], stamp))
@@ -322,12 +326,12 @@ class SimulatorNode(Node):
     def publish_state(self, episode, status: int, executed, latency_ms: float) -> None:
         """fleet/state and the poses of the episode's current step (the clock first)."""
         self.publish_clock(episode.step_count)
-        stamp = self.now()
+        stamp = self.stamp_now()
         inbox = self.inbox
         self.state_pub.publish(conv.make_fleet_state(
             episode.step_count, episode.positions, episode.goals, episode.on_goal, executed,
             status, inbox.missed, inbox.rejected, inbox.late, latency_ms, stamp=stamp))
-        self.geometry.publish(episode.positions, stamp)
+        self.poses.publish(episode.positions, stamp)
 
     def _final_status(self, episode) -> int:
         return FleetState.STATUS_SUCCESS if bool(np.all(episode.on_goal)) else FleetState.STATUS_TRUNCATED
@@ -361,7 +365,7 @@ class SimulatorNode(Node):
             if self.stop_requested:
                 status = FleetState.STATUS_ABORTED
                 break
-            self.geometry.publish_plans(episode.positions, inbox.actions, stamp)
+            self.poses.publish_plans(episode.positions, inbox.actions, stamp)
             missing = inbox.close()
             if missing:
                 self.get_logger().warning(
@@ -434,7 +438,7 @@ class SimulatorNode(Node):
 
     def publish_result(self, summary: dict) -> None:
         self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"],
-                                                         stamp=self.now()))
+                                                         stamp=self.stamp_now()))
 
     def flush(self, timeout: float = 5.0) -> None:
         """Give reliable subscribers (the recorder) the last messages before exiting."""
