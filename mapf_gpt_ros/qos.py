@@ -69,3 +69,23 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+
+
+def incompatible_qos_warning(node, topic: str, counter: dict):
+    """Publisher event callbacks that say, in one warning per subscriber, that one asked for a
+    QoS this fleet's publisher cannot give (it would receive nothing, silently), and count it
+    in `counter[topic]`. The fleet's publishers are never changed by a subscriber."""
+    from rclpy.event_handler import PublisherEventCallbacks
+    from rclpy.qos import QoSPolicyKind
+
+    def on_incompatible(info) -> None:
+        counter[topic] = counter.get(topic, 0) + int(info.total_count_change or 1)
+        try:
+            policy = QoSPolicyKind(info.last_policy_kind).name
+        except ValueError:
+            policy = str(info.last_policy_kind)
+        node.get_logger().warning(
+            f"{node.resolve_topic_name(topic)}: a subscriber asks for a QoS this publisher cannot "
+            f"give ({policy}); it receives nothing. Subscribe with the profile in "
+            f"mapf_gpt_ros.qos (docs/ROS.md, Topics)")
+    return PublisherEventCallbacks(incompatible_qos=on_incompatible)

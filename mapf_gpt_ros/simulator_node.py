@@ -122,15 +122,20 @@ class SimulatorNode(Node):
             f"{self.instance_options.seed}, "
             f"{'per-agent topics' if self.num_shards == 0 else f'{self.num_shards} shards'}, "
             f"shield {self.shield.describe()}")
+        self._check_names(n)
         self.stop_requested = False
         self.warm_up()  # seconds of kernel loading, while DDS discovers who else is there
         refuse_taken_name(self, created, qos.FLEET_STATE_TOPIC)  # before any topic exists
 
-        self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
-        self.state_pub = self.create_publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
-        self.result_pub = self.create_publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
-        self.actions_pub = self.create_publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC,
-                                                 qos.FLEET_ACTIONS_QOS)
+        self.incompatible_qos: dict[str, int] = {}  # topic -> subscribers refused by QoS
+
+        def publisher(kind, topic, profile):
+            return self.create_publisher(kind, topic, profile, event_callbacks=qos.incompatible_qos_warning(
+                self, topic, self.incompatible_qos))
+        self.map_pub = publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
+        self.state_pub = publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
+        self.result_pub = publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
+        self.actions_pub = publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC, qos.FLEET_ACTIONS_QOS)
         self.poses = GeometryPublisher(self, n, self.options.cell_size, self.options.origin,
                                           per_agent=self.node_options.agent_topics)
         self.sim_step_count = 0
@@ -157,7 +162,28 @@ class SimulatorNode(Node):
         self.inbox = ActionInbox(n, self.bounds)
         self.registry = PublisherRegistry(self, self.act_subs)  # registered in wait_for_peers
         self.waiter = None
+        self._housekeeping = time.monotonic()
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _check_names(self, n: int) -> None:
+        """ParameterError when remapping makes two of the simulator's topics one (say
+        `-r fleet/actions:=fleet/state`): two types or two meanings on one name."""
+        names = [qos.MAP_TOPIC, qos.FLEET_STATE_TOPIC, qos.RESULT_TOPIC, qos.FLEET_ACTIONS_TOPIC,
+                 qos.FLEET_POSES_TOPIC]
+        if self.num_shards == 0:
+            names += [agent_topic(i, kind=kind) for i in range(n) for kind in ("observation", "action")]
+        else:
+            names += [shard_topic(s, kind=kind) for s in range(self.num_shards)
+                      for kind in ("observation", "action")]
+        if self.node_options.agent_topics:
+            names += [agent_topic(i, kind=kind) for i in range(n) for kind in ("pose", "path", "plan")]
+        seen: dict[str, str] = {}
+        for name in names:
+            resolved = self.resolve_topic_name(name)
+            if resolved in seen:
+                raise ParameterError(f"remapping makes {seen[resolved]} and {name} the same topic "
+                                     f"{resolved}: every topic of the fleet needs its own name")
+            seen[resolved] = name
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, parameters) -> SetParametersResult:
@@ -313,6 +339,9 @@ class SimulatorNode(Node):
         if self.waiter is None:  # one wait set over the action topics, built once
             from mapf_gpt_ros.step_wait import StepWaiter
             self.waiter = StepWaiter(self.context, self.act_subs, [self])
+        if time.monotonic() - self._housekeeping > 1.0:  # QoS events and the like, once a second
+            self._housekeeping = time.monotonic()
+            executor.spin_once(timeout_sec=0)
         while not self.stop_requested:
             if self.inbox.received[live].all():
                 return
@@ -433,6 +462,7 @@ class SimulatorNode(Node):
             "missed_per_step": missed_log,
             "step_latency_ms": [round(x, 4) for x in latencies],
             "step0_unix_time": self.step0_unix_time,
+            "incompatible_qos_subscribers": dict(self.incompatible_qos),
         })
         return record
 
