@@ -18,6 +18,7 @@ from mapf_gpt_ros.nodecli import ParameterError, to_options
 from mapf_gpt_ros.policy_params import COMMAND, SERVING, ServingOptions
 
 SPIN_TIMEOUT = 0.05  # seconds; also how often an idle process looks at its stop flag
+SERVE_EVERY_S = 0.2  # while a process builds its nodes, it serves their requests this often
 
 
 def read_serving(flags: dict) -> ServingOptions:
@@ -47,7 +48,7 @@ def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
     # The fleet size checks the agent ids: pass what the process read.
     flags = {**flags, "num_agents": serving.num_agents, "num_shards": serving.num_shards}
     agents = serving.agents()
-    started = time.monotonic()
+    started = served = time.monotonic()
     nodes = []
     for make in ([lambda a=a: AgentPolicyNode(a, flags, open_topics=False,
                                               share_with=nodes[0] if nodes else None)
@@ -56,7 +57,9 @@ def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
         nodes.append(make())
         if executor is not None:
             executor.add_node(nodes[-1])
-            executor.spin_once(timeout_sec=0)
+            if time.monotonic() - served > SERVE_EVERY_S:  # requests to the nodes made so far
+                executor.spin_once(timeout_sec=0)    # (each pass waits on every entity: not
+                served = time.monotonic()            # after every node of a hundred)
 
     def idle(seconds: float) -> None:
         if executor is None:
