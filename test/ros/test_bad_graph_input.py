@@ -68,3 +68,40 @@ def test_an_incompatible_subscriber_is_named_and_the_fleet_runs_on(ros, helpers,
     assert result["incompatible_qos_subscribers"].get("fleet/state", 0) >= 1
     log = (tmp_path / "logs" / "simulator.log").read_text()
     assert "/fleet/state: a subscriber asks for a QoS this publisher cannot give (DURABILITY)" in log
+
+
+def test_a_clock_that_jumps_back_is_counted_and_said(ros):
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from mapf_gpt_ros import qos
+    from mapf_gpt_ros.clock_watch import ClockWatch
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("sim_time_user", context=context,
+                             parameter_overrides=[Parameter("use_sim_time", value=True)])
+    source = rclpy.create_node("clock_source", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(source)
+    watch = ClockWatch(node)
+    pub = source.create_publisher(Clock, qos.CLOCK_TOPIC, qos.CLOCK_QOS)
+    try:
+        def clock_is(sec: int) -> bool:
+            return node.get_clock().now().nanoseconds == sec * 10**9
+
+        for sec in (10, 4):  # forward, then back
+            deadline = time.monotonic() + 30
+            while not clock_is(sec) and time.monotonic() < deadline:
+                pub.publish(Clock(clock=Time(sec=sec)))
+                executor.spin_once(timeout_sec=0.05)
+            assert clock_is(sec), f"the sim-time clock never showed {sec} s"
+        assert watch.jumps_back == 1
+    finally:
+        node.destroy_node()
+        source.destroy_node()
+        rclpy.shutdown(context=context)
