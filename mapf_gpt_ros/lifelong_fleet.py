@@ -18,7 +18,8 @@ from mapf_gpt_core.lifelong import GoalError
 
 GOALS_TOPIC = "fleet/goals"
 AGENT_GOAL_TOPICS_LIMIT = 1024   # agent_<k>/goals exist up to this fleet size (fleet/goals always)
-RSS_STEPS = (100, 1000, 10000, 100000)   # steps at which the simulator notes its resident memory
+RSS_STEPS = (100, 1000, 10000, 100000)
+MAX_TRAIL = 256   # agent_<k>/path of a lifelong fleet: its last 256 poses   # steps at which the simulator notes its resident memory
 
 
 @dataclass

@@ -39,6 +39,7 @@ from mapf_gpt_ros.action_inbox import ActionInbox
 from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
 from mapf_gpt_ros import lifelong_fleet
 from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
+from mapf_gpt_ros.geometry import GeometryPublisher, parse_origin
 from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, check_not_taken, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
@@ -52,6 +53,11 @@ class SimulatorNodeOptions:
 
     expect_recorder: bool = option(False, "also wait for a /fleet/state subscriber before step 0")
     output: str | None = option(None, "write the result JSON (metrics, trajectories, actions) here")
+    publish_clock: bool = option(False, "publish rosgraph_msgs/Clock on /clock (sim_step seconds "
+                                        "per step) and stamp everything with it: for fleets whose "
+                                        "nodes run with use_sim_time")
+    agent_topics: bool = option(True, "publish agent_<k>/pose, agent_<k>/path and agent_<k>/plan "
+                                      "(fleet/poses always)")
 
 
 LIVE = ("step_period",)
@@ -130,15 +136,30 @@ class SimulatorNode(Node):
             f"{self.instance_options.seed}, "
             f"{'per-agent topics' if self.num_shards == 0 else f'{self.num_shards} shards'}, "
             f"shield {self.shield.describe()}")
+        self._check_names(n)
         self.stop_requested = False
         self.warm_up()  # seconds of kernel loading, while DDS discovers who else is there
         refuse_taken_name(self, created, qos.FLEET_STATE_TOPIC)  # before any topic exists
 
-        self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
-        self.state_pub = self.create_publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
-        self.result_pub = self.create_publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
-        self.actions_pub = self.create_publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC,
-                                                 qos.FLEET_ACTIONS_QOS)
+        self.incompatible_qos: dict[str, int] = {}  # topic -> subscribers refused by QoS
+
+        def publisher(kind, topic, profile):
+            return self.create_publisher(kind, topic, profile, event_callbacks=qos.incompatible_qos_warning(
+                self, topic, self.incompatible_qos))
+        self.map_pub = publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
+        self.state_pub = publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
+        self.result_pub = publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
+        self.actions_pub = publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC, qos.FLEET_ACTIONS_QOS)
+        self.poses = GeometryPublisher(self, n, self.options.cell_size, self.options.origin,
+                                          per_agent=self.node_options.agent_topics)
+        if self.lifelong.lifelong:
+            self.poses.max_trail = lifelong_fleet.MAX_TRAIL
+        self.sim_step_count = 0
+        self.clock_pub = None
+        if self.node_options.publish_clock:
+            from rosgraph_msgs.msg import Clock
+
+            self.clock_pub = self.create_publisher(Clock, qos.CLOCK_TOPIC, qos.CLOCK_QOS)
         if self.num_shards == 0:
             self.bounds = None
             self.obs_pubs = [self.create_publisher(
@@ -166,6 +187,7 @@ class SimulatorNode(Node):
                     qos.ACTION_QOS) for i in range(n)]
         self.registry = PublisherRegistry(self, self.act_subs)  # registered in wait_for_peers
         self.waiter = None
+        self._housekeeping = time.monotonic()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _lifelong_instance(self):
@@ -188,6 +210,26 @@ class SimulatorNode(Node):
             self.inbox.reject(why)
             self.get_logger().warning(f"rejected goal message: {why}")
 
+    def _check_names(self, n: int) -> None:
+        """ParameterError when remapping makes two of the simulator's topics one (say
+        `-r fleet/actions:=fleet/state`): two types or two meanings on one name."""
+        names = [qos.MAP_TOPIC, qos.FLEET_STATE_TOPIC, qos.RESULT_TOPIC, qos.FLEET_ACTIONS_TOPIC,
+                 qos.FLEET_POSES_TOPIC]
+        if self.num_shards == 0:
+            names += [agent_topic(i, kind=kind) for i in range(n) for kind in ("observation", "action")]
+        else:
+            names += [shard_topic(s, kind=kind) for s in range(self.num_shards)
+                      for kind in ("observation", "action")]
+        if self.node_options.agent_topics:
+            names += [agent_topic(i, kind=kind) for i in range(n) for kind in ("pose", "path", "plan")]
+        seen: dict[str, str] = {}
+        for name in names:
+            resolved = self.resolve_topic_name(name)
+            if resolved in seen:
+                raise ParameterError(f"remapping makes {seen[resolved]} and {name} the same topic "
+                                     f"{resolved}: every topic of the fleet needs its own name")
+            seen[resolved] = name
+
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         """step_period is live (checked like at start-up); the rest are read-only."""
@@ -201,9 +243,31 @@ class SimulatorNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ set-up
+    def stamp_now(self):
+        """The stamp of what the simulator publishes now: simulated time (step x sim_step)
+        with publish_clock, else this node's clock."""
+        if self.node_options.publish_clock:
+            return self.sim_time(self.sim_step_count)
+        return self.get_clock().now().to_msg()
+
+    def sim_time(self, step: int):
+        from builtin_interfaces.msg import Time
+
+        ns = int(round(step * float(self.options.sim_step) * 1e9))
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def publish_clock(self, step: int) -> None:
+        """/clock at `step` (simulated time never goes back: steps only grow)."""
+        self.sim_step_count = int(step)
+        if self.clock_pub is not None:
+            from rosgraph_msgs.msg import Clock
+
+            self.clock_pub.publish(Clock(clock=self.sim_time(step)))
+
     def publish_map(self) -> None:
-        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.get_clock().now().to_msg(),
-                                                    resolution=self.options.cell_size))
+        self.map_pub.publish(conv.grid_to_occupancy(self.grid, stamp=self.stamp_now(),
+                                                    resolution=self.options.cell_size,
+                                                    origin=parse_origin(self.options.origin)))
 
     def warm_up(self) -> None:
         """Compile/load the tokenizer and simulator kernels now, not inside step 0, whose
@@ -280,7 +344,7 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ episode
     def _publish_observations(self, step: int, tokens: np.ndarray):
         """Every observation of the step, under one stamp (returned: fleet/actions reuses it)."""
-        stamp = self.get_clock().now().to_msg()
+        stamp = self.stamp_now()
         if self.num_shards == 0:
             for i, pub in enumerate(self.obs_pubs):
                 pub.publish(conv.make_observation(i, step, tokens[i], stamp))
@@ -320,6 +384,9 @@ class SimulatorNode(Node):
         if self.waiter is None:  # one wait set over the action topics, built once
             from mapf_gpt_ros.step_wait import StepWaiter
             self.waiter = StepWaiter(self.context, self.act_subs, [self])
+        if time.monotonic() - self._housekeeping > 1.0:  # QoS events and the like, once a second
+            self._housekeeping = time.monotonic()
+            executor.spin_once(timeout_sec=0)
         while not self.stop_requested:
             if self.inbox.received[live].all():
                 return
@@ -331,12 +398,16 @@ class SimulatorNode(Node):
                 executor.spin_once(timeout_sec=0)
 
     def publish_state(self, episode, status: int, executed, latency_ms: float) -> None:
+        """fleet/state and the poses of the episode's current step (the clock first)."""
+        self.publish_clock(episode.step_count)
+        stamp = self.stamp_now()
         inbox = self.inbox
         reached = episode.sim.reached if episode.lifelong else None
         self.state_pub.publish(conv.make_fleet_state(
             episode.step_count, episode.positions, episode.goals, episode.on_goal, executed,
-            status, inbox.missed, inbox.rejected, inbox.late, latency_ms,
-            stamp=self.get_clock().now().to_msg(), goals_reached=reached))
+            status, inbox.missed, inbox.rejected, inbox.late, latency_ms, stamp=stamp,
+            goals_reached=reached))
+        self.poses.publish(episode.positions, stamp)
 
     def _final_status(self, episode) -> int:
         return FleetState.STATUS_SUCCESS if bool(np.all(episode.on_goal)) else FleetState.STATUS_TRUNCATED
@@ -372,6 +443,7 @@ class SimulatorNode(Node):
             if self.stop_requested:
                 status = FleetState.STATUS_ABORTED
                 break
+            self.poses.publish_plans(episode.positions, inbox.actions, stamp)
             missing = inbox.close()
             if missing:
                 self.get_logger().warning(
@@ -419,6 +491,7 @@ class SimulatorNode(Node):
         self._collect_actions(executor)
         if self.stop_requested:
             return None
+        self.poses.publish_plans(episode.positions, inbox.actions, stamp)
         missing = inbox.close()
         if missing:
             self.get_logger().warning(
@@ -536,12 +609,13 @@ class SimulatorNode(Node):
             "missed_per_step": missed_log,
             "step_latency_ms": [round(x, 4) for x in latencies],
             "step0_unix_time": self.step0_unix_time,
+            "incompatible_qos_subscribers": dict(self.incompatible_qos),
         })
         return record
 
     def publish_result(self, summary: dict) -> None:
         self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"],
-                                                         stamp=self.get_clock().now().to_msg()))
+                                                         stamp=self.stamp_now()))
 
     def flush(self, timeout: float = 5.0) -> None:
         """Give reliable subscribers (the recorder) the last messages before exiting."""
