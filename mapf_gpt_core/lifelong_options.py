@@ -15,9 +15,10 @@ from mapf_gpt_core.config import ConfigError, option
 class LifelongOptions:
     lifelong: bool = option(False, "lifelong MAPF (POGEMA's on_target=restart): an agent on its "
                                    "goal scores one and gets its next goal at once; the episode "
-                                   "runs --max-steps steps and reports avg_throughput (goals "
-                                   "reached per step). Next goals from POGEMA's seeded generator "
-                                   "(--seed), or from --goals", group="lifelong")
+                                   "runs --max-steps steps (fleet: 0 = until stopped) and "
+                                   "reports avg_throughput (goals reached per step). Next goals "
+                                   "from POGEMA's seeded generator (--seed), or from --goals",
+                      group="lifelong")
     goals: str | None = option(None, "with --lifelong: JSON file of goal sequences, a list "
                                      "[[[row, col], ...], ...] (agent k at index k) or "
                                      "{\"goals\": {\"<agent id>\": [[row, col], ...]}}; each "

@@ -183,6 +183,11 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
         instance = instance_options.make()
     except (ValueError, OSError) as exc:  # make_instance's user errors: bad map, scen, agents
         raise FleetOptionError(str(exc)) from None
+    if lifelong.lifelong:   # a bad --goals file is refused before any process starts
+        try:
+            lifelong.make(instance, instance_options.seed)
+        except (ValueError, OSError) as exc:
+            raise FleetOptionError(str(exc)) from None
     n = int(instance.num_agents)
     shards = sim_options.shards_for(n)
     try:

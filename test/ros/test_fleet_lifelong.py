@@ -110,3 +110,22 @@ def test_a_fleet_without_a_step_limit_runs_until_stopped(ros, helpers, watcher, 
     assert result["status"] == "truncated", out
     assert m["ep_length"] >= 30
     assert m["avg_throughput"] == m["goals_reached"] / m["ep_length"]
+
+
+@pytest.mark.parametrize("argv, problem", [
+    (["--goals", "GOALS"], "agent 1 has no goal sequence"),
+    (["--max-steps", "0"], "--max-steps must be >= 1"),   # 0 only with --lifelong
+    (["--stream", "x.jsonl"], "--stream needs --lifelong"),
+])
+def test_bad_lifelong_fleet_options_are_one_line_and_exit_2(tmp_path, capsys, argv, problem):
+    import json
+
+    from mapf_gpt_core import cli
+
+    goals = tmp_path / "goals.json"
+    goals.write_text(json.dumps({"goals": {"0": [[0, 0]]}}))
+    argv = [str(goals) if a == "GOALS" else a for a in argv]
+    lifelong = ["--lifelong"] if "--goals" in argv else []
+    assert cli.main(["fleet", "--map", "empty:6x6", "--agents", "2", *lifelong, *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and problem in err
