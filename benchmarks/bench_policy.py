@@ -33,8 +33,8 @@ sys.path.insert(0, str(REPO))
 
 from mapf_gpt_core.baseline import ShortestPathPolicy  # noqa: E402
 from mapf_gpt_core.instances import make_instance  # noqa: E402
-from mapf_gpt_core.model import (GPT, load_checkpoint, preset, random_model,  # noqa: E402
-                                 save_checkpoint)
+from mapf_gpt_core.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from mapf_gpt_core.model import GPT, preset, random_model  # noqa: E402
 from mapf_gpt_core.policy import Policy, native_bf16  # noqa: E402
 from mapf_gpt_core.simulator import Simulator  # noqa: E402
 from mapf_gpt_core.tokenizer import Tokenizer  # noqa: E402

@@ -112,7 +112,8 @@ def main() -> int:
     workdir = Path(tempfile.mkdtemp(prefix="bench_ros_"))
     weights = args.weights
     if weights is None:
-        from mapf_gpt_core.model import random_model, save_checkpoint
+        from mapf_gpt_core.checkpoint import save_checkpoint
+        from mapf_gpt_core.model import random_model
         weights = str(save_checkpoint(workdir / "bench.pt", random_model(args.preset, seed=1)))
     rows = []
     header = ("| agents | mode | processes | in-process step median / mean ms (policy part) "

@@ -227,7 +227,7 @@ def main(argv=None) -> int:
         passthrough += ["--batch-size", str(args.batch_size)]
     if args.device is not None:
         passthrough += ["--device", args.device]
-    from mapf_gpt_core.model import file_digest
+    from mapf_gpt_core.checkpoint import file_digest
     from mapf_gpt_core.policy import DEFAULT_BATCH_SIZE, ID_LENGTH, resolve_device
     device = str(resolve_device(args.device))
     key = {"weights_id": file_digest(args.weights)[:ID_LENGTH], "precision": args.precision,

@@ -100,7 +100,9 @@ def _compiled_backward(qkv, out, grad_y, logsumexp):
         parts = [_compiled_packed_backward(qkv[s:s + rows], out[s:s + rows], grad_y[s:s + rows],
                                            logsumexp[s:s + rows])
                  for s in range(0, qkv.shape[0], rows)]
-    except Exception as error:  # inductor needs a working C++ toolchain
+    except (RuntimeError, OSError) as error:
+        # inductor needs a working C++ toolchain; dynamo reports a failed compile as
+        # BackendCompilerFailed, a RuntimeError
         first_line = str(error).splitlines()[0] if str(error) else ""
         warnings.warn(f"bf16 attention backward: torch.compile failed ({type(error).__name__}: "
                       f"{first_line}); using the float32 kernel")

@@ -19,9 +19,10 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.fileio import atomic_write, file_digest
 from mapf_gpt_core.constants import NUM_TOKENS, VOCAB_SIZE
-from mapf_gpt_core.model import GPT, GPTConfig, _unwrap
+from mapf_gpt_core.model import GPT, GPTConfig, unwrap
 
 # Prefixes that wrappers add to state-dict keys: torch.compile and DistributedDataParallel.
 _WRAPPER_PREFIXES = ("_orig_mod.", "module.")
@@ -32,7 +33,7 @@ _WRAPPER_PREFIXES = ("_orig_mod.", "module.")
 MAX_SIZES = {"n_layer": 256, "n_embd": 16384, "n_head": 1024}
 
 
-class CheckpointError(ValueError):
+class CheckpointError(MapfGptError, ValueError):
     """A weights file that cannot be used: missing, unreadable, foreign, or mismatched."""
 
 
@@ -228,7 +229,7 @@ def _check_loadable(value, where: str) -> None:
 def save_checkpoint(path: str | os.PathLike, model: nn.Module, **metadata) -> Path:
     """Write `model` in MAPF-GPT's layout ({'model', 'model_args', **metadata}), atomically:
     the file appears complete or not at all, so a policy hot-reloading it never sees half."""
-    gpt = _unwrap(model)
+    gpt = unwrap(model)
     reserved = {"model", "model_args"} & set(metadata)
     if reserved:
         raise ValueError(f"metadata may not use the reserved keys {sorted(reserved)}")

@@ -6,6 +6,11 @@ so the core names no upper layer, and a layer that is not installed simply adds 
 A subcommand module exposes `add_arguments(parser)` and `main(args) -> int` (and optionally
 `DESCRIPTION`); only the chosen one is imported, so that `mapf-gpt solve --help` never pays
 for importing torch or rclpy.
+
+This is the command line's one error edge: a subcommand raises the project's errors
+(mapf_gpt_core.errors.MapfGptError and its subclasses: a bad option, map, scen, checkpoint,
+dataset or output path) and `main` prints them as one line, `error: ...`, with exit status 2
+(EXIT_USER_ERROR). Any other exception is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
@@ -14,7 +19,10 @@ import importlib
 import importlib.metadata
 import sys
 
+from mapf_gpt_core.errors import MapfGptError
+
 ENTRY_POINT_GROUP = "mapf_gpt.commands"
+EXIT_USER_ERROR = 2
 
 
 def discover() -> dict[str, tuple[str, str]]:
@@ -54,8 +62,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None or module is None:
         parser.print_help()
         return 2
+    return run_main(module.main, args)
+
+
+def run_main(main, args) -> int:
+    """`main(args)`'s exit status, the project's errors printed as one line `error: ...` with
+    status 2, Ctrl-C as `interrupted` with 130 (also the edge of `python -m training.X`)."""
     try:
-        return int(module.main(args) or 0)
+        return int(main(args) or 0)
+    except MapfGptError as error:
+        print(f"error: {error}", file=sys.stderr, flush=True)
+        return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -18,34 +18,42 @@ import dataclasses
 import types
 import typing
 
+from mapf_gpt_core.errors import OptionError
 
-class ConfigError(ValueError):
-    """An option value that cannot be used (out of range, inconsistent with another option)."""
+ConfigError = OptionError  # an older name of OptionError, still importable
+
+# The attribute of an argparse action made by `add_options`: (config class, field name).
+CONFIG_FIELD = "config_field"
 
 
 def int_list(text: str, what: str) -> list[int]:
-    """`"16,24,32"` -> [16, 24, 32]; ConfigError naming the option `what` unless all are
+    """`"16,24,32"` -> [16, 24, 32]; OptionError naming the option `what` unless all are
     positive integers."""
     try:
         values = [int(x) for x in str(text).split(",") if x.strip()]
     except ValueError:
-        raise ConfigError(f"{what} must be comma-separated integers, got {text!r}") from None
+        raise OptionError(f"{what} must be comma-separated integers, got {text!r}") from None
     if not values or min(values) < 1:
-        raise ConfigError(f"{what} must list positive integers, got {text!r}")
+        raise OptionError(f"{what} must list positive integers, got {text!r}")
     return values
 
 
 def option(default, help: str, *, choices=None, flag: str | None = None,
            metavar: str | tuple[str, ...] | None = None, group: str | None = None,
-           nargs: int | None = None):
+           nargs: int | None = None, required: bool = False, positional: bool = False):
     """A dataclass field with its command-line help. Mutable defaults (lists) are copied.
     `group` puts the option under that titled argument group of --help; `nargs` takes a
-    fixed number of values (the field is then a `list[T] | None`)."""
+    fixed number of values (the field is then a `list[T] | None`); `required` makes the flag
+    mandatory; `positional` makes it a positional argument named by the field."""
     meta = {"help": help, "choices": choices, "flag": flag, "metavar": metavar}
     if group is not None:
         meta["group"] = group
     if nargs is not None:
         meta["nargs"] = nargs
+    if required:
+        meta["required"] = True
+    if positional:
+        meta["positional"] = True
     if isinstance(default, (list, dict, set)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -76,24 +84,29 @@ def flag_of(f: dataclasses.Field) -> str:
     return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
 
 
-def add_options(parser, cls, skip: tuple[str, ...] = (), defaults: dict | None = None) -> None:
-    """One argparse option per field of `cls` (except `skip`), into a parser or group.
-    `defaults` overrides a field's default for this command only (shown in --help). Fields
-    with a `group` go into argument groups of that title, made in the order fields name them."""
+def add_options(parser, cls, skip: tuple[str, ...] = (), defaults: dict | None = None,
+                only: tuple[str, ...] | None = None, help: dict | None = None,
+                grouped: bool = True) -> None:
+    """One argparse option per field of `cls` (except `skip`; with `only`, just those), into a
+    parser or group. `defaults` / `help` override a field's default / help for this command
+    only (shown in --help). Fields with a `group` go into argument groups of that title, made in
+    the order fields name them (unless `grouped` is False: all go into `parser`). Each option's
+    argparse action carries (cls, field name) as its CONFIG_FIELD attribute."""
     defaults = defaults or {}
+    help = help or {}
     groups: dict[str, object] = {}
     for f in dataclasses.fields(cls):
-        if f.name in skip or "help" not in f.metadata:
+        if f.name in skip or "help" not in f.metadata or (only is not None and f.name not in only):
             continue
         target = parser
-        title = f.metadata.get("group")
+        title = f.metadata.get("group") if grouped else None
         if title is not None:
             if title not in groups:
                 groups[title] = parser.add_argument_group(title)
             target = groups[title]
         base, _ = field_type(cls, f)
         default = defaults.get(f.name, default_of(f))
-        kwargs = {"dest": f.name, "default": default, "help": f.metadata["help"]}
+        kwargs = {"dest": f.name, "default": default, "help": help.get(f.name, f.metadata["help"])}
         if f.metadata.get("metavar"):
             kwargs["metavar"] = f.metadata["metavar"]
         if base is bool:
@@ -108,7 +121,14 @@ def add_options(parser, cls, skip: tuple[str, ...] = (), defaults: dict | None =
             kwargs["type"] = base
             if f.metadata.get("choices"):
                 kwargs["choices"] = f.metadata["choices"]
-        target.add_argument(flag_of(f), **kwargs)
+        if f.metadata.get("required"):
+            kwargs["required"] = True
+        if f.metadata.get("positional"):
+            del kwargs["dest"], kwargs["default"]
+            action = target.add_argument(f.name, **kwargs)
+        else:
+            action = target.add_argument(flag_of(f), **kwargs)
+        setattr(action, CONFIG_FIELD, (cls, f.name))
 
 
 def from_args(cls, args: argparse.Namespace, **overrides):

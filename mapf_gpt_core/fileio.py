@@ -17,8 +17,10 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
+from mapf_gpt_core.errors import MapfGptError
 
-class OutputError(OSError):
+
+class OutputError(MapfGptError, OSError):
     """An output that cannot be written. str() is one line naming the path and the reason;
     `errno` is the failed call's, when there was one."""
 

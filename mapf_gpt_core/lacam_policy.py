@@ -20,23 +20,21 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 from numba import njit
 
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.expert import Solution, literature_costs, pogema_costs
-from mapf_gpt_core.expert._cache import drop_stale_numba_cache
 from mapf_gpt_core.expert.grid import build_neighbors, goal_distance_table, to_cells, to_positions
 from mapf_gpt_core.expert.pibt import (apply_constraint, initial_priorities, make_rng,
                                        ranked_config, update_priorities)
 from mapf_gpt_core.instances import Instance
+from mapf_gpt_core.numba_cache import drop_stale
 from mapf_gpt_core.shield import ShieldConfig, ranking_bias
 from mapf_gpt_core.tokenizer import Tokenizer
 
-_HERE = Path(__file__).resolve().parent
-drop_stale_numba_cache(_HERE, (_HERE / "lacam_policy.py", _HERE / "expert" / "pibt.py"),
-                       "lacam_policy")
+drop_stale("lacam_policy")  # this module compiles pibt.py's kernels into its own
 
 HISTORY = 5  # moves an observation remembers (the tokenizer's history length)
 RESTART_RATE = 0.001  # LaCAM's chance of re-pushing the start instead of a known node
@@ -140,7 +138,7 @@ def solve_with_policy(instance: Instance, policy, time_limit: float = 10.0, seed
     plan longer than max_steps, which is cut), infeasible (every configuration exhausted)."""
     t0 = time.perf_counter()
     if not time_limit > 0:
-        raise ValueError(f"time_limit must be positive, got {time_limit}")
+        raise OptionError(f"time_limit must be positive, got {time_limit}")
     ranking = ranking or ShieldConfig("cs-pibt")
     grid = instance.grid
     h, w = grid.shape

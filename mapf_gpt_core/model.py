@@ -22,6 +22,7 @@ from torch.nn import functional as F
 
 from mapf_gpt_core.attention import attention, merge_heads, packed_attention, split_heads
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
+from mapf_gpt_core.errors import OptionError
 
 
 @dataclass
@@ -73,7 +74,7 @@ PRESETS: dict[str, GPTConfig] = {
 def preset(name: str) -> GPTConfig:
     """A fresh copy of a preset config (so callers may modify it)."""
     if name not in PRESETS:
-        raise ValueError(f"unknown model preset {name!r}; choose one of {', '.join(PRESETS)}")
+        raise OptionError(f"unknown model preset {name!r}; choose one of {', '.join(PRESETS)}")
     return dataclasses.replace(PRESETS[name])
 
 
@@ -300,7 +301,7 @@ class GPT(nn.Module):
 
 # --------------------------------------------------------------------------- wrappers and growth
 
-def _unwrap(model: nn.Module) -> GPT:
+def unwrap(model: nn.Module) -> GPT:
     """The GPT inside a torch.compile / DDP wrapper."""
     while True:
         inner = getattr(model, "_orig_mod", None) or getattr(model, "module", None)
@@ -317,9 +318,9 @@ def grow_depth(model: GPT, n_layer: int, seed: int = 0) -> GPT:
     before the last block (the one read out at the last position) with zero output
     projections, so each starts as the identity on the residual stream and fine-tuning grows
     it from there. Lets a small trained policy continue as a larger one without starting over."""
-    old = _unwrap(model)
+    old = unwrap(model)
     if n_layer <= old.config.n_layer:
-        raise ValueError(f"n_layer must exceed the model's {old.config.n_layer} layers, got {n_layer}")
+        raise OptionError(f"n_layer must exceed the model's {old.config.n_layer} layers, got {n_layer}")
     config = dataclasses.replace(old.config, n_layer=n_layer)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
@@ -350,16 +351,3 @@ def random_model(preset_name: str = "2M", seed: int = 0) -> GPT:
         model = GPT(config)
     return model.eval()
 
-
-# Checkpoint I/O moved to mapf_gpt_core.checkpoint; these names stay importable from here
-# (imported on first use: checkpoint imports this module).
-_CHECKPOINT_NAMES = frozenset({
-    "Checkpoint", "CheckpointError", "file_digest", "load_checkpoint", "read_checkpoint",
-    "save_checkpoint", "state_dict_digest", "strip_wrapper_prefix"})
-
-
-def __getattr__(name: str):
-    if name in _CHECKPOINT_NAMES:
-        from mapf_gpt_core import checkpoint
-        return getattr(checkpoint, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -25,8 +25,9 @@ import torch.nn.functional as F
 
 from mapf_gpt_core import NUM_ACTIONS
 from mapf_gpt_core.allocator import keep_freed_memory
-from mapf_gpt_core.model import (GPT, CheckpointError, _unwrap, read_checkpoint,
-                                 state_dict_digest)
+from mapf_gpt_core.checkpoint import CheckpointError, read_checkpoint, state_dict_digest
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.model import GPT, unwrap
 
 # Activations are freed and reallocated every call: keep them in the heap (no page faults).
 keep_freed_memory()
@@ -52,19 +53,19 @@ def resolve_device(device: Union[str, torch.device, None] = None) -> torch.devic
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as exc:
-        raise ValueError(f"invalid device {device!r}: {exc}") from exc
+        raise OptionError(f"invalid device {device!r}: {exc}") from exc
     if dev.type == "cuda":
         if not torch.cuda.is_available():
-            raise ValueError(f"device {device!r} requested but CUDA is not available")
+            raise OptionError(f"device {device!r} requested but CUDA is not available")
         if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise ValueError(f"device {device!r} requested but only "
-                             f"{torch.cuda.device_count()} CUDA device(s) exist")
+            raise OptionError(f"device {device!r} requested but only "
+                              f"{torch.cuda.device_count()} CUDA device(s) exist")
     elif dev.type == "mps":
         mps = getattr(torch.backends, "mps", None)
         if mps is None or not mps.is_available():
-            raise ValueError(f"device {device!r} requested but MPS is not available")
+            raise OptionError(f"device {device!r} requested but MPS is not available")
     elif dev.type != "cpu":
-        raise ValueError(f"unsupported device {device!r} (use cpu, cuda[:N] or mps)")
+        raise OptionError(f"unsupported device {device!r} (use cpu, cuda[:N] or mps)")
     return dev
 
 
@@ -82,12 +83,12 @@ def native_bf16(device: torch.device) -> bool:
 
 def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
     if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        raise OptionError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     if precision == "float32":
         return torch.float32
     if precision in ("bfloat16", "bfloat16-full"):
         if device.type == "mps":
-            raise ValueError("bfloat16 is not supported on MPS here; use float32")
+            raise OptionError("bfloat16 is not supported on MPS here; use float32")
         return torch.bfloat16
     # auto: bf16 only where it is native; test_policy/bench measure that decisions agree.
     return torch.bfloat16 if native_bf16(device) else torch.float32
@@ -161,18 +162,18 @@ class Policy:
         if batch_size is None:
             batch_size = DEFAULT_BATCH_SIZE.get(self.device.type, 1024)
         if int(batch_size) <= 0:
-            raise ValueError(f"batch_size must be positive, got {batch_size}")
+            raise OptionError(f"batch_size must be positive, got {batch_size}")
         self.batch_size = int(batch_size)
         if num_threads is not None:
             if int(num_threads) <= 0:
-                raise ValueError(f"num_threads must be positive, got {num_threads}")
+                raise OptionError(f"num_threads must be positive, got {num_threads}")
             torch.set_num_threads(int(num_threads))
         self._lock = threading.RLock()
         self._generator = torch.Generator(device=self.device)
         self._generator.manual_seed(self.seed)
         if isinstance(model_or_checkpoint_path, torch.nn.Module):
             # A private copy: the caller's model (maybe mid-training) keeps its mode/device.
-            model = copy.deepcopy(_unwrap(model_or_checkpoint_path))
+            model = copy.deepcopy(unwrap(model_or_checkpoint_path))
             ident = state_dict_digest(model.state_dict())[:ID_LENGTH]
             self.weights_path = None
         elif isinstance(model_or_checkpoint_path, (str, os.PathLike)):
@@ -227,7 +228,7 @@ class Policy:
     def set_model(self, model: GPT) -> str:
         """Swap in a copy of an in-memory model (e.g. fresh from training); returns its
         checkpoint_id."""
-        model = copy.deepcopy(_unwrap(model))
+        model = copy.deepcopy(unwrap(model))
         ident = state_dict_digest(model.state_dict())[:ID_LENGTH]
         prepared = self._prepare(model)
         with self._lock:

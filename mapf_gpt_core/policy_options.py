@@ -14,15 +14,12 @@ import dataclasses
 from dataclasses import dataclass
 
 from mapf_gpt_core.config import option
+from mapf_gpt_core.errors import OptionError
 
 # Mirrors mapf_gpt_core.policy.PRECISIONS (test_policy_options checks they agree); repeated
 # so that building a parser does not import torch.
 PRECISIONS = ("auto", "float32", "bfloat16", "bfloat16-full")
 PRESETS = ("tiny", "small", "2M", "6M", "85M")
-
-
-class OptionError(ValueError):
-    """A policy option that cannot be used (non-positive batch size, unknown device...)."""
 
 
 @dataclass
@@ -78,8 +75,5 @@ class PolicyOptions:
         source = self.weights if model_or_path is None else model_or_path
         if source is None:
             raise OptionError("no weights given")
-        try:
-            resolve_device(self.device)
-        except ValueError as exc:  # resolve_device's only error: say it as an option error
-            raise OptionError(str(exc)) from None
+        resolve_device(self.device)  # OptionError for a device that does not exist here
         return Policy(source, **self.policy_kwargs(threads_default))

@@ -30,25 +30,25 @@ once per episode), the expert's own; `window` reads the 11 x 11 cost-to-go windo
 policy already sees in its tokens (no tables, linear memory), where the swap check looks at
 most 5 cells down a corridor; `auto` takes `table` while it fits TABLE_BUDGET_BYTES.
 
-Errors: ConfigError (a ValueError) for a shield, ranking or order that does not exist
+Errors: OptionError (a ValueError) for a shield, ranking or order that does not exist
 (naming the choices); ValueError for probabilities that are not distributions
 (`check_probabilities`).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numba import njit
 
 from mapf_gpt_core import NUM_ACTIONS
-from mapf_gpt_core.config import ConfigError, option
+from mapf_gpt_core.config import option
 from mapf_gpt_core.costtogo import TOKEN_UNDEFINED, TOKEN_ZERO, VALUE_LIMIT, WINDOW_RADIUS, WINDOW_SIDE
-from mapf_gpt_core.expert._cache import drop_stale_numba_cache
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.expert.grid import build_neighbors, goal_distance_table, to_cells
 from mapf_gpt_core.expert.pibt import (UNREACHABLE, initial_priorities, make_rng, ranked_config,
                                        update_priorities)
+from mapf_gpt_core.numba_cache import drop_stale
 
 SHIELDS = ("none", "naive", "cs-pibt")
 RANKINGS = ("blend", "policy", "distance")
@@ -60,14 +60,12 @@ DEFAULT_ORDER = "greedy"
 TABLE_BUDGET_BYTES = 256 * 2**20
 PROBABILITY_TOLERANCE = 1e-3  # |sum - 1| a row may have (float32 softmax, ROS float32 fields)
 
-# this module compiles pibt.py's kernels into its own: its cache must follow both sources
-_HERE = Path(__file__).resolve().parent
-drop_stale_numba_cache(_HERE, (_HERE / "shield.py", _HERE / "expert" / "pibt.py"), "shield")
+drop_stale("shield")  # this module compiles pibt.py's kernels into its own
 
 
 def _choice(value, choices, what):
     if value not in choices:
-        raise ConfigError(f"unknown {what} {value!r}; choose one of {', '.join(choices)}")
+        raise OptionError(f"unknown {what} {value!r}; choose one of {', '.join(choices)}")
     return value
 
 
@@ -95,8 +93,8 @@ class ShieldConfig:
         _choice(self.shield_order, ORDERS, "shield order")
         _choice(self.shield_distances, DISTANCES, "shield distances")
         if not np.isfinite(self.shield_weight) or self.shield_weight < 0:
-            raise ConfigError(f"shield weight must be a finite number >= 0, got "
-                             f"{self.shield_weight!r}")
+            raise OptionError(f"shield weight must be a finite number >= 0, got "
+                              f"{self.shield_weight!r}")
 
     def describe(self) -> str:
         """One line that names the shield and the ranking it uses."""

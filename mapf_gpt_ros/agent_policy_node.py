@@ -25,8 +25,8 @@ from mapf_gpt_ros.weights_reloader import WeightsReloader
 
 class AgentPolicyNode(Node):
     """`AgentPolicyNode(agent, flags)`: `flags` are the process's flag values (they beat
-    --ros-args, and must hold num_agents: it fixes the node's name). ParameterError /
-    CheckpointError / OptionError when it cannot serve, NameTakenError when another fleet
+    --ros-args, and must hold num_agents: it fixes the node's name). OptionError /
+    CheckpointError when it cannot serve, NameTakenError when another fleet
     already serves this agent in this namespace."""
 
     def __init__(self, agent: int, flags: dict, **node_kwargs):

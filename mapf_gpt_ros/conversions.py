@@ -13,12 +13,13 @@ import array
 import numpy as np
 
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE  # imports nothing heavy
+from mapf_gpt_core.errors import MapfGptError
 OCCUPIED, FREE = 100, 0
 FRAME_ID = "map"  # the fleet's one frame: NS/map's, every header's, the markers'
 CELL_SIZE = 1.0  # metres per grid cell (OccupancyGrid resolution) unless the simulator is told
 
 
-class MessageError(ValueError):
+class MessageError(MapfGptError, ValueError):
     """A fleet message that cannot be used (wrong length, unknown agent, bad action...)."""
 
 

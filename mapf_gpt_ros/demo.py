@@ -7,20 +7,29 @@ without ROS.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from mapf_gpt_core import cli
 from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, DEFAULT_WEIGHTS
+from mapf_gpt_core.config import add_options, option
 
 DESCRIPTION = __doc__
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--map", default=DEFAULT_MAP, help="map spec or file (see `mapf-gpt run --help`)")
-    parser.add_argument("--agents", type=int, default=DEFAULT_AGENTS, help="number of agents")
-    parser.add_argument("--seed", type=int, default=0, help="instance and sampling seed")
-    parser.add_argument("--out", default="out", help="folder for demo.json and demo.rrd")
-    parser.add_argument("--in-process", action="store_true", help="skip ROS: run the same episode in-process")
+    add_options(parser, DemoOptions)
+
+
+@dataclass
+class DemoOptions:
+    """`mapf-gpt demo`'s options."""
+
+    map: str = option(DEFAULT_MAP, "map spec or file (see `mapf-gpt run --help`)")
+    agents: int = option(DEFAULT_AGENTS, "number of agents")
+    seed: int = option(0, "instance and sampling seed")
+    out: str = option("out", "folder for demo.json and demo.rrd")
+    in_process: bool = option(False, "skip ROS: run the same episode in-process")
 
 
 def main(args) -> int:

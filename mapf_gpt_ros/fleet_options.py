@@ -13,10 +13,10 @@ import math
 from dataclasses import dataclass
 
 from mapf_gpt_core.config import option
+from mapf_gpt_core.errors import OptionError
 
 
-class FleetOptionError(ValueError):
-    """A fleet or simulator option out of range."""
+FleetOptionError = OptionError  # an older name of OptionError, still importable
 
 
 def default_shards(num_agents: int) -> int:
@@ -42,21 +42,21 @@ class SimulatorOptions:
 
     def __post_init__(self):
         if self.shards is not None and self.shards < 0:
-            raise FleetOptionError(f"shards must be >= 0 (unset: automatic), got {self.shards}")
+            raise OptionError(f"shards must be >= 0 (unset: automatic), got {self.shards}")
         if not self.action_timeout > 0:
-            raise FleetOptionError(f"action_timeout must be > 0, got {self.action_timeout}")
+            raise OptionError(f"action_timeout must be > 0, got {self.action_timeout}")
         if not self.startup_timeout >= 0:
-            raise FleetOptionError(f"startup_timeout must be >= 0, got {self.startup_timeout}")
+            raise OptionError(f"startup_timeout must be >= 0, got {self.startup_timeout}")
         if not self.step_period >= 0:
-            raise FleetOptionError(f"step_period must be >= 0, got {self.step_period}")
+            raise OptionError(f"step_period must be >= 0, got {self.step_period}")
         if not self.cell_size > 0:
-            raise FleetOptionError(f"cell_size must be > 0, got {self.cell_size}")
+            raise OptionError(f"cell_size must be > 0, got {self.cell_size}")
 
     def shards_for(self, num_agents: int) -> int:
         shards = default_shards(num_agents) if self.shards is None else int(self.shards)
         if not 0 <= shards <= num_agents:
-            raise FleetOptionError(f"shards must be in 0..{num_agents} (the number of agents), "
-                                   f"got {shards}")
+            raise OptionError(f"shards must be in 0..{num_agents} (the number of agents), "
+                              f"got {shards}")
         return shards
 
 
@@ -71,7 +71,7 @@ class ReloadOptions:
 
     def __post_init__(self):
         if not self.watch_period > 0:
-            raise FleetOptionError(f"watch_period must be > 0, got {self.watch_period}")
+            raise OptionError(f"watch_period must be > 0, got {self.watch_period}")
 
 
 MAX_RESTARTS = 3
@@ -108,6 +108,6 @@ class FleetOptions:
 
     def __post_init__(self):
         if self.agents_per_process is not None and self.agents_per_process < 1:
-            raise FleetOptionError(f"agents_per_process must be >= 1, got {self.agents_per_process}")
+            raise OptionError(f"agents_per_process must be >= 1, got {self.agents_per_process}")
         if not self.timeout >= 0:
-            raise FleetOptionError(f"timeout must be >= 0, got {self.timeout}")
+            raise OptionError(f"timeout must be >= 0, got {self.timeout}")

@@ -159,10 +159,11 @@ def _resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
         weights = str(DEFAULT_WEIGHTS)
     if weights:
         path = Path(weights).expanduser().resolve()
-        from mapf_gpt_core.model import read_checkpoint
+        from mapf_gpt_core.checkpoint import read_checkpoint
         read_checkpoint(path)  # fail here, clearly, rather than in every policy node
         return str(path), f"{path}"
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
     print(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a RANDOM "
           f"initialisation of preset {policy.preset} (seed {policy.seed}). Its actions are "
           f"meaningless; pass --weights FILE for a trained model.", file=sys.stderr, flush=True)
@@ -186,7 +187,7 @@ def metrics_table(summary: dict) -> str:
 def main(args) -> int:
     from mapf_gpt_core.commands.outputs import check_outputs
     from mapf_gpt_core.fileio import OutputError, atomic_write_json
-    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_ros.environment import fleet_environment
     from mapf_gpt_ros.name_guard import NAME_TAKEN
     from mapf_gpt_ros.naming import NamespaceError, fleet_namespace

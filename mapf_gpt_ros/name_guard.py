@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import time
 
+from mapf_gpt_core.errors import MapfGptError
+
 DISCOVERY_WINDOW_S = 2.0
 MIN_LOOK_S = 0.5
 NAME_TAKEN = 3  # exit status of a node that refused a taken name
 
 
-class NameTakenError(RuntimeError):
+class NameTakenError(MapfGptError, RuntimeError):
     """Another live node already has this node's fully qualified name (or its topic)."""
 
 

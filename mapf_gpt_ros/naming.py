@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
 
-class NamespaceError(ValueError):
+
+class NamespaceError(MapfGptError, ValueError):
     """A fleet namespace that ROS refuses."""
 
 

@@ -16,13 +16,13 @@ import sys
 from dataclasses import dataclass, field
 
 from mapf_gpt_core.config import default_of, field_type
+from mapf_gpt_core.errors import OptionError
 
 UNSET_INT = -1  # an optional integer left unset, on the ROS side
 UNSET_STR = ""
 
 
-class ParameterError(ValueError):
-    """A node parameter that cannot be used (wrong type, out of range, missing)."""
+ParameterError = OptionError  # an older name of OptionError, still importable
 
 
 @dataclass
@@ -161,9 +161,9 @@ class NodeCommand:
                     node.declare_parameter(p.name, p.default, _descriptor(p, None))
                     value = node.get_parameter(p.name).value
             except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-                raise ParameterError(f"parameter {p.name}: {exc}") from None
+                raise OptionError(f"parameter {p.name}: {exc}") from None
             if p.choices and value not in p.choices:
-                raise ParameterError(f"parameter {p.name}={value!r} is not one of {p.choices}")
+                raise OptionError(f"parameter {p.name}={value!r} is not one of {p.choices}")
             values[p.name] = p.to_python(value)
         return values
 

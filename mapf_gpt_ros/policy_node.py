@@ -14,7 +14,8 @@ import os
 import signal
 import sys
 
-from mapf_gpt_ros.nodecli import ParameterError, to_options
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_ros.nodecli import to_options
 from mapf_gpt_ros.policy_params import COMMAND, SERVING, ServingOptions
 
 SPIN_TIMEOUT = 0.05  # seconds; also how often an idle process looks at its stop flag
@@ -52,8 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from mapf_gpt_core.model import CheckpointError
-    from mapf_gpt_core.policy_options import OptionError
+    from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_ros.agent_batcher import AgentBatcher
     from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError
     from mapf_gpt_ros.step_wait import StepWaiter
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             serving = read_serving(flags)
             nodes = build_nodes(serving, flags)
-        except (ParameterError, CheckpointError, OptionError) as exc:
+        except (OptionError, CheckpointError) as exc:
             print(f"policy_node: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 2
         except NameTakenError as exc:

@@ -12,9 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from mapf_gpt_core.config import option
-from mapf_gpt_core.policy_options import OptionError, PolicyOptions
-from mapf_gpt_ros.fleet_options import FleetOptionError, ReloadOptions
-from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.policy_options import PolicyOptions
+from mapf_gpt_ros.fleet_options import ReloadOptions
+from mapf_gpt_ros.nodecli import NodeCommand, params_of, to_options
 
 
 @dataclass
@@ -32,20 +33,20 @@ class ServingOptions:
     def check(self) -> None:
         agents = self.agents()
         if agents and self.shard_id >= 0:
-            raise ParameterError("give either agent_id/agent_ids or shard_id, not both")
+            raise OptionError("give either agent_id/agent_ids or shard_id, not both")
         if not agents and self.shard_id < 0:
-            raise ParameterError("nothing to serve: set agent_id, agent_ids or shard_id")
+            raise OptionError("nothing to serve: set agent_id, agent_ids or shard_id")
         if agents:
             if self.num_agents < 1:
-                raise ParameterError("num_agents (the fleet size) is required: it fixes the zero "
-                                     "padding of the agent topic names")
+                raise OptionError("num_agents (the fleet size) is required: it fixes the zero "
+                                  "padding of the agent topic names")
             bad = [a for a in agents if not 0 <= a < self.num_agents]
             if bad:
-                raise ParameterError(f"agent_id {bad[0]} is not in 0..num_agents-1 "
-                                     f"(num_agents={self.num_agents})")
+                raise OptionError(f"agent_id {bad[0]} is not in 0..num_agents-1 "
+                                  f"(num_agents={self.num_agents})")
         elif not 0 <= self.shard_id < self.num_shards:
-            raise ParameterError(f"shard_id {self.shard_id} is not in 0..num_shards-1 "
-                                 f"(num_shards={self.num_shards})")
+            raise OptionError(f"shard_id {self.shard_id} is not in 0..num_shards-1 "
+                              f"(num_shards={self.num_shards})")
 
 
 LIVE = ("weights",)  # setting it reloads, exactly as ~/reload_weights does
@@ -71,13 +72,10 @@ class PolicyNodeConfig:
 
 
 def read_config(values: dict) -> PolicyNodeConfig:
-    """Declared parameter values -> the three option objects (ParameterError if unusable)."""
-    try:
-        config = PolicyNodeConfig(to_options(ServingOptions, values),
-                                  to_options(PolicyOptions, values),
-                                  to_options(ReloadOptions, values))
-    except (OptionError, FleetOptionError) as exc:
-        raise ParameterError(str(exc)) from None
+    """Declared parameter values -> the three option objects (OptionError if unusable)."""
+    config = PolicyNodeConfig(to_options(ServingOptions, values),
+                              to_options(PolicyOptions, values),
+                              to_options(ReloadOptions, values))
     if not config.policy.weights:
-        raise ParameterError("parameter `weights` (a checkpoint file) is required")
+        raise OptionError("parameter `weights` (a checkpoint file) is required")
     return config

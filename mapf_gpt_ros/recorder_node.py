@@ -19,11 +19,12 @@ import numpy as np
 from rclpy.node import Node
 
 from mapf_gpt_core.config import option
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.fileio import OutputError
 from mapf_gpt_msgs.msg import EpisodeResult, FleetState
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
-from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_ros.nodecli import NodeCommand, params_of, to_options
 from nav_msgs.msg import OccupancyGrid
 
 
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = RecorderNode(flags)
-        except ParameterError as exc:
+        except OptionError as exc:
             print(f"recorder_node: {exc}", file=sys.stderr)
             return 2
         executor = SingleThreadedExecutor()

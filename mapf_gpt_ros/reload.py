@@ -12,28 +12,37 @@ from __future__ import annotations
 import sys
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
+
+from mapf_gpt_core.config import add_options, option
 
 DESCRIPTION = __doc__
 SERVICE_TYPE = "mapf_gpt_msgs/srv/ReloadWeights"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--weights", required=True, help="checkpoint file to load (made absolute)")
-    parser.add_argument("--from-step", type=int, default=0,
-                        help="first simulator step that uses the new weights (0: each node's next step)")
-    parser.add_argument("--broadcast", action="store_true",
-                        help="use the /fleet/reload_weights topic instead of calling each node's service")
-    parser.add_argument("--expect", type=int, default=0,
-                        help="wait until this many policy nodes are found (0: whatever appears in --discovery s)")
-    parser.add_argument("--discovery", type=float, default=3.0,
-                        help="seconds to discover the fleet's policy nodes")
-    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the answers")
-    parser.add_argument("--namespace", default=None,
-                        help="the fleet's --namespace (default: /): only its policy nodes reload")
-    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the fleet")
-    parser.add_argument("--allow-network", action="store_true",
-                        help="discover over real network interfaces (default: loopback only, like the fleet)")
+    add_options(parser, ReloadCommandOptions)
+
+
+@dataclass
+class ReloadCommandOptions:
+    """`mapf-gpt reload`'s options."""
+
+    weights: str = option(None, "checkpoint file to load (made absolute)", required=True)
+    from_step: int = option(0, "first simulator step that uses the new weights (0: each node's "
+                            "next step)")
+    broadcast: bool = option(False, "use the /fleet/reload_weights topic instead of calling each "
+                             "node's service")
+    expect: int = option(0, "wait until this many policy nodes are found (0: whatever appears in "
+                         "--discovery s)")
+    discovery: float = option(3.0, "seconds to discover the fleet's policy nodes")
+    timeout: float = option(30.0, "seconds to wait for the answers")
+    namespace: str | None = option(None, "the fleet's --namespace (default: /): only its policy "
+                                   "nodes reload")
+    domain_id: int | None = option(None, "ROS_DOMAIN_ID of the fleet")
+    allow_network: bool = option(False, "discover over real network interfaces (default: loopback "
+                                 "only, like the fleet)")
 
 
 def _discover(node, executor, seconds: float, expect: int) -> list[str]:

@@ -28,6 +28,7 @@ from rclpy.node import Node
 
 from mapf_gpt_core.commands.options import InstanceOptions
 from mapf_gpt_core.config import option
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fileio import OutputError, atomic_write_json, check_writable
 from mapf_gpt_msgs.msg import (ActionArray, AgentAction, AgentObservation, EpisodeResult,
@@ -62,7 +63,7 @@ COMMAND = NodeCommand(
 )
 
 
-class InstanceError(ValueError):
+class InstanceError(MapfGptError, ValueError):
     """The map, scen or agent count of the parameters make no instance."""
 
 

@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 
-from mapf_gpt_core.model import CheckpointError, read_checkpoint
+from mapf_gpt_core.checkpoint import CheckpointError, read_checkpoint
 from mapf_gpt_core.policy import ID_LENGTH
 
 NUM_TOKENS = 256

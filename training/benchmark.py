@@ -29,6 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.config import add_options, option
+from mapf_gpt_core.errors import MapfGptError
+from training.benchmark_suites import SUITES
+
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
 BASE_ALGORITHMS = ("policy", "lacam*", "pibt", "baseline")
@@ -43,7 +47,7 @@ SETTINGS_FILE = "settings.json"
 EXPERT_SEED = 0
 
 
-class BenchmarkError(ValueError):
+class BenchmarkError(MapfGptError, ValueError):
     """A request the benchmark cannot run (bad algorithm, agent list, settings mismatch)."""
 
 
@@ -342,32 +346,36 @@ def run_tasks(tasks: list[Task], settings: Settings, writer: ResultsWriter, work
 # Command line
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from training.benchmark_suites import SUITES
+    add_options(p, BenchmarkOptions)
 
-    p.add_argument("--suite", default=",".join(SUITES),
-                   help=f"comma-separated suites ({', '.join(SUITES)})")
-    p.add_argument("--agents", default=None,
-                   help="comma-separated agent counts for every chosen suite (default: each suite's own)")
-    p.add_argument("--instances", type=int, default=None,
-                   help="per suite and agent count: the suite's first N instances (default: all)")
-    p.add_argument("--algorithms", default=",".join(BASE_ALGORITHMS),
-                   help="comma-separated: policy, lacam*, pibt, baseline")
-    p.add_argument("--weights", default=None,
-                   help="checkpoint for `policy` (default: the shipped weights/default.pt)")
-    p.add_argument("--lacam-time-limit", type=float, default=2.0, help="LaCAM* seconds per instance")
-    p.add_argument("--greedy", action="store_true", help="policy: argmax actions instead of sampling")
-    p.add_argument("--policy-seed", type=int, default=0, help="policy: seed of the action sampler (reset every episode)")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads per worker")
-    p.add_argument("--out", default="out/benchmark", help="output folder: results.csv, plots, summary.md")
-    p.add_argument("--no-views", action="store_true", help="skip the plots and the summary")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+@dataclass
+class BenchmarkOptions:
+    """`mapf-gpt benchmark`'s options."""
+
+    suite: str = option(",".join(SUITES), f"comma-separated suites ({', '.join(SUITES)})")
+    agents: str | None = option(None, "comma-separated agent counts for every chosen suite "
+                                "(default: each suite's own)")
+    instances: int | None = option(None, "per suite and agent count: the suite's first N instances "
+                                   "(default: all)")
+    algorithms: str = option(",".join(BASE_ALGORITHMS), "comma-separated: policy, lacam*, pibt, "
+                             "baseline")
+    weights: str | None = option(None, "checkpoint for `policy` (default: the shipped "
+                                 "weights/default.pt)")
+    lacam_time_limit: float = option(2.0, "LaCAM* seconds per instance")
+    greedy: bool = option(False, "policy: argmax actions instead of sampling")
+    policy_seed: int = option(0, "policy: seed of the action sampler (reset every episode)")
+    workers: int = option(1, "parallel worker processes")
+    threads: int = option(1, "torch CPU threads per worker")
+    out: str = option("out/benchmark", "output folder: results.csv, plots, summary.md")
+    no_views: bool = option(False, "skip the plots and the summary")
+    quiet: bool = option(False, "no progress bar")
 
 
 def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
     weights, weights_id = None, ""
     if any(a.kind == "policy" for a in algorithms):
-        from mapf_gpt_core.model import read_checkpoint
+        from mapf_gpt_core.checkpoint import read_checkpoint
         from mapf_gpt_core.policy import ID_LENGTH
 
         if args.weights is None:
@@ -383,33 +391,28 @@ def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.model import CheckpointError
-    from training.benchmark_suites import SuiteError, get_suite
+    from training.benchmark_suites import get_suite
 
-    try:
-        suites = [s.strip() for s in args.suite.split(",") if s.strip()]
-        if not suites:
-            raise BenchmarkError("--suite is empty")
-        for s in suites:
-            get_suite(s)
-        agents = parse_agents(args.agents)
-        algorithms = parse_algorithms(args.algorithms)
-        if args.instances is not None and args.instances < 1:
-            raise BenchmarkError("--instances must be >= 1")
-        if args.workers < 1 or args.threads < 1:
-            raise BenchmarkError("--workers and --threads must be >= 1")
-        if not args.lacam_time_limit > 0:
-            raise BenchmarkError("--lacam-time-limit must be positive")
-        settings = _settings(args, algorithms)
-        tasks = plan_tasks(suites, agents, args.instances, algorithms)
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        check_settings(out, settings)
-        results = out / RESULTS_FILE
-        finished = finished_keys(results)
-    except (BenchmarkError, SuiteError, CheckpointError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    suites = [s.strip() for s in args.suite.split(",") if s.strip()]
+    if not suites:
+        raise BenchmarkError("--suite is empty")
+    for s in suites:
+        get_suite(s)
+    agents = parse_agents(args.agents)
+    algorithms = parse_algorithms(args.algorithms)
+    if args.instances is not None and args.instances < 1:
+        raise BenchmarkError("--instances must be >= 1")
+    if args.workers < 1 or args.threads < 1:
+        raise BenchmarkError("--workers and --threads must be >= 1")
+    if not args.lacam_time_limit > 0:
+        raise BenchmarkError("--lacam-time-limit must be positive")
+    settings = _settings(args, algorithms)
+    tasks = plan_tasks(suites, agents, args.instances, algorithms)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    check_settings(out, settings)
+    results = out / RESULTS_FILE
+    finished = finished_keys(results)
     todo = [t for t in tasks if t.key(settings.weights_id) not in finished]
     print(f"{len(tasks)} episodes requested, {len(tasks) - len(todo)} already in {results}, "
           f"running {len(todo)} with {args.workers} worker(s)"
@@ -431,7 +434,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.benchmark", description=DESCRIPTION,
                                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

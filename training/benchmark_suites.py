@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
+
 MAPS_DIR = Path(__file__).resolve().parent.parent / "benchmarks" / "maps" / "pogema"
 
 
@@ -63,7 +65,7 @@ SUITES: dict[str, Suite] = {s.name: s for s in (
 )}
 
 
-class SuiteError(ValueError):
+class SuiteError(MapfGptError, ValueError):
     """A suite name, agent count or map set that the benchmark cannot use."""
 
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from mapf_gpt_core.config import ConfigError, add_options, from_args, int_list, option
+from mapf_gpt_core.config import add_options, from_args, int_list, option
 from mapf_gpt_core.constants import GENERATE_TRAIN_SEEDS, GENERATE_VAL_SEEDS
+from mapf_gpt_core.errors import OptionError
 
 
 @dataclass
@@ -60,36 +61,36 @@ class DataSettings:
         return dataclasses.replace(self, **changes)
 
     def manifest_settings(self, seed: int, instances_per_shard: int) -> dict:
-        """The manifest's `settings` (ConfigError for values that cannot make a dataset)."""
+        """The manifest's `settings` (OptionError for values that cannot make a dataset)."""
         agents = int_list(self.agents, "--agents")
         sizes = int_list(self.sizes, "--sizes")
         corridors = int_list(self.maze_corridors, "--maze-corridors")
         try:
             dens = [float(x) for x in self.densities.split(",")]
         except ValueError:
-            raise ConfigError(f"--densities must be MIN,MAX numbers, got {self.densities!r}") from None
+            raise OptionError(f"--densities must be MIN,MAX numbers, got {self.densities!r}") from None
         if len(dens) == 1:
             dens = dens * 2
         if len(dens) != 2 or not 0 <= dens[0] <= dens[1] < 1:
-            raise ConfigError(f"--densities must be MIN,MAX with 0 <= MIN <= MAX < 1, got {self.densities!r}")
+            raise OptionError(f"--densities must be MIN,MAX with 0 <= MIN <= MAX < 1, got {self.densities!r}")
         if not 0.0 < self.max_wait_fraction <= 1.0:
-            raise ConfigError(f"--max-wait-fraction must be in (0, 1], got {self.max_wait_fraction}")
+            raise OptionError(f"--max-wait-fraction must be in (0, 1], got {self.max_wait_fraction}")
         if not 0.0 <= self.maze_ratio <= 1.0:
-            raise ConfigError(f"--maze-ratio must be in [0, 1], got {self.maze_ratio}")
+            raise OptionError(f"--maze-ratio must be in [0, 1], got {self.maze_ratio}")
         if instances_per_shard < 1 or self.max_steps < 1 or self.time_limit <= 0:
-            raise ConfigError("--instances-per-shard and --max-steps must be >= 1 and --time-limit > 0")
+            raise OptionError("--instances-per-shard and --max-steps must be >= 1 and --time-limit > 0")
         if self.expert_budget < 0:
-            raise ConfigError(f"--expert-budget must be >= 0, got {self.expert_budget}")
+            raise OptionError(f"--expert-budget must be >= 0, got {self.expert_budget}")
         solver = {"algorithm": self.algorithm, "time_limit": float(self.time_limit)}
         if self.expert_budget:  # absent with 0, so datasets made before the budget still resume
             solver["budget"] = int(self.expert_budget)
         return {
-            "generator": {"maze_ratio": float(self.maze_ratio), "maze_style": self.maze_style, "sizes": sizes,
-                          "densities": dens, "maze_corridors": corridors, "agents": agents},
-            "solver": solver,
-            "episode": {"max_steps": int(self.max_steps)},
-            "seeds": {"dataset_seed": seed, "train_base": GENERATE_TRAIN_SEEDS.start + seed,
-                      "val_base": GENERATE_VAL_SEEDS.start + seed, "instances_per_shard": instances_per_shard},
-            "dedupe": self.dedupe,
-            "max_wait_fraction": float(self.max_wait_fraction),
+                              "generator": {"maze_ratio": float(self.maze_ratio), "maze_style": self.maze_style, "sizes": sizes,
+                              "densities": dens, "maze_corridors": corridors, "agents": agents},
+                              "solver": solver,
+                              "episode": {"max_steps": int(self.max_steps)},
+                              "seeds": {"dataset_seed": seed, "train_base": GENERATE_TRAIN_SEEDS.start + seed,
+                              "val_base": GENERATE_VAL_SEEDS.start + seed, "instances_per_shard": instances_per_shard},
+                              "dedupe": self.dedupe,
+                              "max_wait_fraction": float(self.max_wait_fraction),
         }

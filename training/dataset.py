@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.config import add_options, option
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.fileio import atomic_write_json
 from training.arrow_ipc import write_arrow
 from training.loader import load_all, open_sources
@@ -28,24 +30,54 @@ DESCRIPTION = ("Inspect, verify and convert expert datasets: the project's shard
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="tool", metavar="TOOL", required=True)
-    p = sub.add_parser("info", help="print counts and settings of a dataset")
-    p.add_argument("dataset", help="dataset folder, folder of .arrow files, or .arrow file")
-    p.add_argument("--split", default="train", help="split to count when the dataset has a manifest")
-    p = sub.add_parser("verify", help="check every shard's presence, shape and sha256 against the manifest")
-    p.add_argument("dataset", help="dataset folder with manifest.json")
-    p = sub.add_parser("to-arrow", help="export a split to one Arrow IPC file in MAPF-GPT's layout")
-    p.add_argument("dataset", help="dataset folder (or any source `info` accepts)")
-    p.add_argument("out", help="output .arrow file")
-    p.add_argument("--split", default="train", help="which split to export")
-    p = sub.add_parser("from-arrow", help="import Arrow IPC files (MAPF-GPT's dataset) into a sharded .npy dataset")
-    p.add_argument("arrow", help="an .arrow file or a folder of them (becomes the train split)")
-    p.add_argument("out", help="output dataset folder (must not exist yet)")
-    p.add_argument("--val-arrow", default=None, help="optional .arrow file or folder for the val split")
-    p.add_argument("--rows-per-shard", type=int, default=1_000_000, help="rows per output shard")
-    p = sub.add_parser("rebalance", help="copy a generated dataset with at-goal waits capped, as `generate --max-wait-fraction` would have written it")
-    p.add_argument("dataset", help="dataset folder made by `mapf-gpt generate` (with max_wait_fraction 1 or unset)")
-    p.add_argument("out", help="output dataset folder (must not exist yet); extend it later with `generate --out OUT`")
-    p.add_argument("--max-wait-fraction", type=float, default=0.2, help="cap on the fraction of wait actions per shard")
+    for name, (cls, text) in TOOLS.items():
+        add_options(sub.add_parser(name, help=text), cls)
+
+
+@dataclass
+class InfoOptions:
+    dataset: str = option(None, "dataset folder, folder of .arrow files, or .arrow file", positional=True)
+    split: str = option("train", "split to count when the dataset has a manifest")
+
+
+@dataclass
+class VerifyOptions:
+    dataset: str = option(None, "dataset folder with manifest.json", positional=True)
+
+
+@dataclass
+class ToArrowOptions:
+    dataset: str = option(None, "dataset folder (or any source `info` accepts)", positional=True)
+    out: str = option(None, "output .arrow file", positional=True)
+    split: str = option("train", "which split to export")
+
+
+@dataclass
+class FromArrowOptions:
+    arrow: str = option(None, "an .arrow file or a folder of them (becomes the train split)", positional=True)
+    out: str = option(None, "output dataset folder (must not exist yet)", positional=True)
+    val_arrow: str | None = option(None, "optional .arrow file or folder for the val split")
+    rows_per_shard: int = option(1_000_000, "rows per output shard")
+
+
+@dataclass
+class RebalanceOptions:
+    dataset: str = option(None, "dataset folder made by `mapf-gpt generate` (with max_wait_fraction 1 or unset)",
+                          positional=True)
+    out: str = option(None, "output dataset folder (must not exist yet); extend it later with `generate --out OUT`",
+                      positional=True)
+    max_wait_fraction: float = option(0.2, "cap on the fraction of wait actions per shard")
+
+
+# tool -> (its options, one-line help)
+TOOLS = {
+    "info": (InfoOptions, "print counts and settings of a dataset"),
+    "verify": (VerifyOptions, "check every shard's presence, shape and sha256 against the manifest"),
+    "to-arrow": (ToArrowOptions, "export a split to one Arrow IPC file in MAPF-GPT's layout"),
+    "from-arrow": (FromArrowOptions, "import Arrow IPC files (MAPF-GPT's dataset) into a sharded .npy dataset"),
+    "rebalance": (RebalanceOptions, "copy a generated dataset with at-goal waits capped, as `generate "
+                  "--max-wait-fraction` would have written it"),
+}
 
 
 def _import_arrow(src: str, out: Path, split: str, manifest: dict, rows_per_shard: int) -> None:
@@ -62,52 +94,47 @@ def _import_arrow(src: str, out: Path, split: str, manifest: dict, rows_per_shar
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.fileio import OutputError
-    try:
-        if args.tool == "info":
-            root = Path(args.dataset)
-            if (root / MANIFEST).exists():
-                manifest = read_manifest(root)
-                print(json.dumps({"counts": manifest["counts"], "settings": manifest["settings"]}, indent=1))
-            else:
-                sources = open_sources(root, args.split)
-                acts = np.zeros(NUM_ACTIONS, np.int64)
-                for s in sources:
-                    acts += np.bincount(np.asarray(s.actions), minlength=NUM_ACTIONS)[:NUM_ACTIONS]
-                print(json.dumps({"blocks": len(sources), "samples": int(sum(len(s) for s in sources)),
-                                  "action_counts": acts.tolist()}, indent=1))
-        elif args.tool == "verify":
-            manifest = verify_dataset(Path(args.dataset), checksums=True)
-            print(f"ok: {json.dumps(manifest['counts'])}")
-        elif args.tool == "to-arrow":
-            tokens, actions = load_all(args.dataset, args.split)
-            write_arrow(Path(args.out), tokens, actions)
-            print(f"wrote {len(actions)} rows to {args.out}")
-        elif args.tool == "from-arrow":
-            if args.rows_per_shard < 1:
-                raise ConfigError(f"--rows-per-shard must be at least 1, got {args.rows_per_shard}")
-            out = Path(args.out)
-            if out.exists():
-                raise DatasetError(f"{out} already exists; choose a new folder")
-            manifest = empty_manifest({"imported_from": {"train": str(args.arrow), "val": args.val_arrow}})
-            _import_arrow(args.arrow, out, "train", manifest, args.rows_per_shard)
-            if args.val_arrow:
-                _import_arrow(args.val_arrow, out, "val", manifest, args.rows_per_shard)
-            atomic_write_json(out / MANIFEST, update_counts(manifest))
-            print(f"wrote {out}: {json.dumps(manifest['counts'])}")
-        elif args.tool == "rebalance":
-            rebalance(Path(args.dataset), Path(args.out), args.max_wait_fraction)
-            print(f"wrote {args.out}: {json.dumps(read_manifest(Path(args.out))['counts'])}")
-    except (DatasetError, ConfigError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    if args.tool == "info":
+        root = Path(args.dataset)
+        if (root / MANIFEST).exists():
+            manifest = read_manifest(root)
+            print(json.dumps({"counts": manifest["counts"], "settings": manifest["settings"]}, indent=1))
+        else:
+            sources = open_sources(root, args.split)
+            acts = np.zeros(NUM_ACTIONS, np.int64)
+            for s in sources:
+                acts += np.bincount(np.asarray(s.actions), minlength=NUM_ACTIONS)[:NUM_ACTIONS]
+            print(json.dumps({"blocks": len(sources), "samples": int(sum(len(s) for s in sources)),
+                              "action_counts": acts.tolist()}, indent=1))
+    elif args.tool == "verify":
+        manifest = verify_dataset(Path(args.dataset), checksums=True)
+        print(f"ok: {json.dumps(manifest['counts'])}")
+    elif args.tool == "to-arrow":
+        tokens, actions = load_all(args.dataset, args.split)
+        write_arrow(Path(args.out), tokens, actions)
+        print(f"wrote {len(actions)} rows to {args.out}")
+    elif args.tool == "from-arrow":
+        if args.rows_per_shard < 1:
+            raise OptionError(f"--rows-per-shard must be at least 1, got {args.rows_per_shard}")
+        out = Path(args.out)
+        if out.exists():
+            raise DatasetError(f"{out} already exists; choose a new folder")
+        manifest = empty_manifest({"imported_from": {"train": str(args.arrow), "val": args.val_arrow}})
+        _import_arrow(args.arrow, out, "train", manifest, args.rows_per_shard)
+        if args.val_arrow:
+            _import_arrow(args.val_arrow, out, "val", manifest, args.rows_per_shard)
+        atomic_write_json(out / MANIFEST, update_counts(manifest))
+        print(f"wrote {out}: {json.dumps(manifest['counts'])}")
+    elif args.tool == "rebalance":
+        rebalance(Path(args.dataset), Path(args.out), args.max_wait_fraction)
+        print(f"wrote {args.out}: {json.dumps(read_manifest(Path(args.out))['counts'])}")
     return 0
 
 
 def rebalance(src: Path, out: Path, max_fraction: float) -> None:
     """Apply balance_waits to every shard of a generated dataset (same per-shard seeds as generate.py)."""
     if not 0.0 < max_fraction <= 1.0:
-        raise ConfigError(f"--max-wait-fraction must be in (0, 1], got {max_fraction}")
+        raise OptionError(f"--max-wait-fraction must be in (0, 1], got {max_fraction}")
     manifest = verify_dataset(src, checksums=False)
     if manifest["settings"].get("max_wait_fraction", 1.0) < 1.0:
         raise DatasetError(f"{src} is already balanced (max_wait_fraction {manifest['settings']['max_wait_fraction']})")
@@ -126,6 +153,8 @@ def rebalance(src: Path, out: Path, max_fraction: float) -> None:
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.dataset", description=DESCRIPTION)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

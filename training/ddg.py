@@ -25,8 +25,8 @@ shards that resume after an interruption; fine-tuning resumes from OUT/iter_K/ru
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import os
 import signal
 import sys
 import time
@@ -34,9 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError
 from mapf_gpt_core.constants import (DDG_ITERATION_SEEDS, DDG_MAX_INSTANCES, DDG_MAX_RUN_SEED, DDG_RUN_SEED_STRIDE,
                                      DDG_SEEDS)
+from mapf_gpt_core.config import from_args
+from mapf_gpt_core.errors import MapfGptError, OptionError
+from mapf_gpt_core.shield import ShieldConfig
+from training.ddg_config import MODES, DDGConfig
 
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
@@ -44,52 +47,15 @@ DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc_
 # BC data and the held-out evaluation set (mapf_gpt_core.constants)
 DDG_SEED_BASE = DDG_SEEDS.start
 ITERATION_SEEDS = DDG_ITERATION_SEEDS
-MODES = ("ddg", "dagger", "plain")
 STATE = "state.json"
 
 
-class RunStateError(ValueError):
+class RunStateError(MapfGptError, ValueError):
     """A DDG run folder that cannot go on as asked (other mode, corrupt state, nothing to learn)."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from training.generate import add_instance_arguments
-
-    g = p.add_argument_group("loop")
-    g.add_argument("--weights", default="weights/default.pt", help="policy to start from (MAPF-GPT checkpoint layout)")
-    g.add_argument("--data", default=None, help="the original training data mixed into fine-tuning (dataset folder, .arrow folder or file); required unless --collect-only")
-    g.add_argument("--out", default="runs/ddg", help="run folder: iter_K/{data,run,weights.pt}, state.json, weights.pt (latest), best.pt (best CSR on the selection draw, `evaluate --seed 1`)")
-    g.add_argument("--mode", choices=MODES, default="ddg", help="which new data to collect (see the description)")
-    g.add_argument("--iterations", type=int, default=2, help="collect + fine-tune rounds (a finished run extends when raised)")
-    g.add_argument("--instances", type=int, default=160, help="fresh instances played per iteration")
-    g.add_argument("--instances-per-shard", type=int, default=16, help="instances per data shard (rolled out as one batch)")
-    g.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="collection worker processes (--backend ray: the CPUs of the local Ray it starts; the cluster's own with --ray-address)")
-    from training.ray_backend import CollectionBackend
-    CollectionBackend.add_arguments(g)
-    g.add_argument("--async-collect", action="store_true", help="with --backend ray: collect iteration K+1's data while iteration K fine-tunes, with the weights iteration K started from (the synchronous loop waits for K's weights): iterations 0 and 1 collect with --weights, iteration K >= 2 with iteration K-2's fine-tuned weights (OUT/iter_{K-2}/weights.pt); each iteration still fine-tunes from the latest weights")
-    g.add_argument("--seed", type=int, default=0, help="run seed: shifts every instance seed and the policy's sampling")
-    g.add_argument("--collect-only", action="store_true", help="collect the next iteration's data with the current weights and stop (no fine-tuning; a later run without this flag fine-tunes on it)")
-    g = p.add_argument_group("delta data")
-    g.add_argument("--stride", type=int, default=4, help="steps between the states the fast expert (ddg) or the accurate expert (dagger) solves from")
-    g.add_argument("--horizon", type=int, default=32, help="ddg: steps of the accurate expert's plan recorded from the worst state")
-    g.add_argument("--min-delta", type=float, default=1.0, help="ddg: smallest rise of the projected sum of costs that counts as a loss")
-    g.add_argument("--fast-algorithm", default="lacam", choices=["lacam", "pibt", "lacam*"], help="ddg: the fast expert")
-    g.add_argument("--fast-time-limit", type=float, default=0.2, help="ddg: fast expert time limit per state, seconds")
-    g.add_argument("--greedy", action="store_true", help="roll out with argmax actions (default: sampled, as the policy runs)")
-    g.add_argument("--shield", default="none", help="play the collection episodes through this collision shield: none (default), naive or cs-pibt (mapf_gpt_core.shield); the observations keep the policy's own choices")
-    g = p.add_argument_group("instances and the accurate expert")
-    add_instance_arguments(g, defaults={"time_limit": 1.0})
-    g = p.add_argument_group("fine-tuning")
-    g.add_argument("--steps", type=int, default=1000, help="optimizer steps per iteration")
-    g.add_argument("--batch-size", type=int, default=128, help="batch size (of which --mix-fraction is new data)")
-    g.add_argument("--lr", type=float, default=3e-4, help="peak learning rate of each iteration's cosine schedule")
-    g.add_argument("--min-lr", type=float, default=3e-5, help="learning rate at the end of each iteration")
-    g.add_argument("--warmup-steps", type=int, default=50, help="warmup steps of each iteration")
-    g.add_argument("--mix-fraction", type=float, default=0.25, help="share of each batch from the new data (0.25 = the paper's 1:3)")
-    g.add_argument("--all-iterations", action="store_true", help="fine-tune on the new data of every iteration so far (default: the latest)")
-    g.add_argument("--threads", type=int, default=None, help="torch CPU threads for fine-tuning and evaluation")
-    g.add_argument("--eval-instances", type=int, default=8, help="held-out instances per map kind scored after each iteration (0: none)")
-    g.add_argument("--no-progress", action="store_true", help="no progress bars")
+    DDGConfig.add_arguments(p)
 
 
 # ----------------------------------------------------------------------------- settings
@@ -100,11 +66,11 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
     from training.generate import settings_from_args
 
     if args.mode not in MODES:
-        raise ConfigError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
+        raise OptionError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
     if args.stride < 1 or args.horizon < 1 or args.instances < 1 or args.instances_per_shard < 1:
-        raise ConfigError("--stride, --horizon, --instances and --instances-per-shard must be >= 1")
+        raise OptionError("--stride, --horizon, --instances and --instances-per-shard must be >= 1")
     if not args.fast_time_limit > 0:
-        raise ConfigError(f"--fast-time-limit must be positive, got {args.fast_time_limit}")
+        raise OptionError(f"--fast-time-limit must be positive, got {args.fast_time_limit}")
     settings = settings_from_args(args)
     seeds = iteration_seeds(iteration, args.seed, args.instances, args.instances_per_shard)
     base = seeds.start
@@ -115,23 +81,25 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
                        "greedy": bool(args.greedy), "stride": args.stride, "horizon": args.horizon,
                        "min_delta": args.min_delta, "fast": {"algorithm": args.fast_algorithm,
                                                              "time_limit": args.fast_time_limit}}
-    if args.shield != "none":  # absent otherwise, so runs from before shields still resume
-        from mapf_gpt_core.shield import shield_config
-        settings["ddg"]["shield"] = shield_config(args.shield).shield  # or ConfigError
+    shield = from_args(ShieldConfig, args)  # or OptionError
+    if shield != ShieldConfig():  # absent otherwise, so runs from before shields still resume
+        # the name alone where the rest is the default ranking, as runs before its options wrote
+        named = shield == ShieldConfig(shield=shield.shield)
+        settings["ddg"]["shield"] = shield.shield if named else dataclasses.asdict(shield)
     return settings
 
 
 def iteration_seeds(iteration: int, run_seed: int, instances: int, per_shard: int) -> range:
-    """The instance seeds of one iteration's train shards. ConfigError where a run seed or the
+    """The instance seeds of one iteration's train shards. OptionError where a run seed or the
     instance count would reach another run's or iteration's seeds."""
     if not 0 <= run_seed <= DDG_MAX_RUN_SEED:
-        raise ConfigError(f"--seed must be in 0..{DDG_MAX_RUN_SEED}, got {run_seed}")
+        raise OptionError(f"--seed must be in 0..{DDG_MAX_RUN_SEED}, got {run_seed}")
     if iteration < 0:
-        raise ConfigError(f"iteration must be >= 0, got {iteration}")
+        raise OptionError(f"iteration must be >= 0, got {iteration}")
     base = DDG_SEED_BASE + iteration * ITERATION_SEEDS + run_seed * DDG_RUN_SEED_STRIDE
     size = -(-instances // per_shard) * per_shard
     if size > DDG_MAX_INSTANCES:
-        raise ConfigError(f"--instances {instances} (in shards of {per_shard}) needs {size} seeds, "
+        raise OptionError(f"--instances {instances} (in shards of {per_shard}) needs {size} seeds, "
                           f"more than the {DDG_MAX_INSTANCES} of one run's iteration")
     return range(base, base + size)
 
@@ -243,6 +211,11 @@ def _policy(settings: dict):
     return _POLICY[key]
 
 
+def _shield(recorded):
+    """The collection shield of a manifest's settings: absent, a name, or ShieldConfig's fields."""
+    return ShieldConfig(**recorded) if isinstance(recorded, dict) else recorded
+
+
 def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """All pairs of one shard (deterministic for a greedy policy), plus its statistics."""
     from mapf_gpt_core.expert import PlanError
@@ -268,7 +241,7 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     policy = _policy(settings)
     policy.reset(seed_start)
     results = rollout_many(instances, policy, settings["episode"]["max_steps"], keep_trajectory=True,
-                           reset_policy=False, shield=d.get("shield"))  # keep the per-shard sampling seed
+                           reset_policy=False, shield=_shield(d.get("shield")))  # keep the per-shard sampling seed
     episode_fn = ddg_episode if d["mode"] == "ddg" else dagger_episode
     toks, acts, infos = [], [], []
     for inst, seed, res in zip(instances, seeds, results):
@@ -355,7 +328,7 @@ def run(args) -> dict:
 
     backend = CollectionBackend.from_args(args)
     if getattr(args, "async_collect", False) and not backend.uses_ray:
-        raise ConfigError("--async-collect collects on Ray: add --backend ray (or --ray-address)")
+        raise OptionError("--async-collect collects on Ray: add --backend ray (or --ray-address)")
     with RaySession(args.workers, backend.ray_address) if backend.uses_ray else contextlib.nullcontext():
         with CollectionAhead() as ahead:
             return _run(args, backend, ahead)
@@ -374,7 +347,7 @@ def _run(args, backend, ahead) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if not args.collect_only and not args.data:
-        raise ConfigError("--data (the original training data to mix in) is required unless --collect-only")
+        raise OptionError("--data (the original training data to mix in) is required unless --collect-only")
     if not Path(args.weights).exists():
         raise CheckpointError(f"weights {args.weights} do not exist")
     state = _load_state(out)
@@ -458,20 +431,13 @@ def _run(args, backend, ahead) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.commands.outputs import check_outputs
-    from mapf_gpt_core.fileio import OutputError
 
     from training.generate import Stopped
-    from training.shards import DatasetError
 
-    if status := check_outputs(folders={"--out": args.out}):
-        return status
+    check_outputs(folders={"--out": args.out})
     try:
         run(args)
-    except (DatasetError, CheckpointError, ConfigError, RunStateError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     except Stopped:
         print(f"ddg: stopped by SIGTERM while collecting; the same command resumes {args.out}", file=sys.stderr)
         return 128 + signal.SIGTERM
@@ -479,7 +445,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.ddg", description=DESCRIPTION,
                                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

@@ -10,12 +10,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
-from mapf_gpt_core.commands.outputs import check_outputs, report
-from mapf_gpt_core.config import ConfigError, int_list
+from mapf_gpt_core.commands.outputs import check_outputs
+from mapf_gpt_core.config import add_options, from_args, int_list, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.constants import (EVALUATE_MAX_DRAW, EVALUATE_MAX_INSTANCES, EVALUATE_SEED_STRIDE,
                                      EVALUATE_SEEDS, SELECTION_SEED)
 
@@ -26,36 +29,52 @@ DEFAULT_MAPS = "maze:21x21,random:20x20:0.2"  # POGEMA-toolbox mazes, as in MAPF
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", default=str(DEFAULT_WEIGHTS), help="checkpoint to evaluate (MAPF-GPT layout; default: the shipped weights)")
-    p.add_argument("--maps", default=DEFAULT_MAPS, help="comma-separated map generator specs (each instance gets its own seeded map)")
-    p.add_argument("--agents", default="8,16,32,64", help="comma-separated agent counts")
-    p.add_argument("--instances", type=int, default=16, help="instances per (map, agent count)")
-    p.add_argument("--max-steps", type=int, default=128, help="episode length limit")
-    p.add_argument("--seed", type=int, default=0, help="held-out set seed (shifts every instance seed; keep 0 to compare runs)")
-    p.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling from the policy")
-    p.add_argument("--policy-seed", type=int, default=0, help="seed of the policy's action sampling")
-    p.add_argument("--shield", default="none", help="collision shield over the policy's choices: none (the paper's setting), naive or cs-pibt (mapf_gpt_core.shield, its default ranking)")
-    p.add_argument("--expert", action="store_true", help="also solve every instance with the expert and report its CSR/ISR/SoC")
-    p.add_argument("--expert-algorithm", default="lacam*", choices=["lacam*", "lacam", "pibt"], help="expert solver for --expert")
-    p.add_argument("--expert-time-limit", type=float, default=2.0, help="expert time limit per instance, seconds")
-    p.add_argument("--device", default=None, help="torch device for the policy (default: the policy's choice)")
-    p.add_argument("--threads", type=int, default=None, help="torch intra-op CPU threads")
-    p.add_argument("--json", default=None, help="also write the results as JSON to this file")
+    add_options(p, EvaluateOptions, skip=("expert", "expert_algorithm", "expert_time_limit",
+                                          "device", "threads", "json"))
+    add_options(p, ShieldConfig, skip=("shield_seed",),
+                help={"shield": "collision shield over the policy's choices: none (the paper's "
+                                "setting), naive or cs-pibt (mapf_gpt_core.shield)"})
+    add_options(p, EvaluateOptions, only=("expert", "expert_algorithm", "expert_time_limit",
+                                          "device", "threads", "json"))
+
+
+@dataclass
+class EvaluateOptions:
+    """`mapf-gpt evaluate`'s options (the shield's are ShieldConfig's)."""
+
+    weights: str = option(str(DEFAULT_WEIGHTS), "checkpoint to evaluate (MAPF-GPT layout; default: "
+                          "the shipped weights)")
+    maps: str = option(DEFAULT_MAPS, "comma-separated map generator specs (each instance gets its "
+                       "own seeded map)")
+    agents: str = option("8,16,32,64", "comma-separated agent counts")
+    instances: int = option(16, "instances per (map, agent count)")
+    max_steps: int = option(128, "episode length limit")
+    seed: int = option(0, "held-out set seed (shifts every instance seed; keep 0 to compare runs)")
+    greedy: bool = option(False, "argmax actions instead of sampling from the policy")
+    policy_seed: int = option(0, "seed of the policy's action sampling")
+    expert: bool = option(False, "also solve every instance with the expert and report its "
+                          "CSR/ISR/SoC")
+    expert_algorithm: str = option("lacam*", "expert solver for --expert",
+                                   choices=["lacam*", "lacam", "pibt"])
+    expert_time_limit: float = option(2.0, "expert time limit per instance, seconds")
+    device: str | None = option(None, "torch device for the policy (default: the policy's choice)")
+    threads: int | None = option(None, "torch intra-op CPU threads")
+    json: str | None = option(None, "also write the results as JSON to this file")
 
 
 def held_out_seeds(map_spec: str, num_agents: int, count: int, seed: int = 0) -> range:
     """Every instance seed that the draw `seed` may try for `count` instances of one (map spec,
     agent count); the seed depends only on (map spec, agents, index), never on other groups.
-    ConfigError where the draw would leave the held-out range (see mapf_gpt_core.constants)."""
+    OptionError where the draw would leave the held-out range (see mapf_gpt_core.constants)."""
     if not 0 <= seed <= EVALUATE_MAX_DRAW:
-        raise ConfigError(f"--seed must be in 0..{EVALUATE_MAX_DRAW} (the held-out draws), got {seed}")
+        raise OptionError(f"--seed must be in 0..{EVALUATE_MAX_DRAW} (the held-out draws), got {seed}")
     if not 1 <= count <= EVALUATE_MAX_INSTANCES:
-        raise ConfigError(f"--instances must be in 1..{EVALUATE_MAX_INSTANCES}, got {count}")
+        raise OptionError(f"--instances must be in 1..{EVALUATE_MAX_INSTANCES}, got {count}")
     tag = sum(map(ord, map_spec)) * 1000 + num_agents
     start = EVAL_SEED_BASE + seed * EVALUATE_SEED_STRIDE + tag * 1000
     seeds = range(start, start + 20 * count + 101)  # tries: count, plus room for unplaceable draws
     if seeds.stop > EVALUATE_SEEDS.stop:
-        raise ConfigError(f"map spec {map_spec!r} with {num_agents} agents is too long for the held-out "
+        raise OptionError(f"map spec {map_spec!r} with {num_agents} agents is too long for the held-out "
                           f"seed layout (its seeds would pass {EVALUATE_SEEDS.stop})")
     return seeds
 
@@ -70,7 +89,7 @@ def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0
     while len(out) < count:
         s = next(seeds, None)
         if s is None:
-            raise ConfigError(f"cannot place {num_agents} agents on {map_spec}: too few free cells")
+            raise OptionError(f"cannot place {num_agents} agents on {map_spec}: too few free cells")
         try:
             md = load_map(map_spec, seed=s)
             out.append(generate_instance(md, num_agents, seed=s, name=f"{map_spec}#{s}"))
@@ -80,7 +99,7 @@ def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0
 
 
 def check_map_specs(specs: list[str]) -> None:
-    """ConfigError naming the first spec that is not a map (before any episode is played;
+    """OptionError naming the first spec that is not a map (before any episode is played;
     held_out_instances skips a draw whose map or agents fail, so it would only say 'too few
     free cells' at the end)."""
     from mapf_gpt_core.maps import load_map
@@ -89,7 +108,7 @@ def check_map_specs(specs: list[str]) -> None:
         try:
             load_map(spec, seed=EVAL_SEED_BASE)
         except (ValueError, OSError) as exc:  # load_map's errors for a spec it cannot make
-            raise ConfigError(f"--maps {spec!r}: {exc}") from exc
+            raise OptionError(f"--maps {spec!r}: {exc}") from exc
 
 
 def _summary(metrics: list[dict]) -> dict:
@@ -190,59 +209,46 @@ def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int 
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.checkpoint import CheckpointError
-    from mapf_gpt_core.fileio import OutputError, atomic_write_json
+    from mapf_gpt_core.fileio import atomic_write_json
+    check_outputs(files={"--json": args.json})  # before any episode is played
+    shield = from_args(ShieldConfig, args)
+    agents = int_list(args.agents, "--agents")
+    specs = [s.strip() for s in args.maps.split(",") if s.strip()]
+    if not specs:
+        raise OptionError("--maps is empty")
+    if args.instances < 1 or args.max_steps < 1:
+        raise OptionError("--instances and --max-steps must be >= 1")
+    for spec in specs:
+        held_out_seeds(spec, max(agents), args.instances, args.seed)
+    check_map_specs(specs)
+    import torch
+    from mapf_gpt_core.policy import Policy, resolve_device
 
-    if status := check_outputs(files={"--json": args.json}):  # before any episode is played
-        return status
-    from mapf_gpt_core.shield import shield_config
     try:
-        shield = shield_config(args.shield)
-    except ValueError as e:  # an unknown shield name
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    try:
-        agents = int_list(args.agents, "--agents")
-        specs = [s.strip() for s in args.maps.split(",") if s.strip()]
-        if not specs:
-            raise ConfigError("--maps is empty")
-        if args.instances < 1 or args.max_steps < 1:
-            raise ConfigError("--instances and --max-steps must be >= 1")
-        for spec in specs:
-            held_out_seeds(spec, max(agents), args.instances, args.seed)
-        check_map_specs(specs)
-        import torch
-        from mapf_gpt_core.policy import Policy, resolve_device
-
-        try:
-            device = resolve_device(args.device)
-        except ValueError as exc:  # resolve_device's one error: a device this machine lacks
-            raise ConfigError(f"--device: {exc}") from exc
-        if args.threads:
-            torch.set_num_threads(args.threads)
-        policy = Policy(args.weights, device=device, greedy=args.greedy, seed=args.policy_seed)
-        expert = {"algorithm": args.expert_algorithm, "time_limit": args.expert_time_limit} if args.expert else None
-        print(f"weights {args.weights} (id {getattr(policy, 'checkpoint_id', '?')}), "
-              f"{'greedy' if args.greedy else 'sampled'} actions, {args.max_steps} steps, "
-              f"shield {shield.describe()}")
-        print(table_header(expert is not None), flush=True)
-        rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
-                               expert, progress=True, shield=shield)
-    except (CheckpointError, ConfigError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        device = resolve_device(args.device)
+    except OptionError as exc:  # a device this machine lacks: name the flag
+        raise OptionError(f"--device: {exc}") from exc
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    policy = Policy(args.weights, device=device, greedy=args.greedy, seed=args.policy_seed)
+    expert = {"algorithm": args.expert_algorithm, "time_limit": args.expert_time_limit} if args.expert else None
+    print(f"weights {args.weights} (id {getattr(policy, 'checkpoint_id', '?')}), "
+          f"{'greedy' if args.greedy else 'sampled'} actions, {args.max_steps} steps, "
+          f"shield {shield.describe()}")
+    print(table_header(expert is not None), flush=True)
+    rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
+                           expert, progress=True, shield=shield)
     if args.json:
-        try:
-            atomic_write_json(args.json, {"weights": args.weights, "greedy": args.greedy,
-                                          "max_steps": args.max_steps, "seed": args.seed, "rows": rows,
-                                          "shield": shield.describe()})
-        except OutputError as e:
-            return report(e)
+        atomic_write_json(args.json, {"weights": args.weights, "greedy": args.greedy,
+                                      "max_steps": args.max_steps, "seed": args.seed, "rows": rows,
+                                      "shield": shield.describe()})
     return 0
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.evaluate", description=DESCRIPTION,
                                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

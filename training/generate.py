@@ -22,12 +22,14 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.config import add_options, option
 from mapf_gpt_core.constants import GENERATE_TRAIN_SEEDS, GENERATE_VAL_SEEDS
+from mapf_gpt_core.errors import OptionError
 from training.data_settings import DataSettings
 
 DESCRIPTION = __doc__.split("\n\n")[0] + " " + " ".join(__doc__.split("\n\n")[2].split())
@@ -38,18 +40,29 @@ TRAIN_SEED_BASE = GENERATE_TRAIN_SEEDS.start
 VAL_SEED_BASE = GENERATE_VAL_SEEDS.start
 
 
+@dataclass
+class GenerateOptions:
+    """`mapf-gpt generate`'s own options (the instances' and the expert's are DataSettings)."""
+
+    out: str = option("data/bc", "dataset folder (created; an existing one is resumed)")
+    shards: int = option(100, "training shards wanted in total (completed ones are kept)")
+    val_shards: int = option(4, "validation shards wanted in total")
+    instances_per_shard: int = option(50, "instances (seeds) per shard")
+    seed: int = option(0, "dataset seed: shifts every instance seed (train and val)")
+    workers: int = option(max(1, min(2, os.cpu_count() or 1)),
+                          "worker processes (--backend ray: the CPUs of the local Ray it starts; the "
+                          "cluster's own with --ray-address)")
+    no_progress: bool = option(False, "no tqdm progress bar")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="data/bc", help="dataset folder (created; an existing one is resumed)")
-    p.add_argument("--shards", type=int, default=100, help="training shards wanted in total (completed ones are kept)")
-    p.add_argument("--val-shards", type=int, default=4, help="validation shards wanted in total")
-    p.add_argument("--instances-per-shard", type=int, default=50, help="instances (seeds) per shard")
-    add_instance_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="dataset seed: shifts every instance seed (train and val)")
-    p.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)),
-                   help="worker processes (--backend ray: the CPUs of the local Ray it starts; the cluster's own with --ray-address)")
     from training.ray_backend import CollectionBackend
+
+    add_options(p, GenerateOptions, only=("out", "shards", "val_shards", "instances_per_shard"))
+    add_instance_arguments(p)
+    add_options(p, GenerateOptions, only=("seed", "workers"))
     CollectionBackend.add_arguments(p)
-    p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    add_options(p, GenerateOptions, only=("no_progress",))
 
 
 def add_instance_arguments(p: argparse.ArgumentParser, defaults: dict | None = None) -> None:
@@ -76,7 +89,7 @@ def check_seed_ranges(settings: dict, shards: int, val_shards: int) -> None:
     for split, count, allowed in (("train", shards, GENERATE_TRAIN_SEEDS), ("val", val_shards, GENERATE_VAL_SEEDS)):
         seeds = split_seeds(settings, split, count)
         if len(seeds) and not (allowed.start <= seeds.start and seeds.stop <= allowed.stop):
-            raise ConfigError(f"--seed {settings['seeds']['dataset_seed']} with {count} {split} shards of "
+            raise OptionError(f"--seed {settings['seeds']['dataset_seed']} with {count} {split} shards of "
                               f"{settings['seeds']['instances_per_shard']} instances needs instance seeds "
                               f"{seeds.start}..{seeds.stop - 1}, outside the {split} range "
                               f"{allowed.start}..{allowed.stop - 1}")
@@ -382,16 +395,12 @@ def remove_temporaries(root: Path) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.commands.outputs import check_outputs
-    from mapf_gpt_core.fileio import OutputError
 
-    from training.shards import DatasetError
-
-    if status := check_outputs(folders={"--out": args.out}):
-        return status
+    check_outputs(folders={"--out": args.out})
     try:
         settings = settings_from_args(args)
         if args.shards < 0 or args.val_shards < 0 or args.workers < 1:
-            raise ConfigError("--shards/--val-shards must be >= 0 and --workers >= 1")
+            raise OptionError("--shards/--val-shards must be >= 0 and --workers >= 1")
         check_seed_ranges(settings, args.shards, args.val_shards)
         t0 = time.time()
         from training.ray_backend import CollectionBackend, RaySession, RayShardPool
@@ -399,9 +408,6 @@ def main(args: argparse.Namespace) -> int:
         with RaySession(args.workers, backend.ray_address) if backend.uses_ray else contextlib.nullcontext():
             manifest = generate(Path(args.out), settings, args.shards, args.val_shards, args.workers,
                                 progress=not args.no_progress, pool=RayShardPool() if backend.uses_ray else None)
-    except (DatasetError, ConfigError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     except Stopped:
         print(f"generate: stopped by SIGTERM; the shards completed so far are in {Path(args.out) / 'manifest.json'}, "
               "the same command resumes", file=sys.stderr)
@@ -415,7 +421,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.generate", description=DESCRIPTION,
                                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

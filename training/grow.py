@@ -8,19 +8,28 @@ machine affords thus continues at a larger size without starting over.
 from __future__ import annotations
 
 import argparse
-import sys
+from dataclasses import dataclass
 from pathlib import Path
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.config import add_options, option
+from mapf_gpt_core.errors import OptionError
 
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", required=True, help="the checkpoint to grow (MAPF-GPT layout)")
-    p.add_argument("--n-layer", type=int, required=True, help="transformer layers of the grown model (more than the checkpoint has)")
-    p.add_argument("--out", required=True, help="where to write the grown checkpoint")
-    p.add_argument("--seed", type=int, default=0, help="seed of the new blocks' input projections")
+    add_options(p, GrowOptions)
+
+
+@dataclass
+class GrowOptions:
+    """`mapf-gpt grow`'s options."""
+
+    weights: str = option(None, "the checkpoint to grow (MAPF-GPT layout)", required=True)
+    n_layer: int = option(None, "transformer layers of the grown model (more than the checkpoint "
+                          "has)", required=True)
+    out: str = option(None, "where to write the grown checkpoint", required=True)
+    seed: int = option(0, "seed of the new blocks' input projections")
 
 
 def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
@@ -31,7 +40,7 @@ def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
 
     ckpt = read_checkpoint(weights)
     if n_layer <= ckpt.config.n_layer:
-        raise ConfigError(f"--n-layer must exceed the model's {ckpt.config.n_layer} layers, got {n_layer}")
+        raise OptionError(f"--n-layer must exceed the model's {ckpt.config.n_layer} layers, got {n_layer}")
     grown = grow_depth(ckpt.model, n_layer, seed)
     probe = torch.randint(0, ckpt.config.vocab_size, (64, ckpt.config.block_size),
                           generator=torch.Generator().manual_seed(seed))
@@ -45,13 +54,6 @@ def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.checkpoint import CheckpointError
-    from mapf_gpt_core.fileio import OutputError
-
-    try:
-        path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)
-    except (CheckpointError, ConfigError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)
     print(f"wrote {path}: {args.n_layer} layers, same actions as {args.weights}")
     return 0

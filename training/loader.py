@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.errors import OptionError
 from training.arrow_ipc import read_arrow
 from training.shards import (MANIFEST, NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE, DatasetError, check_pairs,
                              open_npy_pair, read_manifest, verify_shards)
@@ -97,7 +97,7 @@ class BatchLoader:
     def __init__(self, sources: list[Source], batch_size: int, seed: int = 0, rank: int = 0,
                  world_size: int = 1, mix_sources: int = 8, drop_last: bool = True):
         if batch_size <= 0:
-            raise ConfigError(f"batch_size must be positive, got {batch_size}")
+            raise OptionError(f"batch_size must be positive, got {batch_size}")
         if not sources:
             raise DatasetError("no data to load")
         self.sources = sources
@@ -213,10 +213,10 @@ def mixed_loader(main_sources: list[Source], mix_sources_: list[Source], batch_s
                  mix_sources: int = 8) -> MixedLoader:
     """A MixedLoader whose batches hold round(fraction * batch_size) rows of `mix_sources_`."""
     if not 0.0 < fraction < 1.0:
-        raise ConfigError(f"the mix fraction must be in (0, 1), got {fraction}")
+        raise OptionError(f"the mix fraction must be in (0, 1), got {fraction}")
     k = int(round(fraction * batch_size))
     if not 0 < k < batch_size:
-        raise ConfigError(f"a mix fraction of {fraction} leaves no rows of one source in a batch of {batch_size}")
+        raise OptionError(f"a mix fraction of {fraction} leaves no rows of one source in a batch of {batch_size}")
     return MixedLoader(
         BatchLoader(main_sources, batch_size - k, seed, rank, world_size, mix_sources),
         BatchLoader(mix_sources_, k, seed + 1, rank, world_size, mix_sources))

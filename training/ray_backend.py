@@ -18,7 +18,8 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from mapf_gpt_core.config import ConfigError, add_options, from_args, option
+from mapf_gpt_core.config import add_options, from_args, option
+from mapf_gpt_core.errors import OptionError
 
 BACKENDS = ("processes", "ray")
 REQUIREMENT = "ray==2.*"
@@ -28,7 +29,7 @@ LOOPBACK = "127.0.0.1"
 _LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
-class RayUnavailable(ConfigError):
+class RayUnavailable(OptionError):
     """--backend ray without the ray package, or a Ray that cannot be started or reached."""
 
 
@@ -44,10 +45,10 @@ class CollectionBackend:
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
-            raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+            raise OptionError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.ray_address is not None:
             if not self.ray_address.strip():
-                raise ConfigError("--ray-address must not be empty")
+                raise OptionError("--ray-address must not be empty")
             self.backend = "ray"
 
     @property
@@ -99,7 +100,7 @@ class RaySession:
 
     def __init__(self, num_cpus: int, address: str | None = None):
         if address is None and num_cpus < 1:
-            raise ConfigError(f"a local Ray needs at least 1 CPU, got {num_cpus}")
+            raise OptionError(f"a local Ray needs at least 1 CPU, got {num_cpus}")
         self.num_cpus = num_cpus
         self.address = address
         self.owned = False

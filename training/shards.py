@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.fileio import atomic_write, atomic_write_json, file_digest
 MANIFEST = "manifest.json"
 # Shard files whose checksum matched the manifest, by (size, mtime): a run pays for hashing a
@@ -30,7 +31,7 @@ FORMAT_VERSION = 1
 SPLITS = ("train", "val")
 
 
-class DatasetError(ValueError):
+class DatasetError(MapfGptError, ValueError):
     """A dataset is missing, corrupt or does not match what was asked for."""
 
 

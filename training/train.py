@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.fileio import OutputError, atomic_write
 from training.curves import CURVES_NAME, plot_curves
 from training.train_config import TrainConfig
@@ -81,13 +81,13 @@ def build_model(cfg: TrainConfig):
     from mapf_gpt_core.model import GPT, PRESETS
 
     if cfg.preset not in PRESETS:
-        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
+        raise OptionError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
     overrides = {k: v for k, v in (("n_layer", cfg.n_layer), ("n_head", cfg.n_head),
                                    ("n_embd", cfg.n_embd), ("dropout", cfg.dropout)) if v is not None}
     try:  # GPTConfig checks its fields (ValueError) and nothing else here raises
         config = dataclasses.replace(PRESETS[cfg.preset], **overrides)
     except ValueError as exc:
-        raise ConfigError(f"--preset {cfg.preset} with {overrides}: {exc}") from exc
+        raise OptionError(f"--preset {cfg.preset} with {overrides}: {exc}") from exc
     return GPT(config)
 
 
@@ -107,7 +107,9 @@ def draw_curves(log_path: Path) -> None:
     stop a run."""
     try:
         plot_curves(log_path, log_path.with_name(CURVES_NAME))
-    except Exception as error:  # noqa: BLE001 - matplotlib can fail in many ways
+    except (OSError, ValueError, RuntimeError, ImportError) as error:
+        # a log or picture it cannot read or write, a record it cannot plot, no matplotlib
+        # or no backend for it: a warning, the run goes on
         print(f"warning: {CURVES_NAME} not drawn: {type(error).__name__}: {error}",
               file=sys.stderr, flush=True)
 
@@ -160,7 +162,7 @@ def train(cfg: TrainConfig) -> dict:
         try:
             device = torch.device(cfg.device)
         except RuntimeError as exc:
-            raise ConfigError(f"--device {cfg.device!r}: {exc}") from exc
+            raise OptionError(f"--device {cfg.device!r}: {exc}") from exc
     elif torch.cuda.is_available():
         device = torch.device(f"cuda:{local_rank}")
     else:
@@ -404,29 +406,23 @@ def train(cfg: TrainConfig) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.commands.outputs import check_outputs
 
-    from training.shards import DatasetError
-
-    if status := check_outputs(files={"--export": args.export[1] if args.export else None},
-                               folders={"--out": None if args.export else args.out}):
-        return status
-    try:
-        cfg = TrainConfig.from_args(args)
-        if cfg.export:
-            export_weights(Path(cfg.export[0]), Path(cfg.export[1]))
-            print(f"wrote weights of {cfg.export[0]} to {cfg.export[1]}")
-            return 0
-        summary = train(cfg)
-    except (DatasetError, CheckpointError, ConfigError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    check_outputs(files={"--export": args.export[1] if args.export else None},
+                  folders={"--out": None if args.export else args.out})
+    cfg = TrainConfig.from_args(args)
+    if cfg.export:
+        export_weights(Path(cfg.export[0]), Path(cfg.export[1]))
+        print(f"wrote weights of {cfg.export[0]} to {cfg.export[1]}")
+        return 0
+    summary = train(cfg)
     return 128 + signal.SIGTERM if summary["stopped_by_signal"] else 0
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.train", description=DESCRIPTION,
                                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

@@ -8,7 +8,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from mapf_gpt_core.config import ConfigError, add_options, from_args, option
+from mapf_gpt_core.config import add_options, from_args, option
+from mapf_gpt_core.errors import OptionError
 
 # --help groups, in their order
 _DATA = "data"
@@ -122,11 +123,11 @@ class TrainConfig:
         for name, low in at_least.items():
             value = getattr(self, name)
             if value is not None and value < low:
-                raise ConfigError(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
+                raise OptionError(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
         if self.dtype not in DTYPES:
-            raise ConfigError(f"--dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+            raise OptionError(f"--dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
         if self.export is not None and len(self.export) != 2:
-            raise ConfigError(f"--export takes CKPT and WEIGHTS, got {self.export!r}")
+            raise OptionError(f"--export takes CKPT and WEIGHTS, got {self.export!r}")
 
     @classmethod
     def add_arguments(cls, parser) -> None:

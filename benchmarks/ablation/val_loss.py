@@ -15,7 +15,7 @@ sys.path.insert(0, snapshot)
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-from mapf_gpt_core.model import load_checkpoint  # noqa: E402
+from mapf_gpt_core.checkpoint import load_checkpoint  # noqa: E402
 from training.dataset import load_all  # noqa: E402
 
 torch.set_num_threads(1)

@@ -57,8 +57,8 @@ def add_instance_arguments(group, seed_help: str, agents_default: int | None = D
     """--map, --scen, --agents, --seed, --max-distance and (optionally) --max-steps, from
     InstanceOptions; `seed_help` and `agents_help` say what they mean for this command."""
     add_options(group, InstanceOptions, skip=("agents", "seed") + (() if max_steps else ("max_steps",)))
-    group.add_argument("--agents", type=int, default=agents_default, help=agents_help)
-    group.add_argument("--seed", type=int, default=InstanceOptions.seed, help=seed_help)
+    add_options(group, InstanceOptions, only=("agents", "seed"), defaults={"agents": agents_default},
+                help={"agents": agents_help, "seed": seed_help})
 
 
 def format_table(rows, key_header: str = "metric") -> str:

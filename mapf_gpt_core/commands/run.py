@@ -13,13 +13,15 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments, format_metrics
-from mapf_gpt_core.commands.outputs import check_outputs, report
-from mapf_gpt_core.fileio import OutputError, atomic_path, atomic_write_json
-from mapf_gpt_core.config import add_options, from_args
-from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.commands.outputs import check_outputs
+from mapf_gpt_core.config import add_options, from_args, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.fileio import atomic_path, atomic_write_json
+from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 
 DESCRIPTION = __doc__
@@ -35,15 +37,22 @@ def add_arguments(parser) -> None:
     g = parser.add_argument_group("collision shield")
     add_options(g, ShieldConfig, skip=("shield_seed",))  # seeded by --seed too
     g = parser.add_argument_group("output")
-    g.add_argument("--output", default=None,
-                   help="write FILE.json: metrics, instance, policy and the trajectory "
-                        "(trajectory[step][agent] = [row, col], actions[step][agent]; with a "
-                        "shield the executed actions, and policy_actions the policy's own)")
-    g.add_argument("--record", default=None, help="write a headless Rerun recording FILE.rrd")
-    g.add_argument("--animation", default=None,
-                   help="write FILE.png (map, starts, goals and every path) or FILE.gif "
-                        "(the agents moving, one frame per step)")
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_options(g, RunOutputs)
+
+
+@dataclass
+class RunOutputs:
+    """What `mapf-gpt run` writes besides its summary."""
+
+    output: str | None = option(
+        None, "write FILE.json: metrics, instance, policy and the trajectory (trajectory[step]"
+        "[agent] = [row, col], actions[step][agent]; with a shield the executed actions, and "
+        "policy_actions the policy's own)")
+    record: str | None = option(None, "write a headless Rerun recording FILE.rrd")
+    animation: str | None = option(
+        None, "write FILE.png (map, starts, goals and every path) or FILE.gif (the agents "
+        "moving, one frame per step)")
+    quiet: bool = option(False, "no progress bar")
 
 
 # ------------------------------------------------------------------------------ pictures
@@ -156,41 +165,23 @@ def _build_policy(args):
 
 def main(args) -> int:
     from mapf_gpt_core.instances import make_instance
-    from mapf_gpt_core.model import CheckpointError
     from mapf_gpt_core.rollout import rollout
 
     if args.max_steps < 1:
-        print("error: --max-steps must be at least 1", file=sys.stderr)
-        return 2
+        raise OptionError("--max-steps must be at least 1")
     if args.agents < 1:
-        print("error: --agents must be at least 1", file=sys.stderr)
-        return 2
+        raise OptionError("--agents must be at least 1")
     if args.animation and Path(args.animation).suffix.lower() not in PICTURE_SUFFIXES:
-        print(f"error: --animation must end in .png or .gif, got {args.animation!r}",
-              file=sys.stderr)
-        return 2
-    try:
-        shield = from_args(ShieldConfig, args, shield_seed=args.seed)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if status := check_outputs(files={"--output": args.output, "--record": args.record,
-                                      "--animation": args.animation}):
-        return status
+        raise OptionError(f"--animation must end in .png or .gif, got {args.animation!r}")
+    shield = from_args(ShieldConfig, args, shield_seed=args.seed)
+    check_outputs(files={"--output": args.output, "--record": args.record,
+                         "--animation": args.animation})
     map_spec = args.map
     if map_spec is None and args.scen is None:
         map_spec = DEFAULT_MAP
-    try:
-        inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen,
-                             max_distance=args.max_distance)
-    except (ValueError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    try:
-        policy, weights = _build_policy(args)
-    except (CheckpointError, OptionError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen,
+                         max_distance=args.max_distance)
+    policy, weights = _build_policy(args)
 
     t0 = time.perf_counter()
     result = rollout(inst, policy, max_steps=args.max_steps, keep_trajectory=True,
@@ -210,10 +201,7 @@ def main(args) -> int:
               f"us per agent-step, "
               f"{int((result.actions != result.policy_actions).sum())} actions changed")
     print(format_metrics(metrics))
-    try:
-        _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield)
-    except OutputError as e:
-        return report(e)
+    _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield)
     return 0
 
 

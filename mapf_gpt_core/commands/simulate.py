@@ -9,21 +9,30 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 
 from mapf_gpt_core.commands.options import DEFAULT_MAP, add_instance_arguments, format_metrics
-from mapf_gpt_core.commands.outputs import check_outputs, report
-from mapf_gpt_core.fileio import OutputError, atomic_write_json
+from mapf_gpt_core.commands.outputs import check_outputs
+from mapf_gpt_core.config import add_options, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.fileio import atomic_write_json
 
 DESCRIPTION = __doc__
 
 
 def add_arguments(parser) -> None:
     add_instance_arguments(parser, seed_help="seed of the map generator and of the instance sampling")
-    parser.add_argument("--output", default=None,
-                        help="write metrics, instance and trajectory to this JSON file")
-    parser.add_argument("--no-trajectory", action="store_true",
-                        help="leave the (T+1, N, 2) trajectory out of --output (and do not keep it in memory)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_options(parser, SimulateOutputs)
+
+
+@dataclass
+class SimulateOutputs:
+    """What `mapf-gpt simulate` writes besides its summary."""
+
+    output: str | None = option(None, "write metrics, instance and trajectory to this JSON file")
+    no_trajectory: bool = option(False, "leave the (T+1, N, 2) trajectory out of --output (and do "
+                                 "not keep it in memory)")
+    quiet: bool = option(False, "no progress bar")
 
 
 def main(args) -> int:
@@ -34,18 +43,12 @@ def main(args) -> int:
     from mapf_gpt_core.simulator import Simulator
 
     if args.max_steps < 1:
-        print("error: --max-steps must be at least 1", file=sys.stderr)
-        return 2
-    if status := check_outputs(files={"--output": args.output}):
-        return status
+        raise OptionError("--max-steps must be at least 1")
+    check_outputs(files={"--output": args.output})
     map_spec = args.map
     if map_spec is None and args.scen is None:
         map_spec = DEFAULT_MAP
-    try:
-        inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen, max_distance=args.max_distance)
-    except (ValueError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen, max_distance=args.max_distance)
     keep = args.output is not None and not args.no_trajectory
     sim = Simulator(inst.grid, inst.starts, inst.goals, args.max_steps, keep_history=keep)
     policy = ShortestPathPolicy(inst.grid, inst.goals)
@@ -77,9 +80,6 @@ def main(args) -> int:
         }
         if keep:
             record["trajectory"] = sim.history.tolist()
-        try:
-            atomic_write_json(args.output, record, indent=None)
-        except OutputError as e:
-            return report(e)
+        atomic_write_json(args.output, record, indent=None)
         print(f"wrote {args.output}")
     return 0

@@ -15,11 +15,13 @@ the solve, and the write itself); 3 the instance has no solution.
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 
 from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, add_instance_arguments, format_table
-from mapf_gpt_core.commands.outputs import check_outputs, report
-from mapf_gpt_core.config import add_options
-from mapf_gpt_core.fileio import OutputError, atomic_write_json
+from mapf_gpt_core.commands.outputs import check_outputs
+from mapf_gpt_core.config import add_options, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.fileio import atomic_write_json
 from mapf_gpt_core.shield import ShieldConfig
 
 DESCRIPTION = __doc__
@@ -29,45 +31,41 @@ def add_arguments(parser) -> None:
     add_instance_arguments(parser, seed_help="seed of the map generator, the instance sampling and the solver",
                            agents_default=None, max_steps=False,
                            agents_help=f"number of agents (default: every scen line, or {DEFAULT_AGENTS} sampled)")
-    parser.add_argument("--time-limit", type=float, default=2.0,
-                        help="seconds for the whole solve; LaCAM* returns its best plan at the limit")
-    parser.add_argument("--algorithm", default="lacam*",
-                        choices=["lacam*", "lacam", "pibt", "lacam-policy"],
-                        help="lacam*: anytime (LaCAM* then LNS refinement until the limit); lacam: first "
-                             "solution of LaCAM; pibt: PIBT steps alone (fast, incomplete); "
-                             "lacam-policy: LaCAM's first solution with CS-PIBT over the policy "
-                             "(--weights) as configuration generator (complete, one policy call "
-                             "per expanded configuration)")
-    parser.add_argument("--max-steps", type=int, default=None,
-                        help="longest plan allowed (an episode's max_episode_steps); longer plans are "
-                             "cut and reported as status timeout")
-    parser.add_argument("--output", default=None, help="write the result and the paths to this JSON file")
+    add_options(parser, SolveOptions, skip=("weights", "device"))
     g = parser.add_argument_group("lacam-policy")
-    g.add_argument("--weights", default=None,
-                   help="checkpoint of the policy (default: the shipped weights/default.pt)")
-    g.add_argument("--device", default="cpu", help="torch device of the policy")
+    add_options(g, SolveOptions, only=("weights", "device"))
     add_options(g, ShieldConfig, skip=("shield", "shield_distances", "shield_seed"))
 
 
-def _error(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
-    return 2
+@dataclass
+class SolveOptions:
+    """`mapf-gpt solve`'s own options (the instance ones are InstanceOptions)."""
+
+    time_limit: float = option(2.0, "seconds for the whole solve; LaCAM* returns its best plan at "
+                               "the limit")
+    algorithm: str = option(
+        "lacam*", "lacam*: anytime (LaCAM* then LNS refinement until the limit); lacam: first "
+        "solution of LaCAM; pibt: PIBT steps alone (fast, incomplete); lacam-policy: LaCAM's "
+        "first solution with CS-PIBT over the policy (--weights) as configuration generator "
+        "(complete, one policy call per expanded configuration)",
+        choices=["lacam*", "lacam", "pibt", "lacam-policy"])
+    max_steps: int | None = option(None, "longest plan allowed (an episode's max_episode_steps); "
+                                   "longer plans are cut and reported as status timeout")
+    output: str | None = option(None, "write the result and the paths to this JSON file")
+    weights: str | None = option(None, "checkpoint of the policy (default: the shipped "
+                                 "weights/default.pt)")
+    device: str = option("cpu", "torch device of the policy")
 
 
 def _solve_with_policy(args, inst):
-    """The Solution of lacam-policy, or an exit status for bad weights / ranking options."""
-    from mapf_gpt_core.checkpoint import CheckpointError
+    """The Solution of lacam-policy (OptionError / CheckpointError for bad ranking options or
+    weights)."""
     from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
     from mapf_gpt_core.lacam_policy import solve_with_policy
     from mapf_gpt_core.policy import Policy
 
-    try:
-        ranking = ShieldConfig("cs-pibt", args.shield_ranking, args.shield_weight,
-                               args.shield_order)
-        policy = Policy(args.weights or str(DEFAULT_WEIGHTS), device=args.device,
-                        seed=args.seed)
-    except (ValueError, CheckpointError) as e:
-        return _error(str(e))
+    ranking = ShieldConfig("cs-pibt", args.shield_ranking, args.shield_weight, args.shield_order)
+    policy = Policy(args.weights or str(DEFAULT_WEIGHTS), device=args.device, seed=args.seed)
     return solve_with_policy(inst, policy, time_limit=args.time_limit, seed=args.seed,
                              max_steps=args.max_steps, ranking=ranking)
 
@@ -77,29 +75,20 @@ def main(args) -> int:
     from mapf_gpt_core.instances import make_instance
 
     if args.agents is not None and args.agents < 1:
-        return _error("--agents must be at least 1")
+        raise OptionError("--agents must be at least 1")
     if not args.time_limit > 0:
-        return _error("--time-limit must be positive")
+        raise OptionError("--time-limit must be positive")
     if args.max_steps is not None and args.max_steps < 1:
-        return _error("--max-steps must be at least 1")
-    if status := check_outputs(files={"--output": args.output}):
-        return status
+        raise OptionError("--max-steps must be at least 1")
+    check_outputs(files={"--output": args.output})
     map_spec = args.map if (args.map is not None or args.scen is not None) else DEFAULT_MAP
     agents = args.agents if (args.agents is not None or args.scen is not None) else DEFAULT_AGENTS
-    try:
-        inst = make_instance(map_spec, agents, args.seed, scen=args.scen, max_distance=args.max_distance)
-    except (ValueError, OSError) as e:
-        return _error(str(e))
+    inst = make_instance(map_spec, agents, args.seed, scen=args.scen, max_distance=args.max_distance)
     if args.algorithm == "lacam-policy":
         sol = _solve_with_policy(args, inst)
-        if isinstance(sol, int):
-            return sol
     else:
-        try:
-            sol = solve(inst.grid, inst.starts, inst.goals, time_limit=args.time_limit,
-                        seed=args.seed, algorithm=args.algorithm, max_steps=args.max_steps)
-        except ValueError as e:
-            return _error(str(e))
+        sol = solve(inst.grid, inst.starts, inst.goals, time_limit=args.time_limit,
+                    seed=args.seed, algorithm=args.algorithm, max_steps=args.max_steps)
 
     h, w = inst.grid.shape
     where = args.scen if args.scen is not None else map_spec
@@ -120,9 +109,6 @@ def main(args) -> int:
         record.update(map=map_spec, scen=args.scen, seed=args.seed, algorithm=args.algorithm,
                       time_limit=args.time_limit, num_agents=inst.num_agents, height=h, width=w,
                       starts=inst.starts.tolist(), goals=inst.goals.tolist())
-        try:
-            atomic_write_json(args.output, record, indent=None)
-        except OutputError as e:
-            return report(e)
+        atomic_write_json(args.output, record, indent=None)
         print(f"wrote {args.output}")
     return {"solved": 0, "timeout": 1, "infeasible": 3}[sol.status]

@@ -2,9 +2,9 @@
 
     from mapf_gpt_core.expert import solve, Solution, validate_plan, PlanError, paths_to_actions
 """
-from ._cache import drop_stale_numba_cache
+from mapf_gpt_core.numba_cache import drop_stale
 
-drop_stale_numba_cache()
+drop_stale("kernels")
 
 from .api import ALGORITHMS, Solution, literature_costs, pogema_costs, solve  # noqa: E402
 from .validate import PlanError, paths_to_actions, validate_plan  # noqa: E402

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapf_gpt_core.distances import UNREACHABLE
+from mapf_gpt_core.errors import InstanceError, OptionError
 
 from .grid import build_neighbors, goal_distance_table, to_cells, to_positions
 from .lacam import (ST_EXHAUSTED, ST_FIRST_SOC, ST_FOUND, ST_IMPROVEMENTS, ST_ITERS,
@@ -136,30 +137,30 @@ def pogema_costs(on_goal: np.ndarray, steps_taken: int = 0) -> np.ndarray:
 def _validate_input(grid, starts, goals):
     grid = np.asarray(grid)
     if grid.ndim != 2 or grid.size == 0:
-        raise ValueError(f"grid must be a non-empty 2-D array, got shape {grid.shape}")
+        raise InstanceError(f"grid must be a non-empty 2-D array, got shape {grid.shape}")
     grid = grid.astype(bool)
     h, w = grid.shape
     starts = np.asarray(starts, dtype=np.int64)
     goals = np.asarray(goals, dtype=np.int64)
     if starts.ndim != 2 or starts.shape[1] != 2:
-        raise ValueError(f"starts must have shape (N, 2), got {starts.shape}")
+        raise InstanceError(f"starts must have shape (N, 2), got {starts.shape}")
     if goals.shape != starts.shape:
-        raise ValueError(f"goals must have the shape of starts {starts.shape}, got {goals.shape}")
+        raise InstanceError(f"goals must have the shape of starts {starts.shape}, got {goals.shape}")
     for name, pos in (("start", starts), ("goal", goals)):
         out = (pos[:, 0] < 0) | (pos[:, 0] >= h) | (pos[:, 1] < 0) | (pos[:, 1] >= w)
         if out.any():
             i = int(np.argmax(out))
-            raise ValueError(f"agent {i}: {name} {pos[i].tolist()} is outside the {h}x{w} map")
+            raise InstanceError(f"agent {i}: {name} {pos[i].tolist()} is outside the {h}x{w} map")
         on_obstacle = grid[pos[:, 0], pos[:, 1]]
         if on_obstacle.any():
             i = int(np.argmax(on_obstacle))
-            raise ValueError(f"agent {i}: {name} {pos[i].tolist()} is an obstacle")
+            raise InstanceError(f"agent {i}: {name} {pos[i].tolist()} is an obstacle")
     cells = starts[:, 0] * w + starts[:, 1]
     uniq, first, counts = np.unique(cells, return_index=True, return_counts=True)
     if (counts > 1).any():
         c = uniq[np.argmax(counts > 1)]
         who = np.nonzero(cells == c)[0][:2].tolist()
-        raise ValueError(f"agents {who[0]} and {who[1]} share the start {starts[who[0]].tolist()}")
+        raise InstanceError(f"agents {who[0]} and {who[1]} share the start {starts[who[0]].tolist()}")
     return grid, starts, goals
 
 
@@ -199,13 +200,13 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
     Memory: the distance table takes 4 * N * H * W bytes."""
     t0 = time.perf_counter()
     if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+        raise OptionError(f"unknown algorithm {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
     if not time_limit > 0:
-        raise ValueError(f"time_limit must be positive, got {time_limit}")
+        raise OptionError(f"time_limit must be positive, got {time_limit}")
     if steps_taken < 0:
-        raise ValueError(f"steps_taken must be >= 0, got {steps_taken}")
+        raise OptionError(f"steps_taken must be >= 0, got {steps_taken}")
     if budget is not None and (isinstance(budget, bool) or int(budget) != budget or budget < 1):
-        raise ValueError(f"budget must be a positive integer or None, got {budget!r}")
+        raise OptionError(f"budget must be a positive integer or None, got {budget!r}")
     budget = int(budget) if budget is not None else 0
     grid, starts, goals = _validate_input(grid, starts, goals)
     h, w = grid.shape
@@ -214,7 +215,7 @@ def solve(grid, starts, goals, time_limit: float = 2.0, seed: int = 0,
     if max_steps is not None:
         horizon = int(max_steps) - int(steps_taken)
         if horizon < 0:
-            raise ValueError(f"steps_taken={steps_taken} exceeds max_steps={max_steps}")
+            raise OptionError(f"steps_taken={steps_taken} exceeds max_steps={max_steps}")
 
     stats: dict = {"algorithm": algorithm, "seed": int(seed), "num_agents": n,
                    "steps_taken": int(steps_taken)}

@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from mapf_gpt_core import ACTION_MOVES
+from mapf_gpt_core.errors import MapfGptError
 
 
-class PlanError(ValueError):
+class PlanError(MapfGptError, ValueError):
     """A plan breaks a rule; `agent`, `step` and `kind` say where and which."""
 
     def __init__(self, message: str, agent: int | None = None, step: int | None = None,

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from mapf_gpt_core.cli import run_main
 from mapf_gpt_core import ACTION_MOVES
 from mapf_gpt_core.baseline import ShortestPathPolicy
 from mapf_gpt_core.commands import simulate
@@ -89,7 +90,7 @@ def test_simulate_command(tmp_path, capsys):
     out = tmp_path / "run.json"
     args = parser.parse_args(["--map", "random:16x16:0.2", "--agents", "12", "--seed", "3",
                               "--max-steps", "50", "--output", str(out)])
-    assert simulate.main(args) == 0
+    assert run_main(simulate.main, args) == 0
     text = capsys.readouterr().out
     record = json.loads(out.read_text())
     m = record["metrics"]
@@ -106,5 +107,5 @@ def test_simulate_command(tmp_path, capsys):
     assert sim.metrics() == m
     np.testing.assert_array_equal(sim.history, traj)
     bad = parser.parse_args(["--map", "random:16x16:oops"])
-    assert simulate.main(bad) == 2
+    assert run_main(simulate.main, bad) == 2
     assert "bad density 'oops'" in capsys.readouterr().err

@@ -266,8 +266,9 @@ def test_cli_scen_and_errors(tmp_path, capsys):
 
 def test_numba_cache_key_covers_every_source_compiled_into_the_kernels():
     # grid.py's cached kernel compiles distances.py's BFS in: an edit there must drop the cache
-    from mapf_gpt_core.expert import _cache
+    from mapf_gpt_core.numba_cache import STAMPS
 
-    names = {p.name for p in _cache._KERNELS}
+    names = {p.name for p in STAMPS["kernels"][2]}
     assert {"pibt.py", "lacam.py", "refine.py", "grid.py", "distances.py"} <= names
-    assert all(p.is_file() for p in _cache._KERNELS)
+    assert all(p.is_file() for _, _, sources in STAMPS.values() for p in sources)
+    assert all("pibt.py" in {p.name for p in STAMPS[n][2]} for n in ("shield", "lacam_policy"))

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from mapf_gpt_core import cli, fileio, maps
+from mapf_gpt_core.errors import InstanceError
 from mapf_gpt_core.instances import make_instance, read_scen
 from mapf_gpt_core.maps import MapSizeError, check_map_size, load_map
 
@@ -50,7 +51,7 @@ def test_huge_map_specs_are_refused_before_allocation(spec):
 
 
 def test_the_limit_counts_cells_and_bytes_per_cell(monkeypatch):
-    monkeypatch.setattr(maps, "available_memory", lambda: 1 << 40)
+    monkeypatch.setattr(maps.limits, "available_memory", lambda: 1 << 40)
     side = int(maps.MAX_CELLS ** 0.5)
     check_map_size(side, side, "map")              # at the limit: accepted when memory allows
     with pytest.raises(MapSizeError, match=r"100,000,000,000 cells"):
@@ -60,7 +61,7 @@ def test_the_limit_counts_cells_and_bytes_per_cell(monkeypatch):
 
 
 def test_a_map_larger_than_the_free_memory_is_refused(monkeypatch):
-    monkeypatch.setattr(maps, "available_memory", lambda: 1 << 30)   # 1 GiB free
+    monkeypatch.setattr(maps.limits, "available_memory", lambda: 1 << 30)   # 1 GiB free
     with pytest.raises(MapSizeError, match=r"only 1\.1 GB of memory is available"):
         load_map("empty:8000x8000")                 # 64M cells x 40 bytes = 2.6 GB
     load_map("empty:1000x1000")                     # 40 MB: fine
@@ -100,11 +101,10 @@ def _scen(tmp_path, start_x: str, column: int = 4) -> Path:
                          + [(v, 8) for v in ("inf", "-inf", "nan")])   # column 8: the optimal length
 def test_scen_numbers_out_of_range_are_one_line(tmp_path, value, column):
     path = _scen(tmp_path, value, column)
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(InstanceError) as info:  # not an OverflowError escaping
         read_scen(path)
     text = str(info.value)
     assert f"{path}:2" in text and repr(value) in text
-    assert type(info.value) is ValueError            # not an OverflowError escaping
 
 
 def test_scen_inf_through_the_cli(tmp_path, capsys):

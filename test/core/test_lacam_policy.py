@@ -88,7 +88,7 @@ def test_solve_command_runs_lacam_policy(tmp_path, capsys):
     import json
 
     from mapf_gpt_core import cli
-    from mapf_gpt_core.model import save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
 
     weights = save_checkpoint(tmp_path / "w.pt", random_model("tiny", 2))
     common = ["solve", "--algorithm", "lacam-policy", "--map", "random:10x10:0.1", "--agents",

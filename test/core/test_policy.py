@@ -7,8 +7,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from mapf_gpt_core.model import (GPT, PRESETS, CheckpointError, file_digest, random_model,
-                                 save_checkpoint)
+from mapf_gpt_core.checkpoint import CheckpointError, file_digest, save_checkpoint
+from mapf_gpt_core.model import GPT, PRESETS, random_model
 from mapf_gpt_core import policy as policy_module
 from mapf_gpt_core.policy import Policy, resolve_device, resolve_precision
 

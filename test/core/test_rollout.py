@@ -265,7 +265,7 @@ def test_run_command_random_init_writes_json_recording_and_picture(tmp_path, cap
 def test_run_command_with_weights_is_deterministic_and_refuses_bad_files(tmp_path, capsys):
     import json
 
-    from mapf_gpt_core.model import file_digest, save_checkpoint
+    from mapf_gpt_core.checkpoint import file_digest, save_checkpoint
     weights = save_checkpoint(tmp_path / "w.pt", random_model("tiny", 4))
     common = ["--map", "random:8x8:0.1", "--agents", 3, "--max-steps", 5, "--quiet",
               "--weights", weights, "--seed", 2]
@@ -286,7 +286,7 @@ def test_run_command_with_weights_is_deterministic_and_refuses_bad_files(tmp_pat
 def test_run_command_with_a_shield_writes_executed_and_policy_actions(tmp_path, capsys):
     import json
 
-    from mapf_gpt_core.model import save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
     weights = save_checkpoint(tmp_path / "w.pt", random_model("tiny", 4))
     common = ["--map", "random:8x8:0.1", "--agents", 12, "--max-steps", 6, "--quiet",
               "--weights", weights]

@@ -357,7 +357,8 @@ def test_evaluate_takes_a_shield_name_and_refuses_unknown_ones(tmp_path, capsys)
     import json
 
     from mapf_gpt_core import cli
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     weights = str(save_checkpoint(tmp_path / "w.pt", random_model("tiny", 0)))
     common = ["evaluate", "--weights", weights, "--maps", "random:8x8:0.1", "--agents", "6",
@@ -380,7 +381,7 @@ def test_dagger_collection_through_a_shield_observes_what_the_policy_saw(tmp_pat
     from mapf_gpt_core.rollout import rollout
     from training import ddg, shards
     from training import generate as gen
-    from mapf_gpt_core.config import ConfigError
+    from mapf_gpt_core.errors import OptionError
 
     torch.manual_seed(0)
     weights = save_checkpoint(tmp_path / "w.pt", GPT(PRESETS["tiny"]))
@@ -391,7 +392,7 @@ def test_dagger_collection_through_a_shield_observes_what_the_policy_saw(tmp_pat
             "dagger", "--instances", "2", "--instances-per-shard", "2", "--stride", "4",
             "--greedy", "--fast-algorithm", "lacam"]
     assert "shield" not in ddg.collect_settings(p.parse_args(argv), weights, 0)["ddg"]
-    with pytest.raises(ConfigError, match="unknown shield 'soft'"):
+    with pytest.raises(OptionError, match="unknown shield 'soft'"):
         ddg.collect_settings(p.parse_args(argv + ["--shield", "soft"]), weights, 0)
     settings = ddg.collect_settings(p.parse_args(argv + ["--shield", "cs-pibt"]), weights, 0)
     assert settings["ddg"]["shield"] == "cs-pibt"

@@ -58,7 +58,8 @@ def biased_checkpoint(path: Path, action: int, seed: int = 0) -> Path:
     the only one aligned with it."""
     import torch
 
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     model = random_model("tiny", seed=seed)
     with torch.no_grad():
@@ -69,7 +70,8 @@ def biased_checkpoint(path: Path, action: int, seed: int = 0) -> Path:
 
 
 def random_checkpoint(path: Path, seed: int = 1) -> Path:
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     return save_checkpoint(path, random_model("tiny", seed=seed), note="test random init")
 

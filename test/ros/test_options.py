@@ -12,11 +12,12 @@ from mapf_gpt_core.commands import run
 from mapf_gpt_core.commands.options import DEFAULT_AGENTS, DEFAULT_MAP, InstanceOptions
 from mapf_gpt_core.config import from_args
 from mapf_gpt_core.policy import PRECISIONS
-from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.policy_options import PRECISIONS as OPTION_PRECISIONS
 from mapf_gpt_ros import launcher, policy_params, simulator_node
 from mapf_gpt_ros.fleet_options import ReloadOptions, SimulatorOptions
-from mapf_gpt_ros.nodecli import ParameterError, argv_of
+from mapf_gpt_ros.nodecli import argv_of
 
 
 def parsed(module, argv=()):
@@ -74,12 +75,12 @@ def test_bad_option_values_are_refused_with_a_reason():
     with pytest.raises(OptionError, match="precision must be one of"):
         PolicyOptions(precision="float16")
     values = node_defaults(policy_params.COMMAND)
-    with pytest.raises(ParameterError, match="`weights`.*required"):
+    with pytest.raises(OptionError, match="`weights`.*required"):
         policy_params.read_config(values)
-    with pytest.raises(ParameterError, match="threads must be at least 1"):
+    with pytest.raises(OptionError, match="threads must be at least 1"):
         policy_params.read_config({**values, "weights": "/w.pt", "threads": 0})
     serving = policy_params.read_config({**values, "weights": "/w.pt", "agent_id": 3}).serving
-    with pytest.raises(ParameterError, match="num_agents"):
+    with pytest.raises(OptionError, match="num_agents"):
         serving.check()
-    with pytest.raises(ParameterError, match="not both"):
+    with pytest.raises(OptionError, match="not both"):
         dataclasses.replace(serving, num_agents=4, shard_id=0, num_shards=1).check()

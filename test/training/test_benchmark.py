@@ -6,6 +6,7 @@ from collections import deque
 import numpy as np
 import pytest
 
+from mapf_gpt_core.cli import run_main
 from training import benchmark as bm
 from training import benchmark_suites as suites
 from training import benchmark_views as views
@@ -170,7 +171,7 @@ def test_tiny_protocol_writes_rows_and_views(tmp_path, capsys):
     out = tmp_path / "run"
     args = _args("--suite", "puzzles", "--agents", "2", "--instances", "2", "--lacam-time-limit",
                  "0.1", "--out", str(out), "--quiet")
-    assert bm.main(args) == 0
+    assert run_main(bm.main, args) == 0
     rows = _rows(out / "results.csv")
     assert tuple(rows[0]) == bm.COLUMNS
     assert [(r["map"], r["algorithm"]) for r in rows] == [
@@ -191,19 +192,19 @@ def test_resume_skips_finished_rows_and_repairs_a_cut_line(tmp_path, monkeypatch
     out = tmp_path / "run"
     common = ("--suite", "puzzles", "--agents", "3", "--algorithms", "pibt,baseline",
               "--out", str(out), "--quiet", "--no-views")
-    assert bm.main(_args(*common, "--instances", "2")) == 0
+    assert run_main(bm.main, _args(*common, "--instances", "2")) == 0
     first = (out / "results.csv").read_text()
     # an interrupt in the middle of a row leaves a line without its newline
     (out / "results.csv").write_text(first + "puzzles,puzzle-02,3,0,pibt,,1.0")
     ran = []
     real = bm.EpisodeRunner.run
     monkeypatch.setattr(bm.EpisodeRunner, "run", lambda self, task: ran.append(task) or real(self, task))
-    assert bm.main(_args(*common, "--instances", "3")) == 0
+    assert run_main(bm.main, _args(*common, "--instances", "3")) == 0
     assert [(t.map, t.algorithm.name) for t in ran] == [("puzzle-02", "pibt"), ("puzzle-02", "baseline")]
     text = (out / "results.csv").read_text()
     assert text.startswith(first) and text.count("\n") == 1 + 6
     ran.clear()
-    assert bm.main(_args(*common, "--instances", "3")) == 0
+    assert run_main(bm.main, _args(*common, "--instances", "3")) == 0
     assert ran == []
 
 
@@ -216,7 +217,7 @@ def test_resume_skips_finished_rows_and_repairs_a_cut_line(tmp_path, monkeypatch
     (("--suite", "puzzles", "--agents", "5"), "holds at most 4 agents"),
 ])
 def test_bad_requests_are_one_line_errors(tmp_path, capsys, argv, message):
-    assert bm.main(_args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
+    assert run_main(bm.main, _args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
 
@@ -224,7 +225,7 @@ def test_bad_requests_are_one_line_errors(tmp_path, capsys, argv, message):
 def test_missing_weights_is_a_one_line_error(tmp_path, capsys):
     missing = tmp_path / "none.pt"
     args = _args("--suite", "puzzles", "--weights", str(missing), "--out", str(tmp_path / "o"))
-    assert bm.main(args) == 2
+    assert run_main(bm.main, args) == 2
     err = capsys.readouterr().err
     assert str(missing) in err and err.count("\n") == 1
 
@@ -233,8 +234,8 @@ def test_resume_with_other_settings_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
     common = ("--suite", "puzzles", "--agents", "2", "--instances", "1", "--algorithms", "baseline",
               "--out", str(out), "--quiet", "--no-views")
-    assert bm.main(_args(*common)) == 0
-    assert bm.main(_args(*common, "--lacam-time-limit", "5")) == 2
+    assert run_main(bm.main, _args(*common)) == 0
+    assert run_main(bm.main, _args(*common, "--lacam-time-limit", "5")) == 2
     assert "lacam_time_limit was 2.0, now 5.0" in capsys.readouterr().err
 
 

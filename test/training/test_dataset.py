@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from mapf_gpt_core.cli import run_main
 from mapf_gpt_core import fileio
 from training import arrow_ipc, dataset, loader, pairs, shards
 
@@ -67,8 +68,8 @@ def test_arrow_written_by_plain_pyarrow_is_read(tmp_path):
 
 def test_converter_both_ways(tmp_path):
     _dataset(tmp_path / "a")
-    assert dataset.main(_ns(tool="to-arrow", dataset=str(tmp_path / "a"), out=str(tmp_path / "a.arrow"), split="train")) == 0
-    assert dataset.main(_ns(tool="from-arrow", arrow=str(tmp_path / "a.arrow"), out=str(tmp_path / "b"),
+    assert run_main(dataset.main, _ns(tool="to-arrow", dataset=str(tmp_path / "a"), out=str(tmp_path / "a.arrow"), split="train")) == 0
+    assert run_main(dataset.main, _ns(tool="from-arrow", arrow=str(tmp_path / "a.arrow"), out=str(tmp_path / "b"),
                        val_arrow=None, rows_per_shard=64)) == 0
     shards.verify_dataset(tmp_path / "b")
     t1, a1 = loader.load_all(tmp_path / "a")
@@ -238,7 +239,7 @@ def test_a_corrupt_npy_header_is_one_line(tmp_path, garbage, capsys):
     folder.mkdir()
     for name in ("shard_000000.tokens.npy", "shard_000000.actions.npy"):
         (folder / name).write_bytes((root / "train" / name).read_bytes())
-    assert dataset.main(_ns(tool="info", dataset=str(folder), split="train")) == 2
+    assert run_main(dataset.main, _ns(tool="info", dataset=str(folder), split="train")) == 2
     err = capsys.readouterr().err.strip()
     assert "shard_000000.tokens.npy" in err and len(err.splitlines()) == 1
 
@@ -251,12 +252,12 @@ def test_train_and_to_arrow_refuse_a_corrupt_shard(tmp_path, capsys):
     root = tmp_path / "d"
     _dataset(root)
     _flip_a_data_byte(root / "train" / "shard_000002.tokens.npy")
-    assert dataset.main(_ns(tool="to-arrow", dataset=str(root), out=str(tmp_path / "x.arrow"), split="train")) == 2
+    assert run_main(dataset.main, _ns(tool="to-arrow", dataset=str(root), out=str(tmp_path / "x.arrow"), split="train")) == 2
     assert "shard_000002.tokens.npy" in capsys.readouterr().err and not (tmp_path / "x.arrow").exists()
     p = argparse.ArgumentParser()
     train.add_arguments(p)
     args = p.parse_args(["--data", str(root), "--out", str(tmp_path / "run"), "--preset", "tiny", "--max-steps", "1"])
-    assert train.main(args) == 2
+    assert run_main(train.main, args) == 2
     err = capsys.readouterr().err
     assert "shard_000002.tokens.npy" in err and "corrupt" in err
 
@@ -299,7 +300,7 @@ def test_arrow_values_outside_the_ranges_are_refused_at_open_and_import(tmp_path
     path = _arrow_file(tmp_path / "bad.arrow", toks, acts, tok_type, act_type)
     with pytest.raises(shards.DatasetError, match="bad.arrow"):
         loader.open_sources(path)
-    assert dataset.main(_ns(tool="from-arrow", arrow=str(path), out=str(tmp_path / "imp"),
+    assert run_main(dataset.main, _ns(tool="from-arrow", arrow=str(path), out=str(tmp_path / "imp"),
                             val_arrow=None, rows_per_shard=64)) == 2
     assert not (tmp_path / "imp" / shards.MANIFEST).exists()
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from mapf_gpt_core.cli import run_main
 from mapf_gpt_core.instances import Instance
 from training import ddg
 from training import generate as gen
@@ -197,9 +198,9 @@ def test_loop_fine_tunes_resumes_and_extends(tmp_path, weights):
 
 
 def test_bad_inputs_give_clear_errors(tmp_path, weights, capsys):
-    assert ddg.main(_args("--weights", str(weights), "--out", str(tmp_path / "r"))) == 2
+    assert run_main(ddg.main, _args("--weights", str(weights), "--out", str(tmp_path / "r"))) == 2
     assert "--data" in capsys.readouterr().err
-    assert ddg.main(_args("--weights", str(tmp_path / "missing.pt"), "--collect-only", "--out", str(tmp_path / "r"))) == 2
+    assert run_main(ddg.main, _args("--weights", str(tmp_path / "missing.pt"), "--collect-only", "--out", str(tmp_path / "r"))) == 2
     assert "missing.pt" in capsys.readouterr().err
 
 

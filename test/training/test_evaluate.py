@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from mapf_gpt_core.cli import run_main
 from training import evaluate as ev
 
 
@@ -56,7 +57,7 @@ def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
                          "--instances", "2", "--max-steps", "24", "--expert", "--expert-time-limit", "0.2",
                          "--expert-algorithm", "lacam",
                          "--greedy", "--json", str(out)])
-    assert ev.main(args) == 0
+    assert run_main(ev.main, args) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [r["agents"] for r in rows] == [2, 4]
     policy = Policy(str(weights), greedy=True, seed=0)
@@ -78,16 +79,16 @@ def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
 def test_missing_weights_is_a_clear_error(tmp_path, capsys):
     p = argparse.ArgumentParser()
     ev.add_arguments(p)
-    assert ev.main(p.parse_args(["--weights", str(tmp_path / "none.pt"), "--instances", "1"])) == 2
+    assert run_main(ev.main, p.parse_args(["--weights", str(tmp_path / "none.pt"), "--instances", "1"])) == 2
     assert "none.pt" in capsys.readouterr().err
 
 
 def test_bad_options_are_one_line_and_bugs_surface(tmp_path, capsys, monkeypatch):
     p = argparse.ArgumentParser()
     ev.add_arguments(p)
-    assert ev.main(p.parse_args(["--maps", "nonsense:3", "--instances", "1"])) == 2
+    assert run_main(ev.main, p.parse_args(["--maps", "nonsense:3", "--instances", "1"])) == 2
     assert "nonsense:3" in capsys.readouterr().err
-    assert ev.main(p.parse_args(["--seed", "100", "--instances", "1"])) == 2
+    assert run_main(ev.main, p.parse_args(["--seed", "100", "--instances", "1"])) == 2
     assert "--seed must be in 0..99" in capsys.readouterr().err
 
     def broken(*a, **k):

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from mapf_gpt_core.cli import run_main
 from mapf_gpt_core import fileio
 from training import generate as gen
 from training import loader, pairs, shards
@@ -129,7 +130,7 @@ def test_cli_help_and_bad_options(capsys):
         assert opt in text
     p = argparse.ArgumentParser()
     gen.add_arguments(p)
-    assert gen.main(p.parse_args(["--densities", "0.5,0.1", "--out", "/nonexistent/x"])) == 2
+    assert run_main(gen.main, p.parse_args(["--densities", "0.5,0.1", "--out", "/nonexistent/x"])) == 2
     assert "--densities" in capsys.readouterr().err
 
 

@@ -11,7 +11,7 @@ import pytest
 import ray  # a requirement (requirements.txt): a venv without it fails here, never skips
 
 from mapf_gpt_core.checkpoint import save_checkpoint
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.model import random_model
 from training import ddg
 from training import generate as gen
@@ -141,6 +141,6 @@ def test_async_collect_fine_tunes_while_collecting_with_the_weights_it_names(tmp
 
 def test_async_collect_needs_the_ray_backend(tmp_path):
     args = _ddg_args(tmp_path, "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--async-collect")
-    with pytest.raises(ConfigError, match="--backend ray"):
+    with pytest.raises(OptionError, match="--backend ray"):
         ddg.run(args)
     assert not (tmp_path / "run").exists()  # refused before any work

@@ -6,7 +6,7 @@ import itertools
 import pytest
 
 from mapf_gpt_core import constants as C
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.errors import OptionError
 from training import ddg
 from training import evaluate as ev
 from training import generate as gen
@@ -55,11 +55,11 @@ def test_generate_splits_stay_in_their_ranges(seed, per, shards, val_shards):
 def test_generate_refuses_seeds_past_its_range():
     settings = _generate_settings(10, 50)
     too_many = (len(C.GENERATE_TRAIN_SEEDS) - 10) // 50 + 1
-    with pytest.raises(ConfigError, match="outside the train range"):
+    with pytest.raises(OptionError, match="outside the train range"):
         gen.check_seed_ranges(settings, too_many, 0)
-    with pytest.raises(ConfigError, match="outside the val range"):
+    with pytest.raises(OptionError, match="outside the val range"):
         gen.check_seed_ranges(settings, 0, too_many)
-    with pytest.raises(ConfigError, match="outside the train range"):
+    with pytest.raises(OptionError, match="outside the train range"):
         gen.check_seed_ranges(_generate_settings(-1, 50), 1, 0)
 
 
@@ -74,13 +74,13 @@ def test_evaluate_draws_stay_in_range_and_the_selection_draw_never_meets_the_rep
 
 
 def test_evaluate_refuses_draws_outside_the_documented_options():
-    with pytest.raises(ConfigError, match="--seed"):
+    with pytest.raises(OptionError, match="--seed"):
         ev.held_out_seeds("maze:21x21", 32, 16, C.EVALUATE_MAX_DRAW + 1)
-    with pytest.raises(ConfigError, match="--seed"):
+    with pytest.raises(OptionError, match="--seed"):
         ev.held_out_seeds("maze:21x21", 32, 16, -1)
-    with pytest.raises(ConfigError, match="--instances"):
+    with pytest.raises(OptionError, match="--instances"):
         ev.held_out_seeds("maze:21x21", 32, C.EVALUATE_MAX_INSTANCES + 1)
-    with pytest.raises(ConfigError, match="too long"):
+    with pytest.raises(OptionError, match="too long"):
         ev.held_out_seeds("x" * 80, 32, 16)  # a tag that would run into ddg's seeds
 
 
@@ -97,9 +97,9 @@ def test_ddg_iterations_and_run_seeds_never_meet_and_stay_in_range():
     for (a, ra), (b, rb) in itertools.combinations(ranges.items(), 2):
         if a[:2] != b[:2]:  # another iteration or another run seed
             assert _disjoint(ra, rb), (a, b)
-    with pytest.raises(ConfigError, match="--seed"):
+    with pytest.raises(OptionError, match="--seed"):
         ddg.iteration_seeds(0, C.DDG_MAX_RUN_SEED + 1, 16, per)
-    with pytest.raises(ConfigError, match="--instances"):
+    with pytest.raises(OptionError, match="--instances"):
         ddg.iteration_seeds(0, 0, C.DDG_MAX_INSTANCES + 1, per)
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from mapf_gpt_core.cli import run_main
 from mapf_gpt_core import fileio
 from mapf_gpt_core.checkpoint import read_raw_checkpoint
 from training import loader, shards
@@ -97,18 +98,18 @@ def test_resume_continues_from_the_same_step_exactly(data, tmp_path):
 def test_export_keeps_weights_only(data, tmp_path):
     tr.train(_config(*TINY, "--data", str(data), "--batch-size", "16", "--max-steps", "2", "--out", str(tmp_path),
                    "--threads", "1"))
-    assert tr.main(_args("--export", str(tmp_path / tr.CHECKPOINT_NAME), str(tmp_path / "w.pt"))) == 0
+    assert run_main(tr.main, _args("--export", str(tmp_path / tr.CHECKPOINT_NAME), str(tmp_path / "w.pt"))) == 0
     raw = torch.load(tmp_path / "w.pt", weights_only=True)
     assert "optimizer" not in raw and raw["iter_num"] == 2
     assert (tmp_path / "w.pt").stat().st_size < (tmp_path / tr.CHECKPOINT_NAME).stat().st_size
 
 
 def test_bad_inputs_give_clear_errors(data, tmp_path, capsys):
-    assert tr.main(_args("--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r"))) == 2
+    assert run_main(tr.main, _args("--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r"))) == 2
     assert "does not exist" in capsys.readouterr().err
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"definitely not a checkpoint")
-    assert tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--resume", str(bad))) == 2
+    assert run_main(tr.main, _args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--resume", str(bad))) == 2
     assert "bad.pt" in capsys.readouterr().err
 
 
@@ -163,9 +164,9 @@ def test_a_bug_is_not_reported_as_a_user_error(data, tmp_path, monkeypatch, caps
     with pytest.raises(ValueError, match="a bug"):
         tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r")))
     monkeypatch.undo()
-    assert tr.main(_args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--log-interval", "0")) == 2
+    assert run_main(tr.main, _args(*TINY, "--data", str(data), "--out", str(tmp_path / "r"), "--log-interval", "0")) == 2
     assert "--log-interval must be at least 1" in capsys.readouterr().err
-    assert tr.main(_args("--data", str(data), "--out", str(tmp_path / "r"), "--preset", "tiny",
+    assert run_main(tr.main, _args("--data", str(data), "--out", str(tmp_path / "r"), "--preset", "tiny",
                          "--n-head", "3")) == 2
     assert "divisible" in capsys.readouterr().err
 

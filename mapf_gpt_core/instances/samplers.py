@@ -1,120 +1,18 @@
-"""MAPF instances: a grid plus one start and one goal per agent.
-
-`generate_instance` samples distinct starts and distinct goals, each goal in its start's
-connected component (optionally within a BFS distance), honouring a MapData's start / goal
-masks and fixed POGEMA letters. On plain maps without a distance limit it is POGEMA's own
-placement, so a seeded POGEMA random map and instance are reproduced exactly (checked against
-the fixtures). Everything is vectorized or compiled: a million agents within distance
-64 on an empty 2048 x 2048 map take under two seconds, validation included.
-
-MovingAI `.scen` files (`version 1`, then one tab-separated line per agent: bucket, map, map
-width, map height, start_x, start_y, goal_x, goal_y, optimal length) are read and written;
-x is the column and y the row.
-"""
+"""Seeded instance sampling: POGEMA's own placement, anywhere on the masks, or each goal
+within a BFS distance of its start (vectorized or compiled), and the pair distances."""
 from __future__ import annotations
-
-import math
-import os
-from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
-from .fileio import atomic_write
-from .maps import MapData, connected_components, load_map
+from mapf_gpt_core.errors import InstanceError
+from mapf_gpt_core.instances.instance import Instance
+from mapf_gpt_core.maps.components import connected_components
+from mapf_gpt_core.maps.data import MapData
+from mapf_gpt_core.maps.spec import load_map
 
 _MAX_ROUNDS = 64
-# .scen columns after the map name, and the bound on the integer ones (cells are int32 elsewhere)
-_SCEN_COLUMNS = ("bucket", "map width", "map height", "start_x", "start_y", "goal_x", "goal_y", "optimal")
-_SCEN_INT_LIMIT = 2 ** 31
 
-
-@dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
-class Instance:
-    """grid (H, W) bool, True = obstacle; starts / goals (N, 2) int64 (row, col). Validated on
-    construction: starts distinct, goals distinct, all on free cells inside the map, and each
-    goal in the connected component of its start."""
-    grid: np.ndarray
-    starts: np.ndarray
-    goals: np.ndarray
-    name: str = ""
-
-    def __post_init__(self):
-        self.grid = np.ascontiguousarray(np.asarray(self.grid, dtype=bool))
-        if self.grid.ndim != 2 or 0 in self.grid.shape:
-            raise ValueError(f"grid must be a non-empty 2-D array, got shape {self.grid.shape}")
-        self.starts = _as_cells(self.starts, "starts")
-        self.goals = _as_cells(self.goals, "goals")
-        if len(self.starts) != len(self.goals):
-            raise ValueError(f"{len(self.starts)} starts but {len(self.goals)} goals")
-        check_cells(self.grid, self.starts, "start")
-        check_cells(self.grid, self.goals, "goal")
-        check_distinct(self.grid.shape, self.starts, "start")
-        check_distinct(self.grid.shape, self.goals, "goal")
-        labels, _ = connected_components(self.grid)
-        ls = labels[self.starts[:, 0], self.starts[:, 1]]
-        lg = labels[self.goals[:, 0], self.goals[:, 1]]
-        bad = np.flatnonzero(ls != lg)
-        if bad.size:
-            i = int(bad[0])
-            raise ValueError(f"agent {i}: goal {tuple(self.goals[i].tolist())} is not reachable from start "
-                             f"{tuple(self.starts[i].tolist())} (different connected components)")
-
-    @property
-    def num_agents(self) -> int:
-        return len(self.starts)
-
-
-@dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
-class ScenData:
-    """What a `.scen` file holds: the map file named in it, starts / goals (N, 2) (row, col),
-    the optimal lengths (N,) float, plus the bucket and map size columns."""
-    map_file: str
-    starts: np.ndarray
-    goals: np.ndarray
-    optimal: np.ndarray
-    buckets: np.ndarray = field(default=None, repr=False)
-    map_width: int = 0
-    map_height: int = 0
-
-
-def _as_cells(cells, what: str) -> np.ndarray:
-    a = np.asarray(cells)
-    if a.size == 0:
-        return np.zeros((0, 2), np.int64)
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise ValueError(f"{what} must have shape (N, 2), got {a.shape}")
-    if not np.issubdtype(a.dtype, np.integer):
-        if not np.all(np.isfinite(a)) or not np.all(a == np.round(a)):
-            raise ValueError(f"{what} must be integer (row, col) cells")
-    return np.ascontiguousarray(a.astype(np.int64))
-
-
-def check_cells(grid: np.ndarray, cells: np.ndarray, what: str) -> None:
-    """ValueError naming the first agent whose cell is off the map or on an obstacle."""
-    h, w = grid.shape
-    off = (cells[:, 0] < 0) | (cells[:, 0] >= h) | (cells[:, 1] < 0) | (cells[:, 1] >= w)
-    if off.any():
-        i = int(np.flatnonzero(off)[0])
-        raise ValueError(f"agent {i}: {what} {tuple(int(v) for v in cells[i])} is off the {h}x{w} map")
-    blocked = grid[cells[:, 0], cells[:, 1]]
-    if blocked.any():
-        i = int(np.flatnonzero(blocked)[0])
-        raise ValueError(f"agent {i}: {what} {tuple(int(v) for v in cells[i])} is an obstacle")
-
-
-def check_distinct(shape, cells: np.ndarray, what: str) -> None:
-    """ValueError naming two agents that share a cell (O(N + H*W), no sort)."""
-    flat = cells[:, 0] * shape[1] + cells[:, 1]
-    counts = np.bincount(flat, minlength=shape[0] * shape[1])
-    if cells.shape[0] and counts.max() > 1:
-        cell = int(np.argmax(counts > 1))
-        i, j = np.flatnonzero(flat == cell)[:2]
-        raise ValueError(f"agents {i} and {j} share the {what} {divmod(cell, shape[1])}")
-
-
-# ---------------------------------------------------------------------------------------------
-# Generation
 
 def generate_instance(map_or_grid, num_agents: int, seed: int = 0, max_distance: int | None = None,
                       name: str = "") -> Instance:
@@ -133,9 +31,9 @@ def generate_instance(map_or_grid, num_agents: int, seed: int = 0, max_distance:
     md = map_or_grid if isinstance(map_or_grid, MapData) else load_map(map_or_grid, seed)
     n = int(num_agents)
     if n != num_agents or n < 1:
-        raise ValueError(f"num_agents must be a positive integer, got {num_agents!r}")
+        raise InstanceError(f"num_agents must be a positive integer, got {num_agents!r}")
     if max_distance is not None and int(max_distance) < 1:
-        raise ValueError(f"max_distance must be >= 1, got {max_distance}")
+        raise InstanceError(f"max_distance must be >= 1, got {max_distance}")
     rng = np.random.default_rng(seed)
     grid = md.grid
     h, w = grid.shape
@@ -210,8 +108,8 @@ def pogema_positions(grid, num_agents: int, seed: int):
     return starts, goals
 
 
-def _too_few(k: int, placed: int, why: str) -> ValueError:
-    return ValueError(f"cannot place {k} agents: only {placed} fit ({why})")
+def _too_few(k: int, placed: int, why: str) -> InstanceError:
+    return InstanceError(f"cannot place {k} agents: only {placed} fit ({why})")
 
 
 def _sample_anywhere(grid, start_ok, goal_ok, k, rng):
@@ -422,102 +320,3 @@ def _sample_near(grid, start_ok, goal_ok, k, limit, rng):
     if len(starts) < k:
         raise _too_few(k, len(starts), f"no free goal within distance {limit} of enough starts")
     return starts, goals
-
-
-# ---------------------------------------------------------------------------------------------
-# MovingAI .scen
-
-def read_scen(path, num_agents: int | None = None) -> ScenData:
-    """Read a MovingAI `.scen`; with `num_agents`, only its first N agent lines."""
-    path = os.fspath(path)
-    try:
-        with open(path) as f:
-            lines = f.read().splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"cannot read scen file {path!r}: {e}") from e
-    body = [(i + 1, line) for i, line in enumerate(lines) if line.strip()]
-    if body and body[0][1].strip().lower().startswith("version"):
-        body = body[1:]
-    if num_agents is not None:
-        if num_agents < 1:
-            raise ValueError(f"num_agents must be positive, got {num_agents}")
-        if num_agents > len(body):
-            raise ValueError(f"{path}: asked for {num_agents} agents but the scen has only {len(body)}")
-        body = body[:num_agents]
-    if not body:
-        raise ValueError(f"{path}: the scen has no agent lines")
-    rows = np.empty((len(body), 8), np.float64)
-    map_file, size = None, None
-    for k, (lineno, line) in enumerate(body):
-        parts = line.split("\t") if "\t" in line else line.split()
-        if len(parts) != 9:
-            raise ValueError(f"{path}:{lineno}: expected 9 columns (bucket, map, width, height, "
-                             f"start_x, start_y, goal_x, goal_y, optimal), got {len(parts)}")
-        texts = [parts[0]] + parts[2:]
-        try:
-            vals = [float(p) for p in texts]
-        except ValueError:
-            raise ValueError(f"{path}:{lineno}: non-numeric column in {line!r}") from None
-        for name, text, v in zip(_SCEN_COLUMNS, texts, vals):
-            if not math.isfinite(v):
-                raise ValueError(f"{path}:{lineno}: {name} {text!r} is not a finite number")
-            if name != "optimal" and abs(v) >= _SCEN_INT_LIMIT:
-                raise ValueError(f"{path}:{lineno}: {name} {text!r} is out of range "
-                                 f"(at most {_SCEN_INT_LIMIT - 1:,})")
-        if any(v != int(v) for v in vals[1:7]):
-            raise ValueError(f"{path}:{lineno}: size and coordinates must be integers")
-        if map_file is None:
-            map_file, size = parts[1], (int(vals[1]), int(vals[2]))
-        elif (int(vals[1]), int(vals[2])) != size:
-            raise ValueError(f"{path}:{lineno}: map size {int(vals[1])}x{int(vals[2])} differs "
-                             f"from the first line's {size[0]}x{size[1]}")
-        rows[k] = vals
-    starts = rows[:, [4, 3]].astype(np.int64)   # (row, col) = (y, x)
-    goals = rows[:, [6, 5]].astype(np.int64)
-    return ScenData(map_file, starts, goals, rows[:, 7].copy(), rows[:, 0].astype(np.int64),
-                    size[0], size[1])
-
-
-def write_scen(path, instance: Instance, map_file: str, optimal=None, bucket_size: int = 10) -> None:
-    """Write a MovingAI `.scen` (`version 1`). `optimal` defaults to each agent's single-agent
-    BFS distance; the bucket of agent i is i // bucket_size. Written atomically."""
-    h, w = instance.grid.shape
-    if optimal is None:
-        optimal = pair_distances(instance.grid, instance.starts, instance.goals)
-    optimal = np.asarray(optimal, dtype=np.float64)
-    lines = ["version 1"]
-    name = os.path.basename(os.fspath(map_file))
-    for i, ((sr, sc), (gr, gc), opt) in enumerate(zip(instance.starts.tolist(), instance.goals.tolist(),
-                                                      optimal.tolist())):
-        opt_s = str(int(opt)) if opt == int(opt) else repr(opt)
-        lines.append(f"{i // bucket_size}\t{name}\t{w}\t{h}\t{sc}\t{sr}\t{gc}\t{gr}\t{opt_s}")
-    data = ("\n".join(lines) + "\n").encode()
-    atomic_write(path, lambda f: f.write(data))
-
-
-def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_distance: int | None = None) -> Instance:
-    """What every CLI uses for --map / --scen / --agents / --seed.
-
-    With `scen`, the first `num_agents` agents of that file on `map_spec` (or, when `map_spec`
-    is None, on the map file the scen names, looked up beside the scen). Without, a generated
-    instance on `load_map(map_spec, seed)`."""
-    if scen is not None:
-        data = read_scen(scen, num_agents)
-        if map_spec is None:
-            # The scen's map column may carry a folder; try it beside the scen, then the bare name.
-            folder = os.path.dirname(os.fspath(scen))
-            tries = [os.path.join(folder, data.map_file), os.path.join(folder, os.path.basename(data.map_file))]
-            map_spec = next((t for t in tries if os.path.isfile(t)), None)
-            if map_spec is None:
-                raise ValueError(f"scen {os.fspath(scen)!r} names map {data.map_file!r}, not found beside it "
-                                 f"(pass the map explicitly)")
-        md = load_map(map_spec, seed)
-        h, w = md.grid.shape
-        if (data.map_width, data.map_height) != (w, h):
-            raise ValueError(f"scen {os.fspath(scen)!r} is for a {data.map_width}x{data.map_height} "
-                             f"(width x height) map but the map is {w}x{h}")
-        return Instance(md.grid, data.starts, data.goals, name=os.path.basename(os.fspath(scen)))
-    if map_spec is None:
-        raise ValueError("need a map spec or a scen file")
-    md = load_map(map_spec, seed)
-    return generate_instance(md, num_agents, seed, max_distance=max_distance)
