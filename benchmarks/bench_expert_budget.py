@@ -21,6 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mapf_gpt_core.expert import solve  # noqa: E402
 
+from training import expert_data  # noqa: E402
+
 from training import generate as gen  # noqa: E402
 
 
@@ -33,8 +35,8 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     gen.add_arguments(parser)
     settings = gen.settings_from_args(parser.parse_args([]))
-    instances = [gen.instance_for_seed(settings, s)[0] for s in range(a.instances)]
-    gen.warm_up()
+    instances = [expert_data.instance_for_seed(settings, s)[0] for s in range(a.instances)]
+    expert_data.warm_up()
     solve(instances[0].grid, instances[0].starts, instances[0].goals, time_limit=math.inf, budget=10)
 
     rows = [("time limit", f"{a.time_limit:g} s", {"time_limit": a.time_limit})]

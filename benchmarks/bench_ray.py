@@ -25,6 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from training import ddg  # noqa: E402
+from training import collection  # noqa: E402
 from training import generate as gen  # noqa: E402
 from training.ray_backend import RaySession  # noqa: E402
 
@@ -36,7 +37,7 @@ def bc_data(root: Path, workers: int) -> None:
     p = argparse.ArgumentParser()
     gen.add_arguments(p)
     settings = gen.settings_from_args(p.parse_args(INSTANCE_OPTIONS + ["--instances-per-shard", "8"]))
-    gen.generate(root, settings, shards=2, val_shards=1, workers=workers, progress=False)
+    collection.generate(root, settings, shards=2, val_shards=1, workers=workers, progress=False)
 
 
 def run_once(a, data: Path, out: Path, asynchronous: bool) -> tuple[list[float], float]:

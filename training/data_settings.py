@@ -94,3 +94,9 @@ class DataSettings:
                               "dedupe": self.dedupe,
                               "max_wait_fraction": float(self.max_wait_fraction),
         }
+
+
+def settings_from_args(args) -> dict:
+    """Everything that decides a shard's content (the manifest refuses to mix different
+    settings): DataSettings' fields of `args` with its --seed and --instances-per-shard."""
+    return DataSettings.from_args(args).manifest_settings(args.seed, args.instances_per_shard)

@@ -25,6 +25,7 @@ shards that resume after an interruption; fine-tuning resumes from OUT/iter_K/ru
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import signal
@@ -34,12 +35,26 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.commands.outputs import check_outputs
+from mapf_gpt_core.config import from_args
 from mapf_gpt_core.constants import (DDG_ITERATION_SEEDS, DDG_MAX_INSTANCES, DDG_MAX_RUN_SEED, DDG_RUN_SEED_STRIDE,
                                      DDG_SEEDS)
-from mapf_gpt_core.config import from_args
 from mapf_gpt_core.errors import MapfGptError, OptionError
+from mapf_gpt_core.expert import PlanError, literature_costs, paths_to_actions, solve
+from mapf_gpt_core.fileio import atomic_write_json
+from mapf_gpt_core.rollout import rollout_many
 from mapf_gpt_core.shield import ShieldConfig
+from training.collection import Stopped, generate
+from training.data_settings import settings_from_args
 from training.ddg_config import MODES, DDGConfig
+from training.evaluate import evaluate_model_quick
+from training.expert_data import build_shard as expert_build_shard
+from training.expert_data import (expert_options, expert_pairs, finish_pairs, instance_for_seed,
+                                  replay_tokenizer, shard_job)
+from training.ray_backend import CollectionAhead, CollectionBackend, RaySession, RayShardPool
+from training.shards import NUM_ACTIONS
+from training.train import export_weights, train
+from training.train_config import TrainConfig
 
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
@@ -63,7 +78,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def collect_settings(args, weights: Path, iteration: int) -> dict:
     """Everything that decides one iteration's data (resume refuses other settings)."""
     from mapf_gpt_core.policy import Policy
-    from training.generate import settings_from_args
 
     if args.mode not in MODES:
         raise OptionError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
@@ -110,8 +124,6 @@ def projected_costs(instance, trajectory: np.ndarray, stride: int, fast: dict, s
     """J_t at t = 0, stride, 2*stride, ..., T: the sum of costs (last arrival times) of the
     episode if the policy played its first t steps and the fast expert the rest. NaN where the
     fast expert found no plan."""
-    from mapf_gpt_core.expert import literature_costs, solve
-
     goals = instance.goals
     on_goal = (trajectory == goals[None]).all(-1)  # (T+1, N)
     last = len(trajectory) - 1
@@ -141,9 +153,6 @@ def worst_window(ts: np.ndarray, costs: np.ndarray) -> tuple[int, float]:
 
 def ddg_episode(instance, trajectory, actions, settings: dict, seed: int):
     """DDG pairs of one episode: (tokens, actions, info) or (None, None, info)."""
-    from mapf_gpt_core.expert import solve
-    from training.generate import expert_options, expert_pairs
-
     d = settings["ddg"]
     ts, costs = projected_costs(instance, trajectory, d["stride"], d["fast"], seed)
     t, rise = worst_window(ts, costs)
@@ -162,9 +171,6 @@ def ddg_episode(instance, trajectory, actions, settings: dict, seed: int):
 def dagger_episode(instance, trajectory, actions, settings: dict, seed: int):
     """DAgger pairs of one episode: every agent's observation at every --stride-th state the
     policy visited (agents not all on goal), labelled with the accurate expert's first action."""
-    from mapf_gpt_core.expert import paths_to_actions, solve
-    from training.generate import expert_options, replay_tokenizer
-
     d = settings["ddg"]
     goals = instance.goals
     tok, last = replay_tokenizer(instance)
@@ -218,15 +224,9 @@ def _shield(recorded):
 
 def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """All pairs of one shard (deterministic for a greedy policy), plus its statistics."""
-    from mapf_gpt_core.expert import PlanError
-    from mapf_gpt_core.rollout import rollout_many
-    from training.shards import NUM_ACTIONS
-    from training.generate import build_shard as expert_shard
-    from training.generate import finish_pairs, instance_for_seed
-
     d = settings["ddg"]
     if d["mode"] == "plain":
-        return expert_shard(settings, split, index)
+        return expert_build_shard(settings, split, index)
     per = settings["seeds"]["instances_per_shard"]
     seed_start = settings["seeds"]["train_base" if split == "train" else "val_base"] + index * per
     t0 = time.time()
@@ -272,8 +272,6 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
 
 def _work(job):
     """Worker entry: build and write one DDG / DAgger / plain shard."""
-    from training.generate import shard_job
-
     return shard_job(job, build_shard)
 
 
@@ -281,8 +279,6 @@ def collect(root: Path, settings: dict, instances: int, workers: int = 1, progre
             pool=None) -> dict:
     """Collect (or resume collecting) one iteration's data; return its manifest. `pool`: run the
     shards there (training.ray_backend.RayShardPool(build_shard)) instead of `workers` processes."""
-    from training.generate import generate
-
     shards = -(-instances // settings["seeds"]["instances_per_shard"])
     return generate(Path(root), settings, shards, 0, workers, progress, work=_work, pool=pool)
 
@@ -299,8 +295,6 @@ def collection_weights(start: Path, done: list[dict], iteration: int, lag: int) 
 
 def _train_config(args, iteration: int, data_dirs: list[Path], init: Path, run: Path):
     """One iteration's fine-tuning: the original data mixed with the new, from `init`, resumable."""
-    from training.train_config import TrainConfig
-
     return TrainConfig(
         data=args.data, mix_data=",".join(map(str, data_dirs)), mix_fraction=args.mix_fraction,
         init_from=str(init), out=str(run), max_steps=args.steps, batch_size=args.batch_size,
@@ -322,10 +316,6 @@ def _load_state(out: Path) -> dict:
 def run(args) -> dict:
     """The DDG loop (resumable: finished iterations are kept, an unfinished one continues), its
     collection in worker processes or on Ray (training.ray_backend), ahead with --async-collect."""
-    import contextlib
-
-    from training.ray_backend import CollectionAhead, CollectionBackend, RaySession
-
     backend = CollectionBackend.from_args(args)
     if getattr(args, "async_collect", False) and not backend.uses_ray:
         raise OptionError("--async-collect collects on Ray: add --backend ray (or --ray-address)")
@@ -337,12 +327,7 @@ def run(args) -> dict:
 def _run(args, backend, ahead) -> dict:
     import torch
 
-    from training.ray_backend import RayShardPool
-
     from mapf_gpt_core.checkpoint import CheckpointError, load_checkpoint
-    from mapf_gpt_core.fileio import atomic_write_json
-    from training.evaluate import evaluate_model_quick
-    from training.train import export_weights
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -403,8 +388,7 @@ def _run(args, backend, ahead) -> dict:
             ahead.start(it + 1, collect, out / f"iter_{it + 1:02d}" / "data",
                         collect_settings(args, collection_weights(Path(args.weights), done, it + 1, lag), it + 1),
                         args.instances, progress=False, pool=pool())
-        from training.train import train as train_run
-        summary = train_run(_train_config(args, it, data_dirs, weights, folder / "run"))
+        summary = train(_train_config(args, it, data_dirs, weights, folder / "run"))
         if summary["step"] < args.steps:  # stopped by a signal: the iteration is not done
             raise RunStateError(f"fine-tuning of iteration {it} stopped at step {summary['step']} of "
                              f"{args.steps}; run the same command again to resume it")
@@ -431,10 +415,6 @@ def _run(args, backend, ahead) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.commands.outputs import check_outputs
-
-    from training.generate import Stopped
-
     check_outputs(folders={"--out": args.out})
     try:
         run(args)

@@ -20,6 +20,8 @@ from pathlib import Path
 
 from mapf_gpt_core.config import add_options, from_args, option
 from mapf_gpt_core.errors import OptionError
+from training.expert_data import build_shard, warm_up
+from training.shards import write_shard
 
 BACKENDS = ("processes", "ray")
 REQUIREMENT = "ray==2.*"
@@ -137,15 +139,13 @@ class RaySession:
 
 def _build_task(build, settings: dict, split: str, index: int):
     """One shard's pairs on a Ray worker (solver and kernels compiled once per worker)."""
-    from training.generate import warm_up
-
     warm_up(settings["solver"]["algorithm"])
     return build(settings, split, index)
 
 
 class RayShardPool:
     """Runs shard jobs `(root, settings, split, index)` as Ray tasks of `build(settings, split,
-    index) -> (tokens, actions, stats)` (training.generate.build_shard by default) and writes
+    index) -> (tokens, actions, stats)` (training.expert_data.build_shard by default) and writes
     each finished shard on the driver; iterate `pool(jobs)` for (split, manifest entry) in
     completion order, as the multiprocessing pool's imap_unordered gives them.
 
@@ -154,15 +154,11 @@ class RayShardPool:
     and recorded, and the next run resumes from them."""
 
     def __init__(self, build=None, stop: threading.Event | None = None):
-        if build is None:
-            from training.generate import build_shard as build
-        self.build = build
+        self.build = build or build_shard
         self.stop = stop
 
     def __call__(self, jobs):
         import ray
-
-        from training.shards import write_shard
 
         task = ray.remote(num_cpus=1)(_build_task)
         pending = {task.remote(self.build, settings, split, index): (root, split, index)

@@ -36,7 +36,7 @@ _solve = expert.solve
 def counted_solve(grid, starts, goals, *args, **kwargs):
     t0 = time.time()
     sol = _solve(grid, starts, goals, *args, **kwargs)
-    if grid.shape != (4, 4):  # generate.warm_up's toy instance is not a real call
+    if grid.shape != (4, 4):  # expert_data.warm_up's toy instance is not a real call
         with open(call_log, "a") as f:
             f.write(json.dumps({"algorithm": kwargs.get("algorithm"), "time_limit": kwargs.get("time_limit"),
                                 "agents": int(len(starts)), "runtime": float(sol.runtime),

@@ -380,7 +380,7 @@ def test_dagger_collection_through_a_shield_observes_what_the_policy_saw(tmp_pat
     from mapf_gpt_core.model import GPT, PRESETS
     from mapf_gpt_core.rollout import rollout
     from training import ddg, shards
-    from training import generate as gen
+    from training import expert_data
     from mapf_gpt_core.errors import OptionError
 
     torch.manual_seed(0)
@@ -404,7 +404,7 @@ def test_dagger_collection_through_a_shield_observes_what_the_policy_saw(tmp_pat
     seen = []
     policy = ddg._policy(settings)
     for s in range(shard["seed_start"], shard["seed_stop"]):
-        inst = gen.instance_for_seed(settings, s)[0]
+        inst = expert_data.instance_for_seed(settings, s)[0]
         rollout(inst, policy, 16, shield="cs-pibt", reset_policy=False,
                 callback=lambda t, tok, a: seen.append(tok.copy()))
     seen = {row.tobytes() for step in seen for row in step}

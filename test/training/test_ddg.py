@@ -10,6 +10,8 @@ import torch
 from mapf_gpt_core.cli import run_main
 from mapf_gpt_core.instances import Instance
 from training import ddg
+from training import collection
+from training import expert_data
 from training import generate as gen
 from training import loader, shards
 
@@ -92,10 +94,10 @@ def test_ddg_pairs_carry_the_policy_history_and_replay_the_expert(tmp_path):
     plan = paths_to_actions(np.asarray(sol.paths))[:3]
     np.testing.assert_array_equal(actions, plan.reshape(-1))
     # the first observation is what the tokenizer sees after replaying the policy's episode
-    tok, last = gen.replay_tokenizer(inst, (traj[:t + 1], acts[:t]))
+    tok, last = expert_data.replay_tokenizer(inst, (traj[:t + 1], acts[:t]))
     np.testing.assert_array_equal(tokens[:2], tok.update(traj[t], inst.goals, last))
     if t > 0:  # ... so its history is the policy's actions, not "no action"
-        fresh, _ = gen.replay_tokenizer(inst)
+        fresh, _ = expert_data.replay_tokenizer(inst)
         assert not np.array_equal(tokens[:2], fresh.update(traj[t], inst.goals, np.full(2, -1)))
         assert (tokens[:2] != TOKEN_NO_ACTION).any()
 
@@ -131,7 +133,7 @@ def test_dagger_labels_visited_states_with_the_expert_first_action(tmp_path, wei
     shard = manifest["splits"]["train"]["shards"][0]
     tokens, actions = shards.open_npy_pair(tmp_path / shard["tokens"], tmp_path / shard["actions"])
     # rebuild shard 0's episodes (greedy policy: deterministic) and relabel them by hand
-    insts = [gen.instance_for_seed(settings, s)[0] for s in range(shard["seed_start"], shard["seed_stop"])]
+    insts = [expert_data.instance_for_seed(settings, s)[0] for s in range(shard["seed_start"], shard["seed_stop"])]
     pol = ddg._policy(settings)
     res = rollout_many(insts, pol, settings["episode"]["max_steps"], keep_trajectory=True, reset_policy=False)
     rows = 0
@@ -150,7 +152,7 @@ def test_plain_mode_is_fresh_expert_data(tmp_path, weights):
     settings, manifest = _collect(tmp_path, weights, "plain", algorithm="lacam")
     shard = manifest["splits"]["train"]["shards"][0]
     assert shard["seed_start"] >= ddg.DDG_SEED_BASE  # never the BC data's or the held-out set's seeds
-    tokens, actions, _ = gen.build_shard(settings, "train", 0)
+    tokens, actions, _ = expert_data.build_shard(settings, "train", 0)
     np.testing.assert_array_equal(loader.load_all(tmp_path)[1][:len(actions)], actions)
 
 
@@ -175,7 +177,7 @@ def test_loop_fine_tunes_resumes_and_extends(tmp_path, weights):
     from mapf_gpt_core.checkpoint import load_checkpoint
 
     bc = tmp_path / "bc"
-    gen.generate(bc, gen.settings_from_args(_args(*SMALL, "--instances-per-shard", "2", "--algorithm", "lacam")),
+    collection.generate(bc, gen.settings_from_args(_args(*SMALL, "--instances-per-shard", "2", "--algorithm", "lacam")),
                  shards=1, val_shards=1, workers=1, progress=False)
     common = [*SMALL, "--weights", str(weights), "--data", str(bc), "--out", str(tmp_path / "run"),
               "--instances", "2", "--instances-per-shard", "2", "--horizon", "4", "--steps", "3",

@@ -7,6 +7,8 @@ import pytest
 
 from mapf_gpt_core.cli import run_main
 from mapf_gpt_core import fileio
+from training import collection
+from training import expert_data
 from training import generate as gen
 from training import loader, pairs, shards
 
@@ -27,7 +29,7 @@ def test_shards_hold_the_expert_plan_step_by_step(tmp_path):
     from mapf_gpt_core.tokenizer import Tokenizer
 
     settings = _settings()
-    manifest = gen.generate(tmp_path, settings, shards=1, val_shards=1, workers=1, progress=False)
+    manifest = collection.generate(tmp_path, settings, shards=1, val_shards=1, workers=1, progress=False)
     shards.verify_dataset(tmp_path)
     entry = manifest["splits"]["train"]["shards"][0]
     tokens, actions = shards.open_npy_pair(tmp_path / entry["tokens"], tmp_path / entry["actions"])
@@ -36,7 +38,7 @@ def test_shards_hold_the_expert_plan_step_by_step(tmp_path):
     # the stored rows are each agent's observation and the plan's action, step by step
     offset = 0
     for seed in range(entry["seed_start"], entry["seed_stop"]):
-        inst, kind, spec = gen.instance_for_seed(settings, seed)
+        inst, kind, spec = expert_data.instance_for_seed(settings, seed)
         sol = solve(inst.grid, inst.starts, inst.goals, time_limit=1.0, seed=seed, algorithm="lacam")
         if sol.status != "solved":
             continue
@@ -71,15 +73,15 @@ def test_shards_hold_the_expert_plan_step_by_step(tmp_path):
 
 def test_resume_and_extend_neither_duplicate_nor_lose_shards(tmp_path):
     settings = _settings(agents=4)
-    gen.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
+    collection.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
     first = shards.read_manifest(tmp_path)["splits"]["train"]["shards"][0]
     # an interrupted run: shard 1's files exist but the manifest never recorded it
-    manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
+    manifest = collection.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
     shard1 = manifest["splits"]["train"]["shards"][1]
     m = shards.read_manifest(tmp_path)
     m["splits"]["train"]["shards"] = m["splits"]["train"]["shards"][:1]
     fileio.atomic_write_json(tmp_path / shards.MANIFEST, shards.update_counts(m))
-    manifest = gen.generate(tmp_path, settings, shards=3, val_shards=0, workers=2, progress=False)
+    manifest = collection.generate(tmp_path, settings, shards=3, val_shards=0, workers=2, progress=False)
     entries = manifest["splits"]["train"]["shards"]
     assert [s["index"] for s in entries] == [0, 1, 2]
     assert entries[0]["sha256"] == first["sha256"]          # untouched
@@ -91,14 +93,14 @@ def test_resume_and_extend_neither_duplicate_nor_lose_shards(tmp_path):
 
 
 def test_other_settings_refuse_to_mix(tmp_path):
-    gen.generate(tmp_path, _settings(agents=4), shards=1, val_shards=0, workers=1, progress=False)
+    collection.generate(tmp_path, _settings(agents=4), shards=1, val_shards=0, workers=1, progress=False)
     with pytest.raises(shards.DatasetError, match="other settings"):
-        gen.generate(tmp_path, _settings(agents=5), shards=2, val_shards=0, workers=1, progress=False)
+        collection.generate(tmp_path, _settings(agents=5), shards=2, val_shards=0, workers=1, progress=False)
 
 
 def test_dedupe_removes_repeated_pairs_within_a_shard(tmp_path):
     settings = _settings(agents=4, dedupe="pair")
-    manifest = gen.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
+    manifest = collection.generate(tmp_path, settings, shards=1, val_shards=0, workers=1, progress=False)
     e = manifest["splits"]["train"]["shards"][0]
     tokens, actions = loader.load_all(tmp_path)
     rows = np.concatenate([tokens, actions[:, None]], 1)
@@ -107,8 +109,8 @@ def test_dedupe_removes_repeated_pairs_within_a_shard(tmp_path):
 
 
 def test_wait_cap_keeps_moves_and_caps_waits(tmp_path):
-    full = gen.generate(tmp_path / "all", _settings(agents=6), shards=1, val_shards=0, workers=1, progress=False)
-    capped = gen.generate(tmp_path / "cap", _settings(agents=6, max_wait_fraction=0.2), shards=1, val_shards=0,
+    full = collection.generate(tmp_path / "all", _settings(agents=6), shards=1, val_shards=0, workers=1, progress=False)
+    capped = collection.generate(tmp_path / "cap", _settings(agents=6, max_wait_fraction=0.2), shards=1, val_shards=0,
                           workers=1, progress=False)
     a_full = loader.load_all(tmp_path / "all")[1]
     t_cap, a_cap = loader.load_all(tmp_path / "cap")
@@ -139,12 +141,12 @@ def test_maze_style_picks_the_maze_family():
     corridor = _settings(maze_ratio=1.0, maze_style="corridor", maze_corridors=2)
     assert pogema["generator"]["maze_style"] == "pogema"  # MAPF-GPT's family is the default
     for seed in range(3):
-        assert gen.instance_for_seed(pogema, seed)[2].startswith("maze:")
-        assert gen.instance_for_seed(corridor, seed)[2].startswith("maze:") and \
-            gen.instance_for_seed(corridor, seed)[2].endswith(":2:1")
+        assert expert_data.instance_for_seed(pogema, seed)[2].startswith("maze:")
+        assert expert_data.instance_for_seed(corridor, seed)[2].startswith("maze:") and \
+            expert_data.instance_for_seed(corridor, seed)[2].endswith(":2:1")
     # manifests written before the option keep their corridor mazes
     old = {**corridor, "generator": {k: v for k, v in corridor["generator"].items() if k != "maze_style"}}
-    assert gen.instance_for_seed(old, 0)[2] == gen.instance_for_seed(corridor, 0)[2]
+    assert expert_data.instance_for_seed(old, 0)[2] == expert_data.instance_for_seed(corridor, 0)[2]
 
 
 def test_a_bug_is_not_reported_as_a_user_error(tmp_path, monkeypatch):
@@ -160,13 +162,13 @@ def test_a_bug_is_not_reported_as_a_user_error(tmp_path, monkeypatch):
 
 def test_resume_rebuilds_a_corrupt_shard(tmp_path):
     settings = _settings(agents=4)
-    manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
+    manifest = collection.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
     good = [dict(s) for s in manifest["splits"]["train"]["shards"]]
     path = tmp_path / good[1]["tokens"]
     data = bytearray(path.read_bytes())
     data[-1] ^= 0x01
     path.write_bytes(bytes(data))
-    manifest = gen.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
+    manifest = collection.generate(tmp_path, settings, shards=2, val_shards=0, workers=1, progress=False)
     assert [s["sha256"] for s in manifest["splits"]["train"]["shards"]] == [s["sha256"] for s in good]
     shards.verify_dataset(tmp_path)
 
@@ -185,8 +187,8 @@ def _lacam_star_settings(**over):
 def test_two_clean_runs_with_the_default_expert_write_identical_shards(tmp_path):
     settings = _lacam_star_settings(expert_budget=3000)
     assert settings["solver"] == {"algorithm": "lacam*", "time_limit": 2.0, "budget": 3000}
-    a = gen.generate(tmp_path / "a", settings, shards=2, val_shards=0, workers=1, progress=False)
-    b = gen.generate(tmp_path / "b", settings, shards=2, val_shards=0, workers=2, progress=False)
+    a = collection.generate(tmp_path / "a", settings, shards=2, val_shards=0, workers=1, progress=False)
+    b = collection.generate(tmp_path / "b", settings, shards=2, val_shards=0, workers=2, progress=False)
     assert [s["sha256"] for s in a["splits"]["train"]["shards"]] == \
         [s["sha256"] for s in b["splits"]["train"]["shards"]]
     assert a["counts"] == b["counts"]
@@ -196,7 +198,7 @@ def test_the_default_is_a_budget_and_the_time_limit_stays_an_option():
     assert _lacam_star_settings()["solver"]["budget"] == 20000
     timed = _lacam_star_settings(expert_budget=0, time_limit=0.5)
     assert timed["solver"] == {"algorithm": "lacam*", "time_limit": 0.5}  # as manifests had it
-    assert gen.expert_options(timed) == {"algorithm": "lacam*", "time_limit": 0.5}
+    assert expert_data.expert_options(timed) == {"algorithm": "lacam*", "time_limit": 0.5}
 
 
 def _children(pid):

@@ -14,6 +14,7 @@ from mapf_gpt_core.checkpoint import save_checkpoint
 from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.model import random_model
 from training import ddg
+from training import collection
 from training import generate as gen
 from training import ray_backend, shards
 
@@ -45,8 +46,8 @@ def _generate_settings():
 
 def test_generate_on_ray_writes_the_shards_the_process_pool_writes(tmp_path, local_ray):
     settings = _generate_settings()
-    gen.generate(tmp_path / "processes", settings, shards=3, val_shards=1, workers=2, progress=False)
-    gen.generate(tmp_path / "ray", settings, shards=3, val_shards=1, progress=False, pool=ray_backend.RayShardPool())
+    collection.generate(tmp_path / "processes", settings, shards=3, val_shards=1, workers=2, progress=False)
+    collection.generate(tmp_path / "ray", settings, shards=3, val_shards=1, progress=False, pool=ray_backend.RayShardPool())
     ours, theirs = _shard_files(tmp_path / "ray"), _shard_files(tmp_path / "processes")
     assert len(ours) == 4 and ours == theirs
     shards.verify_dataset(tmp_path / "ray")
@@ -119,7 +120,7 @@ def test_collection_weights_lag_one_iteration_with_async_collect():
 
 def test_async_collect_fine_tunes_while_collecting_with_the_weights_it_names(tmp_path, local_ray):
     data = tmp_path / "bc"
-    gen.generate(data, _generate_settings(), shards=2, val_shards=1, workers=1, progress=False)
+    collection.generate(data, _generate_settings(), shards=2, val_shards=1, workers=1, progress=False)
     out = tmp_path / "run"
     args = _ddg_args(tmp_path, "--data", str(data), "--out", str(out), "--iterations", "3", "--backend", "ray",
                      "--async-collect")

@@ -9,6 +9,7 @@ from mapf_gpt_core import constants as C
 from mapf_gpt_core.errors import OptionError
 from training import ddg
 from training import evaluate as ev
+from training import collection
 from training import generate as gen
 
 EVAL_MAPS = ("maze:21x21", "random:20x20:0.2", "warehouse", "empty:64x64", "perfect-maze:21x21")
@@ -46,9 +47,9 @@ def _generate_cases():
 @pytest.mark.parametrize("seed,per,shards,val_shards", _generate_cases())
 def test_generate_splits_stay_in_their_ranges(seed, per, shards, val_shards):
     settings = _generate_settings(seed, per)
-    gen.check_seed_ranges(settings, shards, val_shards)  # accepted ...
-    train = gen.split_seeds(settings, "train", shards)
-    val = gen.split_seeds(settings, "val", val_shards)
+    collection.check_seed_ranges(settings, shards, val_shards)  # accepted ...
+    train = collection.split_seeds(settings, "train", shards)
+    val = collection.split_seeds(settings, "val", val_shards)
     assert _inside(train, C.GENERATE_TRAIN_SEEDS) and _inside(val, C.GENERATE_VAL_SEEDS)  # ... and inside
 
 
@@ -56,11 +57,11 @@ def test_generate_refuses_seeds_past_its_range():
     settings = _generate_settings(10, 50)
     too_many = (len(C.GENERATE_TRAIN_SEEDS) - 10) // 50 + 1
     with pytest.raises(OptionError, match="outside the train range"):
-        gen.check_seed_ranges(settings, too_many, 0)
+        collection.check_seed_ranges(settings, too_many, 0)
     with pytest.raises(OptionError, match="outside the val range"):
-        gen.check_seed_ranges(settings, 0, too_many)
+        collection.check_seed_ranges(settings, 0, too_many)
     with pytest.raises(OptionError, match="outside the train range"):
-        gen.check_seed_ranges(_generate_settings(-1, 50), 1, 0)
+        collection.check_seed_ranges(_generate_settings(-1, 50), 1, 0)
 
 
 @pytest.mark.parametrize("spec", EVAL_MAPS)
@@ -105,8 +106,8 @@ def test_ddg_iterations_and_run_seeds_never_meet_and_stay_in_range():
 
 def test_no_two_jobs_share_a_seed():
     span = len(C.GENERATE_TRAIN_SEEDS)
-    gen_train = gen.split_seeds(_generate_settings(0, 1), "train", span)
-    gen_val = gen.split_seeds(_generate_settings(0, 1), "val", span)
+    gen_train = collection.split_seeds(_generate_settings(0, 1), "train", span)
+    gen_val = collection.split_seeds(_generate_settings(0, 1), "val", span)
     evaluate = [ev.held_out_seeds(spec, n, C.EVALUATE_MAX_INSTANCES, s)
                 for spec in EVAL_MAPS for n in (1, 9999) for s in (0, C.SELECTION_SEED, C.EVALUATE_MAX_DRAW)]
     iterations = [ddg.iteration_seeds(it, s, C.DDG_MAX_INSTANCES, 16) for it in (0, 10_000) for s in (0, 49)]
