@@ -31,6 +31,13 @@ modes:
    recomputed when the window moves onto an unknown or outside cell, or the goal changes.
    Slots live in a pool limited by a memory budget; when more agents need patches than fit,
    the least recently used slots are recomputed later (tokens never depend on the budget).
+
+Where the budget holds whole-map fields for twice as many goals as there are agents (small and
+medium maps), mode 2 reads the window from the goal cell's cached full-map BFS field instead
+(mapf_gpt_core.goalfields): it never needs recomputing while the agent walks, and a goal that
+changes (lifelong MAPF) costs one BFS per goal cell not yet cached, stopped once it covers the
+window of the agent that needs it, to D(agent) + 20 (completed later if another agent needs
+more).
 """
 from __future__ import annotations
 
@@ -38,19 +45,13 @@ import numpy as np
 from numba import njit, prange
 
 from mapf_gpt_core.maps import connected_components
+# (VALUE_LIMIT and TOKEN_ABOVE are named here too, for importers of this module)
+from mapf_gpt_core.costtogo_values import (TOKEN_ABOVE, TOKEN_BELOW, TOKEN_UNDEFINED,  # noqa: F401
+                                          TOKEN_ZERO, VALUE_LIMIT, WINDOW_RADIUS, WINDOW_SIDE,
+                                          encode_value, greedy_bits)
+from mapf_gpt_core.numba_cache import drop_stale
 
-WINDOW_RADIUS = 5
-WINDOW_SIDE = 2 * WINDOW_RADIUS + 1
-WINDOW_CELLS = WINDOW_SIDE * WINDOW_SIDE
-VALUE_LIMIT = 20
-TOKEN_ZERO = 20  # token of the value 0
-TOKEN_UNDEFINED = 41  # -80
-TOKEN_BELOW = 42  # -40
-TOKEN_ABOVE = 43  # +40
-
-# Window positions of the four neighbours of the centre, in greedy-bit order (up, down, left,
-# right); the first is the most significant bit.
-_UP, _DOWN, _LEFT, _RIGHT = 49, 71, 59, 61
+drop_stale("costtogo")  # this module compiles costtogo_values.py's kernels into its own
 
 MODE_MANHATTAN, MODE_UNREACHABLE, MODE_PATCH = 0, 1, 2
 _UNDEF = -1  # patch value: obstacle, off the map or not connected to the goal
@@ -60,37 +61,6 @@ _INF = np.int64(1) << 40
 PATCH_SLACK = 20  # cells of patch beyond the window on each side
 FIRST_MARGIN = 8  # initial margin of the BFS box around goal and patch (grows x4)
 DEFAULT_MEMORY_BUDGET = 512 * 2**20
-
-
-@njit(cache=True, inline="always")
-def encode_value(d: int, m: int) -> int:
-    """Token of a window cell with distance d (-1 = undefined) seen by an agent at distance m."""
-    if d < 0:
-        return TOKEN_UNDEFINED
-    if m < 0:
-        return TOKEN_BELOW  # quirk: the reference subtracts its "unreachable" marker
-    v = d - m
-    if v > VALUE_LIMIT:
-        return TOKEN_ABOVE
-    if v < -VALUE_LIMIT:
-        return TOKEN_BELOW
-    return v + TOKEN_ZERO
-
-
-@njit(cache=True, inline="always")
-def greedy_bits(window: np.ndarray) -> int:
-    """4-bit up/down/left/right mask of moves that strictly decrease the distance, read from an
-    encoded window row (adjacent cells differ by at most 1, so 'decrease' is token 19)."""
-    bits = 0
-    if window[_UP] == TOKEN_ZERO - 1:
-        bits |= 8
-    if window[_DOWN] == TOKEN_ZERO - 1:
-        bits |= 4
-    if window[_LEFT] == TOKEN_ZERO - 1:
-        bits |= 2
-    if window[_RIGHT] == TOKEN_ZERO - 1:
-        bits |= 1
-    return bits
 
 
 # --- static map data ---------------------------------------------------------------------
@@ -391,6 +361,8 @@ class CostToGo:
         self.side = WINDOW_SIDE + 2 * int(patch_slack)
         self.first_margin = int(first_margin)
         budget = DEFAULT_MEMORY_BUDGET if memory_budget_bytes is None else memory_budget_bytes
+        self.budget = int(budget)
+        self.fields = None  # GoalFieldCache, when whole-map fields fit (see reset)
         self.max_slots = max(1, int(budget) // (self.side * self.side * 4))
         self.pool = np.empty((0, self.side, self.side), dtype=np.int32)
         self.slot_origin = np.zeros((0, 2), dtype=np.int64)
@@ -401,6 +373,17 @@ class CostToGo:
         self.reset(0)
 
     def reset(self, num_agents: int) -> None:
+        # Whole-map distance fields per goal cell (mapf_gpt_core.goalfields) when the budget
+        # holds twice as many as there are agents (or one per free cell): then goals that
+        # change cost one BFS per new goal cell; else per-agent patches.
+        h, w = self.grid.shape
+        wanted = min(2 * num_agents, int(self.free.sum()))
+        if num_agents and self.budget // (h * w * 4) >= max(wanted, 1):
+            if self.fields is None:
+                from mapf_gpt_core.goalfields import GoalFieldCache
+                self.fields = GoalFieldCache(self.grid, self.budget)
+        else:
+            self.fields = None
         self.slot_of = np.full(num_agents, -1, dtype=np.int64)
         self.slot_agent[:] = -1
         self.slot_goal[:] = -1
@@ -464,6 +447,9 @@ class CostToGo:
                  self.slot_origin, self.slot_goal, pool, self.mode, self.valid, out, bits,
                  ordered[0], ordered[1])
         todo = order[(self.mode[order] == MODE_PATCH) & ~self.valid[order]]
+        if self.fields is not None:
+            self._fill_from_fields(todo, positions, goals, out, bits)
+            return
         done = order[self.valid[order]]
         self.slot_used[self.slot_of[done]] = self.clock  # windows already written from them
         # patch agents without a usable patch: compute (in chunks when the pool is small)
@@ -475,3 +461,29 @@ class CostToGo:
                     self.slot_origin, self.slot_goal, self.pool, self.first_margin, out, bits)
             self.patches_computed += int(chunk.size)
             self.slot_used[self.slot_of[chunk]] = self.clock
+
+    def _fill_from_fields(self, todo, positions, goals, out, bits) -> None:
+        """Windows of the patch-mode agents `todo` from the cached field of each goal cell
+        (a new field's BFS stops where it covers the first agent needing it; an agent it
+        does not cover gets the field completed)."""
+        from mapf_gpt_core.goalfields import fill_windows
+
+        if todo.size == 0:
+            return
+        cache = self.fields
+        h, w = self.grid.shape
+        cells = goals[todo, 0] * w + goals[todo, 1]
+        unique, first = np.unique(cells, return_index=True)
+        near = positions[todo[first], 0] * w + positions[todo[first], 1]
+        short = np.empty(todo.size, dtype=np.bool_)
+        for begin in range(0, unique.size, cache.capacity):
+            part = unique[begin:begin + cache.capacity]
+            cache.ensure(part, near[begin:begin + cache.capacity])
+            agents = todo if part.size == unique.size else todo[np.isin(cells, part)]
+            mask = short[:agents.size]
+            if fill_windows(out, bits, agents, positions, goals, cache.fields,
+                            cache.slot_of_cell, cache.radius, self.labels, mask):
+                again = agents[mask]
+                cache.complete(np.unique(goals[again, 0] * w + goals[again, 1]))
+                fill_windows(out, bits, again, positions, goals, cache.fields,
+                             cache.slot_of_cell, cache.radius, self.labels, short[:again.size])

@@ -2,8 +2,9 @@
 
 Numba's on-disk cache checks only the source file of each compiled function, not the modules it
 calls into: expert/lacam.py and expert/refine.py inline kernels from expert/pibt.py and
-expert/lacam.py, expert/grid.py's cached kernel compiles in the BFS of distances.py, and
-shield.py and lacam_policy.py compile expert/pibt.py's kernels into their own. After an edit of
+expert/lacam.py, expert/grid.py's cached kernel compiles in the BFS of distances.py,
+shield.py and lacam_policy.py compile expert/pibt.py's kernels into their own, and costtogo.py
+and goalfields.py those of costtogo_values.py. After an edit of
 pibt.py such a cache would silently keep running the old PIBT. So each cache below has a stamp,
 `__pycache__/NAME.sha256` beside it, holding a digest of every source compiled into it; when
 the digest changes, the cache files are dropped and Numba compiles afresh.
@@ -26,6 +27,8 @@ STAMPS: dict[str, tuple[Path, str | None, tuple[Path, ...]]] = {
                                 _EXPERT / "grid.py", _CORE / "distances.py")),
     "shield": (_CORE, "shield", (_CORE / "shield.py", _EXPERT / "pibt.py")),
     "lacam_policy": (_CORE, "lacam_policy", (_CORE / "lacam_policy.py", _EXPERT / "pibt.py")),
+    "costtogo": (_CORE, "costtogo", (_CORE / "costtogo.py", _CORE / "costtogo_values.py")),
+    "goalfields": (_CORE, "goalfields", (_CORE / "goalfields.py", _CORE / "costtogo_values.py")),
 }
 
 

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from mapf_gpt_core import NUM_ACTIONS
 from mapf_gpt_core.allocator import keep_freed_memory
 from mapf_gpt_core.checkpoint import CheckpointError, read_checkpoint, state_dict_digest
-from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.errors import MapfGptError, OptionError
 from mapf_gpt_core.model import GPT, unwrap
 
 # Activations are freed and reallocated every call: keep them in the heap (no page faults).
@@ -39,6 +39,12 @@ PRECISIONS = ("auto", "float32", "bfloat16", "bfloat16-full")
 # Per-call batch sizes that measured best (benchmarks/results/policy.md): on the 2-core CPU
 # the optimised paths were fastest at 256 rows; a GPU wants as many rows as memory allows.
 DEFAULT_BATCH_SIZE = {"cpu": 256, "cuda": 8192, "mps": 1024}
+
+
+class PolicyOutputError(MapfGptError, ArithmeticError):
+    """The model's output is not a distribution (non-finite logits): the weights overflow on
+    this input. The caller reports it (a command: one line; a node: its log) and acts no
+    further on that batch."""
 
 
 def resolve_device(device: Union[str, torch.device, None] = None) -> torch.device:
@@ -319,6 +325,7 @@ class Policy:
         with self._lock, torch.inference_mode():
             # sampled in the same chunks as the batches, so the generator is drawn alike
             for logits in self._all_logits(tokens).split(self.batch_size):
+                self._check_logits(logits)
                 softmax = torch.softmax(logits, dim=1)
                 if want_probabilities:
                     probabilities.append(softmax)
@@ -331,6 +338,13 @@ class Policy:
             dist = torch.cat(probabilities).cpu().numpy() if want_probabilities else None
         return out.numpy(), dist
 
+    def _check_logits(self, logits: torch.Tensor) -> None:
+        bad = ~torch.isfinite(logits).all(dim=1)
+        if bool(bad.any()):
+            raise PolicyOutputError(
+                f"checkpoint {self._checkpoint_id}: the policy's output is not a distribution "
+                f"(non-finite logits for {int(bad.sum())} of {logits.shape[0]} observations)")
+
     def __repr__(self) -> str:
         c = self._model.config
         precision = str(self.precision).replace("torch.", "") + ("-full" if self.full_bf16 else "")
@@ -339,5 +353,5 @@ class Policy:
                 f"checkpoint_id={self._checkpoint_id})")
 
 
-__all__ = ["Policy", "CheckpointError", "distinct_rows", "resolve_device", "native_bf16",
+__all__ = ["Policy", "CheckpointError", "PolicyOutputError", "distinct_rows", "resolve_device", "native_bf16",
            "resolve_precision"]

@@ -19,7 +19,8 @@ import numpy as np
 from numba import njit, prange
 
 from .constants import NUM_TOKENS, VOCAB_SIZE  # noqa: F401  (re-exported: tokenizer.NUM_TOKENS)
-from .costtogo import PARALLEL_MIN_AGENTS, WINDOW_CELLS, WINDOW_RADIUS, CostToGo
+from .costtogo import PARALLEL_MIN_AGENTS, WINDOW_RADIUS, CostToGo
+from .costtogo_values import WINDOW_CELLS
 
 NUM_NEIGHBOURS = 13
 BLOCK = 10

@@ -84,10 +84,14 @@ class SimulatorNode(Node):
     ParameterError / InstanceError when the parameters make no episode, NameTakenError when
     another simulator runs in this namespace."""
 
+    node_name = NODE_NAME   # the robots world node (world_node.py) is a SimulatorNode too
+    command = COMMAND
+
     def __init__(self, flags: dict, **node_kwargs):
         created = time.monotonic()
-        super().__init__(NODE_NAME, parameter_overrides=COMMAND.overrides_for(flags), **node_kwargs)
-        values = COMMAND.declare(self)
+        super().__init__(self.node_name, parameter_overrides=self.command.overrides_for(flags),
+                         **node_kwargs)
+        values = self.command.declare(self)
         try:
             self.instance_options = to_options(InstanceOptions, values)
             self.options = to_options(SimulatorOptions, values)
@@ -120,6 +124,8 @@ class SimulatorNode(Node):
         self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
         self.state_pub = self.create_publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
         self.result_pub = self.create_publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
+        self.actions_pub = self.create_publisher(ActionArray, qos.FLEET_ACTIONS_TOPIC,
+                                                 qos.FLEET_ACTIONS_QOS)
         if self.num_shards == 0:
             self.bounds = None
             self.obs_pubs = [self.create_publisher(
@@ -230,15 +236,30 @@ class SimulatorNode(Node):
             self.get_logger().warning(f"rejected action message: {why}")
 
     # ------------------------------------------------------------------ episode
-    def _publish_observations(self, step: int, tokens: np.ndarray) -> None:
+    def _publish_observations(self, step: int, tokens: np.ndarray):
+        """Every observation of the step, under one stamp (returned: fleet/actions reuses it)."""
+        stamp = self.get_clock().now().to_msg()
         if self.num_shards == 0:
-            stamp = self.get_clock().now().to_msg()  # one stamp for the step's observations
             for i, pub in enumerate(self.obs_pubs):
                 pub.publish(conv.make_observation(i, step, tokens[i], stamp))
         else:
             for s, pub in enumerate(self.obs_pubs):
                 lo, hi = int(self.bounds[s]), int(self.bounds[s + 1])
-                pub.publish(conv.make_observation_array(s, step, np.arange(lo, hi), tokens[lo:hi]))
+                pub.publish(conv.make_observation_array(s, step, np.arange(lo, hi), tokens[lo:hi],
+                                                        stamp=stamp))
+        return stamp
+
+    def publish_actions(self, step: int, executed: np.ndarray, stamp) -> None:
+        """fleet/actions: every agent's executed action of `step` and the probabilities it was
+        ranked by (one-hot of the action where a policy sent none or missed the step), in
+        agent order, stamped like the step's observations; checkpoint_id is the step's one
+        checkpoint, or "" when agents were served by several (or none)."""
+        inbox = self.inbox
+        used = np.unique(inbox.checkpoint[inbox.checkpoint >= 0])
+        checkpoint = inbox.checkpoint_ids[int(used[0])] if used.size == 1 else ""
+        self.actions_pub.publish(conv.make_action_array(
+            0, step, np.arange(self.num_agents), executed, checkpoint, inbox.decision_ms,
+            inbox.joint_probabilities(), stamp=stamp))
 
     def _live_mask(self) -> np.ndarray:
         """Agents whose policy endpoint is connected: only those are waited for."""
@@ -287,6 +308,7 @@ class SimulatorNode(Node):
         # Per step: tokenize, publish, wait (until every action is in), simulator step, and
         # the slowest policy node's own decision time; wait - decision = transport+scheduling.
         timing = {k: [] for k in ("tokenize_ms", "publish_ms", "wait_ms", "simulate_ms", "decision_ms")}
+        self.step0_unix_time = time.time()  # wall clock: the launcher's start-up time ends here
         self.publish_state(episode, FleetState.STATUS_RUNNING, None, 0.0)
         status = FleetState.STATUS_RUNNING
         while not episode.done:
@@ -298,7 +320,7 @@ class SimulatorNode(Node):
             inbox.open(step)
             tokens = episode.observe()
             t1 = time.perf_counter()
-            self._publish_observations(step, tokens)
+            stamp = self._publish_observations(step, tokens)
             t2 = time.perf_counter()
             self._collect_actions(executor)
             t3 = time.perf_counter()
@@ -325,6 +347,7 @@ class SimulatorNode(Node):
             missed_log.append(missing)
             if episode.done:
                 status = self._final_status(episode)
+            self.publish_actions(step, executed, stamp)
             self.publish_state(episode, status, executed, latency)
             period = float(self.options.step_period)
             if period > 0:
@@ -345,52 +368,44 @@ class SimulatorNode(Node):
             executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
 
     def _summary(self, episode, status, checkpoint_log, latencies, missed_log) -> dict:
-        """The output JSON. With a shield `actions` are the executed (shielded) moves, which
-        move every agent exactly as written, and `policy_actions` the policies' own."""
-        inbox, sim = self.inbox, episode.sim
-        result = episode.result()
-        metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else int(v))
-                   for k, v in episode.metrics().items()}
+        """The episode record (RolloutResult.to_record: the schema `mapf-gpt run` writes too)
+        with what only a fleet knows. With a shield `actions` are the executed (shielded)
+        moves, which move every agent exactly as written, and `policy_actions` the policies'
+        own."""
+        inbox = self.inbox
+        o = self.instance_options
+        record = episode.result().to_record(
+            self.instance, map_spec=o.map, scen=o.scen, seed=o.seed, max_steps=o.max_steps,
+            shield=self.shield, status=STATUS_NAMES[status])
         lat = np.asarray(latencies, dtype=np.float64)
-        metrics.update(
+        record["metrics"].update(
             missed_actions=int(inbox.missed), rejected_messages=int(inbox.rejected),
             late_messages=int(inbox.late),
             mean_step_latency_ms=float(lat.mean()) if lat.size else 0.0,
             median_step_latency_ms=float(np.median(lat)) if lat.size else 0.0,
             max_step_latency_ms=float(lat.max()) if lat.size else 0.0)
-        history = sim.history if sim.history is not None else np.asarray(sim.positions)[None]
         n = self.num_agents
-        return {
-            "status": STATUS_NAMES[status],
+        record.update({
             "status_code": int(status),
-            "metrics": metrics,
-            "num_agents": n,
-            "map": self.instance_options.map or "", "scen": self.instance_options.scen or "",
-            "seed": int(self.instance_options.seed),
             "mode": "per-agent" if self.num_shards == 0 else f"{self.num_shards} shards",
-            "grid_shape": list(self.grid.shape),
-            "starts": np.asarray(self.instance.starts).tolist(),
-            "goals": np.asarray(self.instance.goals).tolist(),
-            "trajectory": np.asarray(history).tolist(),
-            "shield": self.shield.describe(),
-            "actions": result.actions.tolist(),
-            **({} if result.policy_actions is None
-               else {"policy_actions": result.policy_actions.tolist()}),
             "checkpoint_ids": list(inbox.checkpoint_ids),
             "action_checkpoints": (np.stack(checkpoint_log) if checkpoint_log
                                    else np.zeros((0, n), np.int64)).tolist(),
             "missed_per_step": missed_log,
             "step_latency_ms": [round(x, 4) for x in latencies],
-        }
+            "step0_unix_time": self.step0_unix_time,
+        })
+        return record
 
     def publish_result(self, summary: dict) -> None:
-        self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"]))
+        self.result_pub.publish(conv.make_episode_result(summary["status_code"], summary["metrics"],
+                                                         stamp=self.get_clock().now().to_msg()))
 
     def flush(self, timeout: float = 5.0) -> None:
         """Give reliable subscribers (the recorder) the last messages before exiting."""
         from rclpy.duration import Duration
 
-        for pub in (self.state_pub, self.result_pub):
+        for pub in (self.state_pub, self.actions_pub, self.result_pub):
             if pub.get_subscription_count() > 0:
                 pub.wait_for_all_acked(Duration(seconds=timeout))
 

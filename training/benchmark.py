@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from mapf_gpt_core.config import add_options, option
-from mapf_gpt_core.errors import MapfGptError
+from mapf_gpt_core.errors import MapfGptError, OptionError
 from training.benchmark_suites import SUITES
 
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
@@ -235,7 +235,7 @@ def _run_in_worker(task: Task) -> dict:
 # ---------------------------------------------------------------------------------------------
 # Results file: append-only, resumable
 
-def finished_keys(path: Path) -> set[tuple]:
+def finished_keys(path: Path, columns: tuple = COLUMNS) -> set[tuple]:
     """Key columns of every complete row of a results file. A last line cut by an interrupt
     (no newline) is removed first, so appending continues on a clean line."""
     if not path.exists():
@@ -250,18 +250,18 @@ def finished_keys(path: Path) -> set[tuple]:
     if not lines:
         return set()
     reader = csv.DictReader(lines)
-    if tuple(reader.fieldnames or ()) != COLUMNS:
-        raise BenchmarkError(f"{path} has columns {reader.fieldnames}, expected {list(COLUMNS)}")
+    if tuple(reader.fieldnames or ()) != tuple(columns):
+        raise BenchmarkError(f"{path} has columns {reader.fieldnames}, expected {list(columns)}")
     return {tuple(row[c] for c in KEY_COLUMNS) for row in reader}
 
 
 class ResultsWriter:
     """Appends rows to results.csv, header first when the file is new; flushed per row."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, columns: tuple = COLUMNS):
         new = not path.exists() or path.stat().st_size == 0
         self._file = open(path, "a", newline="")
-        self._writer = csv.DictWriter(self._file, fieldnames=COLUMNS, lineterminator="\n")
+        self._writer = csv.DictWriter(self._file, fieldnames=columns, lineterminator="\n")
         if new:
             self._writer.writeheader()
             self._file.flush()
@@ -319,6 +319,9 @@ def run_tasks(tasks: list[Task], settings: Settings, writer: ResultsWriter, work
     finishes. Returns the number of rows written."""
     from tqdm import tqdm
 
+    from training.workers import capped_workers
+
+    workers = capped_workers(workers, len(tasks))
     done = 0
     # off a terminal (a log file) the bar is redrawn every 30 s, not every episode
     with tqdm(total=len(tasks), unit="episode", disable=not progress, file=sys.stderr,
@@ -358,8 +361,12 @@ class BenchmarkOptions:
                                 "(default: each suite's own)")
     instances: int | None = option(None, "per suite and agent count: the suite's first N instances "
                                    "(default: all)")
-    algorithms: str = option(",".join(BASE_ALGORITHMS), "comma-separated: policy, lacam*, pibt, "
-                             "baseline")
+    lifelong: bool = option(False, "the published lifelong scenarios (on_target restart, "
+                            "throughput); see training/benchmark_lifelong.py")
+    algorithms: str | None = option(
+        None, "comma-separated: policy, policy+naive, policy+cs-pibt, lacam*, pibt, baseline "
+        f"(default {','.join(BASE_ALGORITHMS)}); with --lifelong: policy, policy+naive, "
+        "policy+cs-pibt, pibt, search (default policy+cs-pibt,pibt,search)")
     weights: str | None = option(None, "checkpoint for `policy` (default: the shipped "
                                  "weights/default.pt)")
     lacam_time_limit: float = option(2.0, "LaCAM* seconds per instance")
@@ -367,25 +374,33 @@ class BenchmarkOptions:
     policy_seed: int = option(0, "policy: seed of the action sampler (reset every episode)")
     workers: int = option(1, "parallel worker processes")
     threads: int = option(1, "torch CPU threads per worker")
-    out: str = option("out/benchmark", "output folder: results.csv, plots, summary.md")
+    search_window: int = option(8, "--lifelong search: steps planned ahead every step")
+    search_iterations: int = option(48, "--lifelong search: LNS rounds per step")
+    search_neighbourhood: int = option(8, "--lifelong search: agents replanned together per LNS "
+                                       "round")
+    out: str | None = option(None, "output folder: results.csv, plots, summary.md (default "
+                             "out/benchmark, with --lifelong out/benchmark-lifelong)")
     no_views: bool = option(False, "skip the plots and the summary")
     quiet: bool = option(False, "no progress bar")
 
 
-def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
-    weights, weights_id = None, ""
-    if any(a.kind == "policy" for a in algorithms):
-        from mapf_gpt_core.checkpoint import read_checkpoint
-        from mapf_gpt_core.policy import ID_LENGTH
+def weights_and_id(path: str | None, needed: bool) -> tuple[str | None, str]:
+    """The weights file (the shipped one by default) and its id, when a policy runs."""
+    if not needed:
+        return None, ""
+    from mapf_gpt_core.checkpoint import read_checkpoint
+    from mapf_gpt_core.policy import ID_LENGTH
 
-        if args.weights is None:
-            from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
-            weights = str(DEFAULT_WEIGHTS)
-        else:
-            weights = args.weights
-        if not os.path.isfile(weights):
-            raise BenchmarkError(f"weights file {weights} does not exist")
-        weights_id = read_checkpoint(weights).sha256[:ID_LENGTH]  # CheckpointError if unusable
+    if path is None:
+        from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+        path = str(DEFAULT_WEIGHTS)
+    if not os.path.isfile(path):
+        raise BenchmarkError(f"weights file {path} does not exist")
+    return path, read_checkpoint(path).sha256[:ID_LENGTH]  # CheckpointError if unusable
+
+
+def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
+    weights, weights_id = weights_and_id(args.weights, any(a.kind == "policy" for a in algorithms))
     return Settings(weights, weights_id, float(args.lacam_time_limit), bool(args.greedy),
                     int(args.policy_seed), int(args.threads))
 
@@ -393,13 +408,16 @@ def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
 def main(args: argparse.Namespace) -> int:
     from training.benchmark_suites import get_suite
 
+    if getattr(args, "lifelong", False):  # training.benchmark_command sends it to benchmark_lifelong
+        raise OptionError("--lifelong: run the lifelong protocol through `mapf-gpt benchmark` "
+                          "(training.benchmark_command)")
     suites = [s.strip() for s in args.suite.split(",") if s.strip()]
     if not suites:
         raise BenchmarkError("--suite is empty")
     for s in suites:
         get_suite(s)
     agents = parse_agents(args.agents)
-    algorithms = parse_algorithms(args.algorithms)
+    algorithms = parse_algorithms(args.algorithms or ",".join(BASE_ALGORITHMS))
     if args.instances is not None and args.instances < 1:
         raise BenchmarkError("--instances must be >= 1")
     if args.workers < 1 or args.threads < 1:
@@ -408,7 +426,7 @@ def main(args: argparse.Namespace) -> int:
         raise BenchmarkError("--lacam-time-limit must be positive")
     settings = _settings(args, algorithms)
     tasks = plan_tasks(suites, agents, args.instances, algorithms)
-    out = Path(args.out)
+    out = Path(args.out or "out/benchmark")
     out.mkdir(parents=True, exist_ok=True)
     check_settings(out, settings)
     results = out / RESULTS_FILE
@@ -431,12 +449,3 @@ def main(args: argparse.Namespace) -> int:
         written = write_views(load_results(results), out)
         print("wrote " + ", ".join(str(p) for p in written))
     return 0
-
-
-if __name__ == "__main__":
-    from mapf_gpt_core.cli import run_main
-
-    _parser = argparse.ArgumentParser(prog="python -m training.benchmark", description=DESCRIPTION,
-                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_arguments(_parser)
-    sys.exit(run_main(main, _parser.parse_args()))

@@ -23,6 +23,7 @@ from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.fileio import atomic_write_json
 from training.expert_data import shard_job
 from training.shards import MANIFEST, DatasetError, empty_manifest, find_bad_shards, read_manifest, update_counts
+from training.workers import capped_workers
 
 
 def split_seeds(settings: dict, split: str, shards: int) -> range:
@@ -98,6 +99,7 @@ def generate(root: Path, settings: dict, shards: int, val_shards: int, workers: 
             bar.update(1)
             bar.set_postfix(samples=new_samples, samples_per_s=f"{new_samples / max(time.time() - t0, 1e-9):.0f}")
 
+    workers = capped_workers(workers, len(jobs)) if pool is None else workers
     try:
         with _stop_on_sigterm():
             if pool is not None:

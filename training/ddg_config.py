@@ -76,6 +76,11 @@ class DDGConfig:
                                     group=_DELTA)
     greedy: bool = option(False, "roll out with argmax actions (default: sampled, as the policy "
                           "runs)", group=_DELTA)
+    lifelong: bool = option(
+        False, "collect from lifelong episodes (POGEMA's on_target=restart, next goals from its "
+        "seeded generator; training/ddg_lifelong.py): states are one-shot instances towards every "
+        "agent's current goal, --mode ddg's windows measure the rise of the projected sum of costs "
+        "towards them; plain mode is unchanged", group=_DELTA)
     # fine-tuning (with TRAIN_FIELDS of TrainConfig)
     steps: int = option(1000, "optimizer steps per iteration", group=_TUNE)
     all_iterations: bool = option(False, "fine-tune on the new data of every iteration so far "

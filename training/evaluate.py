@@ -210,7 +210,7 @@ def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int 
 
 def main(args: argparse.Namespace) -> int:
     from mapf_gpt_core.fileio import atomic_write_json
-    check_outputs(files={"--json": args.json})  # before any episode is played
+    check_outputs(files={"--json": args.json}, inputs={"--weights": args.weights})  # before any episode is played
     shield = from_args(ShieldConfig, args)
     agents = int_list(args.agents, "--agents")
     specs = [s.strip() for s in args.maps.split(",") if s.strip()]

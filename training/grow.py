@@ -54,6 +54,9 @@ def grow(weights: Path, n_layer: int, out: Path, seed: int = 0) -> Path:
 
 
 def main(args: argparse.Namespace) -> int:
+    from mapf_gpt_core.commands.outputs import check_outputs
+
+    check_outputs(files={"--out": args.out}, inputs={"--weights": args.weights})
     path = grow(Path(args.weights), args.n_layer, Path(args.out), args.seed)
     print(f"wrote {path}: {args.n_layer} layers, same actions as {args.weights}")
     return 0

@@ -19,8 +19,10 @@ from pathlib import Path
 from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments, format_metrics
 from mapf_gpt_core.commands.outputs import check_outputs
 from mapf_gpt_core.config import add_options, from_args, option
-from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.errors import InstanceError, OptionError
 from mapf_gpt_core.fileio import atomic_path, atomic_write_json
+from mapf_gpt_core.lifelong_options import LifelongOptions
+from mapf_gpt_core.planners import PlannerOptions
 from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 
@@ -32,6 +34,9 @@ def add_arguments(parser) -> None:
     g = parser.add_argument_group("instance")
     add_instance_arguments(g, seed_help="seed of the map generator, the instance, the random-init "
                                         "model and the policy's sampler")
+    g = parser.add_argument_group("planner")
+    add_options(g, PlannerOptions)
+    add_options(parser, LifelongOptions)
     g = parser.add_argument_group("policy")
     add_options(g, PolicyOptions, skip=("seed",))  # the sampler uses the instance --seed
     g = parser.add_argument_group("collision shield")
@@ -165,7 +170,6 @@ def _build_policy(args):
 
 def main(args) -> int:
     from mapf_gpt_core.instances import make_instance
-    from mapf_gpt_core.rollout import rollout
 
     if args.max_steps < 1:
         raise OptionError("--max-steps must be at least 1")
@@ -174,57 +178,82 @@ def main(args) -> int:
     if args.animation and Path(args.animation).suffix.lower() not in PICTURE_SUFFIXES:
         raise OptionError(f"--animation must end in .png or .gif, got {args.animation!r}")
     shield = from_args(ShieldConfig, args, shield_seed=args.seed)
+    planner = from_args(PlannerOptions, args)
+    lifelong = from_args(LifelongOptions, args)
+    if not planner.needs_policy and shield.shield != "none":
+        raise OptionError(f"--shield applies to the policy planner, not {planner.planner}")
     check_outputs(files={"--output": args.output, "--record": args.record,
-                         "--animation": args.animation})
+                         "--animation": args.animation},
+                  inputs={"--weights": args.weights or DEFAULT_WEIGHTS, "--map": args.map,
+                          "--scen": args.scen})
     map_spec = args.map
     if map_spec is None and args.scen is None:
         map_spec = DEFAULT_MAP
     inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen,
                          max_distance=args.max_distance)
-    policy, weights = _build_policy(args)
+    try:
+        episode_instance = lifelong.make(inst, args.seed) or inst
+    except OSError as e:  # a --goals file it cannot read
+        raise InstanceError(str(e)) from e
+    policy, weights = None, None
+    if planner.needs_policy:
+        policy, weights = _build_policy(args)
+
+    from mapf_gpt_core.planners import run_planner
 
     t0 = time.perf_counter()
-    result = rollout(inst, policy, max_steps=args.max_steps, keep_trajectory=True,
-                     progress=not args.quiet, shield=shield)
+    # PolicyOutputError (weights that overflow on this instance) is a one-line error
+    result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
+                         shield=shield, seed=args.seed, keep_trajectory=True,
+                         progress=not args.quiet)
     wall = time.perf_counter() - t0
     metrics = result.metrics
     steps = metrics["ep_length"]
-    terminated = metrics["CSR"] == 1.0
+    terminated = metrics["CSR"] == 1.0 and not lifelong.lifelong
     h, w = inst.grid.shape
     decisions = max(1, steps * inst.num_agents)
+    mode = f"lifelong ({episode_instance.source.describe()}), " if lifelong.lifelong else ""
     print(f"map {map_spec or args.scen} ({h}x{w}), {inst.num_agents} agents, seed {args.seed}, "
-          f"{'terminated' if terminated else 'truncated'} after {steps} steps in {wall:.2f} s")
-    print(f"policy {policy!r} weights {weights}; "
-          f"{result.timings['policy_s'] / decisions * 1e3:.3f} ms per agent decision")
+          f"{mode}{'terminated' if terminated else 'truncated'} after {steps} steps in {wall:.2f} s")
+    if policy is not None:
+        print(f"policy {policy!r} weights {weights}; "
+              f"{result.timings['policy_s'] / decisions * 1e3:.3f} ms per agent decision")
+    else:
+        plan_s = sum(result.timings.values())
+        print(f"planner {planner.planner}: {plan_s / max(steps, 1) * 1e3:.3f} ms per step")
+    if lifelong.lifelong:
+        print(f"throughput {metrics['avg_throughput']:.4f} goals per step "
+              f"({metrics['goals_reached']} goals reached)")
     if shield.shield != "none":
         print(f"shield {shield.describe()}: {result.timings['shield_s'] / decisions * 1e6:.2f} "
               f"us per agent-step, "
               f"{int((result.actions != result.policy_actions).sum())} actions changed")
     print(format_metrics(metrics))
-    _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield)
+    _write_outputs(args, episode_instance, policy, weights, result, wall, map_spec, shield,
+                   planner.planner)
     return 0
 
 
-def _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield) -> None:
+def _write_outputs(args, inst, policy, weights, result, wall, map_spec, shield,
+                   planner: str = "policy") -> None:
     metrics = result.metrics
-    terminated = metrics["CSR"] == 1.0
-    h, w = inst.grid.shape
+    lifelong = "avg_throughput" in metrics
+    terminated = metrics["CSR"] == 1.0 and not lifelong
     if args.output is not None:
-        record = {
-            "map": map_spec, "scen": args.scen, "seed": args.seed,
-            "num_agents": inst.num_agents, "max_steps": args.max_steps, "height": h, "width": w,
-            "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
-            "greedy": policy.greedy, "device": str(policy.device),
-            "precision": str(policy.precision).replace("torch.", "")
-            + ("-full" if policy.full_bf16 else ""),
-            "metrics": metrics, "terminated": terminated, "truncated": not terminated,
-            "wall_s": wall, "timings": result.timings,
-            "starts": inst.starts.tolist(), "goals": inst.goals.tolist(),
-            "trajectory": result.trajectory.tolist(), "actions": result.actions.tolist(),
-            "shield": shield.describe(),
-        }
-        if result.policy_actions is not None:
-            record["policy_actions"] = result.policy_actions.tolist()
+        record = result.to_record(inst, map_spec=map_spec, scen=args.scen, seed=args.seed,
+                                  max_steps=args.max_steps, shield=shield,
+                                  status=None if not lifelong else "truncated")
+        record.update({"planner": planner, "terminated": terminated, "truncated": not terminated,
+                       "wall_s": wall, "timings": result.timings})
+        if policy is not None:
+            record.update({
+                "policy": "mapf_gpt", "weights": weights, "checkpoint_id": policy.checkpoint_id,
+                "greedy": policy.greedy, "device": str(policy.device),
+                "precision": str(policy.precision).replace("torch.", "")
+                + ("-full" if policy.full_bf16 else "")})
+        if lifelong:
+            record["lifelong"] = {"goal_source": inst.source.describe(),
+                                  "goal_changes": result.goal_changes}
         _write_json(args.output, record)
         print(f"wrote {args.output}")
     if args.record is not None:

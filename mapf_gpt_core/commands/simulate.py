@@ -44,7 +44,7 @@ def main(args) -> int:
 
     if args.max_steps < 1:
         raise OptionError("--max-steps must be at least 1")
-    check_outputs(files={"--output": args.output})
+    check_outputs(files={"--output": args.output}, inputs={"--map": args.map, "--scen": args.scen})
     map_spec = args.map
     if map_spec is None and args.scen is None:
         map_spec = DEFAULT_MAP

@@ -80,7 +80,7 @@ def main(args) -> int:
         raise OptionError("--time-limit must be positive")
     if args.max_steps is not None and args.max_steps < 1:
         raise OptionError("--max-steps must be at least 1")
-    check_outputs(files={"--output": args.output})
+    check_outputs(files={"--output": args.output}, inputs={"--map": args.map, "--scen": args.scen})
     map_spec = args.map if (args.map is not None or args.scen is not None) else DEFAULT_MAP
     agents = args.agents if (args.agents is not None or args.scen is not None) else DEFAULT_AGENTS
     inst = make_instance(map_spec, agents, args.seed, scen=args.scen, max_distance=args.max_distance)

@@ -17,10 +17,10 @@ x is the column and y the row.
 """
 from mapf_gpt_core.errors import InstanceError
 from mapf_gpt_core.instances.instance import Instance, check_cells, check_distinct
-from mapf_gpt_core.instances.make import make_instance
+from mapf_gpt_core.instances.make import check_agent_count, make_instance
 from mapf_gpt_core.instances.samplers import generate_instance, pair_distances, pogema_positions
-from mapf_gpt_core.instances.scen import ScenData, read_scen, write_scen
+from mapf_gpt_core.instances.scen import MAX_SCEN_BYTES, ScenData, read_scen, write_scen
 
-__all__ = ["Instance", "InstanceError", "ScenData", "check_cells", "check_distinct",
+__all__ = ["MAX_SCEN_BYTES", "Instance", "InstanceError", "ScenData", "check_agent_count", "check_cells", "check_distinct",
            "generate_instance", "make_instance", "pair_distances", "pogema_positions",
            "read_scen", "write_scen"]

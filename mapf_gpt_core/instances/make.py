@@ -3,11 +3,25 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from mapf_gpt_core.errors import InstanceError
 from mapf_gpt_core.instances.instance import Instance
 from mapf_gpt_core.instances.samplers import generate_instance
 from mapf_gpt_core.instances.scen import read_scen
+from mapf_gpt_core.maps.limits import MAX_CELLS
 from mapf_gpt_core.maps.spec import load_map
+
+
+def check_agent_count(num_agents) -> int:
+    """InstanceError unless `num_agents` is an integer from 1 to MAX_CELLS (no map has more free
+    cells), checked before any array is sized by it."""
+    if isinstance(num_agents, bool) or not isinstance(num_agents, (int, np.integer)):
+        raise InstanceError(f"the number of agents must be an integer, got {num_agents!r}")
+    if not 1 <= int(num_agents) <= MAX_CELLS:
+        raise InstanceError(f"the number of agents must be from 1 to {MAX_CELLS:,} (the most cells a "
+                            f"map may have), got {int(num_agents):,}")
+    return int(num_agents)
 
 
 def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_distance: int | None = None) -> Instance:
@@ -16,6 +30,7 @@ def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_dista
     With `scen`, the first `num_agents` agents of that file on `map_spec` (or, when `map_spec`
     is None, on the map file the scen names, looked up beside the scen). Without, a generated
     instance on `load_map(map_spec, seed)`."""
+    check_agent_count(num_agents)
     if scen is not None:
         data = read_scen(scen, num_agents)
         if map_spec is None:

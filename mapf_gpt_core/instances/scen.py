@@ -10,13 +10,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapf_gpt_core.errors import InstanceError
-from mapf_gpt_core.fileio import atomic_write
+from mapf_gpt_core.fileio import atomic_write, read_bounded
 from mapf_gpt_core.instances.instance import Instance
 from mapf_gpt_core.instances.samplers import pair_distances
 
 # .scen columns after the map name, and the bound on the integer ones (cells are int32 elsewhere)
 _SCEN_COLUMNS = ("bucket", "map width", "map height", "start_x", "start_y", "goal_x", "goal_y", "optimal")
 _SCEN_INT_LIMIT = 2 ** 31
+# The largest .scen read: a regular file of at most this many bytes (a MovingAI line is about
+# 40 bytes, so this is millions of agents); checked before a byte is read.
+MAX_SCEN_BYTES = 256 << 20
 
 
 @dataclass(eq=False)   # numpy fields: identity equality, not an ambiguous element-wise one
@@ -36,8 +39,7 @@ def read_scen(path, num_agents: int | None = None) -> ScenData:
     """Read a MovingAI `.scen`; with `num_agents`, only its first N agent lines."""
     path = os.fspath(path)
     try:
-        with open(path) as f:
-            lines = f.read().splitlines()
+        lines = read_bounded(path, "scen file", MAX_SCEN_BYTES).decode().splitlines()
     except (OSError, UnicodeDecodeError) as e:
         raise InstanceError(f"cannot read scen file {path!r}: {e}") from e
     body = [(i + 1, line) for i, line in enumerate(lines) if line.strip()]

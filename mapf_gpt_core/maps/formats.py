@@ -12,9 +12,9 @@ import os
 import numpy as np
 
 from mapf_gpt_core.errors import MapError
-from mapf_gpt_core.fileio import atomic_write
+from mapf_gpt_core.fileio import atomic_write, read_bounded
 from mapf_gpt_core.maps.data import MapData, as_grid
-from mapf_gpt_core.maps.limits import check_file_size, check_map_size
+from mapf_gpt_core.maps.limits import MAX_FILE_BYTES, check_file_size, check_map_size
 
 # POGEMA map-string characters (lowercase / uppercase letters are handled separately).
 _POGEMA_FREE = {".": (True, True), "@": (True, False), "$": (False, True), "!": (False, False)}
@@ -122,8 +122,7 @@ def read_movingai_map(path) -> MapData:
     path = os.fspath(path)
     check_file_size(path)
     try:
-        with open(path) as f:
-            lines = f.read().splitlines()
+        lines = read_bounded(path, "MovingAI map", MAX_FILE_BYTES).decode().splitlines()
     except (OSError, UnicodeDecodeError) as e:
         raise MapError(f"cannot read MovingAI map {path!r}: {e}") from e
     header: dict[str, str] = {}
@@ -182,8 +181,7 @@ def read_map_file(path: str) -> MapData:
     string (a `.map` file without that header is refused)."""
     check_file_size(path)
     try:
-        with open(path) as f:
-            text = f.read()
+        text = read_bounded(path, "map file", MAX_FILE_BYTES).decode()
     except (OSError, UnicodeDecodeError) as e:
         raise MapError(f"cannot read map file {path!r}: {e}") from e
     first = next((line.strip() for line in text.splitlines() if line.strip()), "")

@@ -15,7 +15,7 @@ BYTES_PER_CELL = 40
 # a spec is refused the same way everywhere; below it, the free memory decides.
 MAX_CELLS = 1 << 28
 _MEMORY_CHECK_BYTES = 1 << 30   # smaller estimates never read the free memory
-_MAX_FILE_BYTES = 2 * MAX_CELLS  # a map file of MAX_CELLS cells, with generous whitespace
+MAX_FILE_BYTES = 2 * MAX_CELLS  # a map file of MAX_CELLS cells, with generous whitespace
 
 
 def available_memory() -> int | None:
@@ -62,6 +62,6 @@ def check_file_size(path: str) -> None:
         size = os.path.getsize(path)
     except OSError:
         return   # the read that follows reports it
-    if size > _MAX_FILE_BYTES:
+    if size > MAX_FILE_BYTES:
         raise MapSizeError(f"map file {path!r} is {size:,} bytes, more than a map of at most "
                            f"{MAX_CELLS:,} cells takes")
