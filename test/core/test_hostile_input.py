@@ -41,10 +41,19 @@ def _one_error_line(err: str) -> str:
 @pytest.mark.parametrize("spec", ["empty:100000x100000", "empty:20000x20000", "random:30000x30000:0.2",
                                   "maze:20000x20000", "perfect-maze:20000x20000", "warehouse:5000x5000"])
 def test_huge_map_specs_are_refused_before_allocation(spec):
-    t0 = time.perf_counter()
-    with pytest.raises(MapSizeError) as info:
-        load_map(spec)
-    assert time.perf_counter() - t0 < 1.0          # nothing of that size was built
+    """Refused before anything of that size is built: the refusal allocates almost nothing
+    (numpy's arrays are traced; the smallest of these maps is 25 million cells). How fast the
+    refusal is: benchmarks/bench_refusals.py."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(MapSizeError) as info:
+            load_map(spec)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20, f"{peak:,} bytes allocated to refuse {spec}"
     text = str(info.value)
     assert spec in text and "cells" in text and "bytes per cell" in text
     assert f"{maps.MAX_CELLS:,}" in text

@@ -248,7 +248,10 @@ def test_workers_stop_with_the_main_process(tmp_path, sig):
         time.sleep(0.2)
         workers = _children(proc.pid)
     assert len(workers) == 2, proc.communicate(timeout=30)
-    time.sleep(1.0)  # they are working on shards now
+    busy_by = time.time() + 120  # they are working on shards once the first one is written
+    while time.time() < busy_by and not list(out.glob("train/*.npy")) and proc.poll() is None:
+        time.sleep(0.05)
+    assert list(out.glob("train/*.npy")), "no worker wrote a shard in 120 s"
     proc.send_signal(getattr(signal, sig))
     _, stderr = proc.communicate(timeout=60)
     if sig == "SIGTERM":
@@ -256,8 +259,7 @@ def test_workers_stop_with_the_main_process(tmp_path, sig):
     gone_by = time.time() + 2.0
     while time.time() < gone_by and any(_alive(w) for w in workers):
         time.sleep(0.05)
-    assert not any(_alive(w) for w in workers)
-    time.sleep(1.0)
+    assert not any(_alive(w) for w in workers)  # so nothing can write after this line
     listed = {s["tokens"] for s in json.loads((out / shards.MANIFEST).read_text())["splits"]["train"]["shards"]}
     on_disk = {f"train/{p.name}" for p in (out / "train").glob("*.tokens.npy")} if (out / "train").exists() else set()
     assert on_disk <= listed  # no worker went on to write a shard the manifest does not list
