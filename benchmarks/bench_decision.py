@@ -1,5 +1,5 @@
-"""Decision speed before and after the allocator fix and the inference shortcuts (issue 17
-item 4); prints markdown tables.
+"""Decision speed before and after the allocator fix and the inference shortcuts; prints
+markdown tables.
 
     .venv/bin/python benchmarks/bench_decision.py [--agents 16384] [--steps 3] [--rows 512]
         [--repeats 1] [--write benchmarks/results/decision.md]
@@ -29,8 +29,8 @@ item 4); prints markdown tables.
    exponential, which no other kernel reproduces bit for bit.
 
 "before" runs with MAPF_GPT_KEEP_FREED_MEMORY=0, i.e. glibc's default malloc as before the
-fix, and the plain forward; "allocator" adds the fix (session 8's state); "now" also runs the
-shortcuts (Policy(shortcuts=True), the default since session 10: each distinct observation
+fix, and the plain forward; "allocator" adds the fix (the state of 2026-12-16, before the shortcuts); "now" also runs the
+shortcuts (Policy(shortcuts=True), the default since 2026-12-16: each distinct observation
 computed once, block 0's token-and-position-only work looked up, the MLPs in row slices).
 Every configuration runs in its own process (the allocator setting is process-wide), the
 configurations interleaved over `--repeats`. Each child first times a 2048x2048 bf16 matmul:
@@ -57,7 +57,7 @@ SCALE_MAP = "empty:2048x2048"
 GOAL_DISTANCE = 64
 
 # (label, allocator fix on, inference shortcuts on, precision, batch size); "before" = the
-# state of issue 17.
+# state before both.
 END_TO_END = [
     ("before: auto, batch 256 (old default)", False, False, "auto", 256),
     ("before: bfloat16-full, batch 2048 (issue's run)", False, False, "bfloat16-full", 2048),

@@ -8,7 +8,7 @@ process so that its peak RSS is its own.
 
     .venv/bin/python benchmarks/bench_simulator.py [--steps 20] [--cases all|quick]
 
-Budget (docs/DESIGN.md): <= 0.25 µs per agent-step at 1M agents on 2048x2048.
+Budget (the README's budget table): <= 0.25 µs per agent-step at 1M agents on 2048x2048.
 """
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Re-measures every budget row of DESIGN.md in one go, one benchmark at a time (run it on an
+# Re-measures every budget row of the README's budget table in one go, one benchmark at a time (run it on an
 # otherwise idle machine), and keeps the printed tables under benchmarks/results/budgets/.
 # Usage: bash benchmarks/run_budgets.sh   (about 15 minutes on the 2-core machine)
 set -uo pipefail

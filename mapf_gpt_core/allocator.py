@@ -4,7 +4,7 @@ A policy step allocates activations of tens to hundreds of MB (batch x 256 posit
 and frees them before the next step. glibc serves blocks above its mmap threshold (at most
 32 MB under its dynamic rule) with a fresh mmap and unmaps them on free, and trims the heap
 top above its trim threshold: so every step faulted the same memory in again, page by page
-(issue 17: 209 million minor faults and 378 s of system time in a 128-step run of 8,192
+(measured before the fix: 209 million minor faults and 378 s of system time in a 128-step run of 8,192
 agents; benchmarks/bench_decision.py counts them). With mmap off and trimming off, freed blocks stay in the
 heap and the next step reuses them: no faults, no system time, same bytes computed.
 

@@ -78,7 +78,7 @@ class TrainConfig:
     dtype: str = option(
         "auto", "compute dtype of the forward and backward (weights, optimizer state, LayerNorm and the residual "
         "stream stay float32): bfloat16 = bf16 autocast; auto = bfloat16 where bf16 matmuls are native (a CUDA "
-        "device that supports it, or a CPU with AMX or AVX512-BF16, where a 2M-preset step costs 1.7-1.8x less CPU time "
+        "device that supports it, or a CPU with AMX or AVX512-BF16, where a 2M-preset step costs less CPU time "
         "than float32 at the same loss curve: benchmarks/results/training_precision.md), else float32; "
         "float32 = no autocast", group=_OPTIM, choices=["auto", "float32", "bfloat16"])
     compile: bool = option(

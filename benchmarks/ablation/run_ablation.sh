@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The fine-tuning ablation of issue 18 item 2 (DDG vs DAgger vs plain expert data), as it ran:
+# The fine-tuning ablation (DDG vs DAgger vs plain expert data), as it ran:
 #
 #   git worktree add ../ablation 7362e8d          # the frozen code the ablation ran with
 #   nohup nice -n 10 bash benchmarks/ablation/run_ablation.sh ../ablation > ablation.log 2>&1 &

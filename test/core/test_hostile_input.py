@@ -1,4 +1,4 @@
-"""Hostile and careless input (issue #20, items 3, 6 and 8): limits checked before anything is
+"""Hostile and careless input: limits checked before anything is
 allocated, one-line errors with exit status 2, and results never lost on a bad or full disk.
 
 The read-only and full-disk cases run the real command in a private mount namespace (a small

@@ -1,4 +1,4 @@
-"""The ROS toolchain finds mapf_gpt_ros (issue #19, item 1): in the venv after
+"""The ROS toolchain finds mapf_gpt_ros: in the venv after
 `source .venv/bin/activate`, and in a colcon workspace built with the README's command.
 
 Lookups are the ones `ros2 run` and `ros2 pkg prefix` make: ament_index_python's

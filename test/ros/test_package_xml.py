@@ -1,4 +1,4 @@
-"""package.xml declares exactly the ROS packages that mapf_gpt_ros imports (issue #19)."""
+"""package.xml declares exactly the ROS packages that mapf_gpt_ros imports."""
 from __future__ import annotations
 
 import ast

@@ -4,7 +4,7 @@ A small fixed dataset whose action is written in the last token, with 20 % of th
 redrawn at random (so the loss falls over the run to a floor near 0.64 instead of to 0); the
 same model, data order and schedule trained in float32 and in bf16 autocast (with the compiled
 attention backward) give the same validation loss at every evaluation within TOLERANCE.
-Measured with 300 steps (session 9): bf16 and float32 differed by at most 2e-4 at the five
+Measured with 300 steps (2026-12-16): bf16 and float32 differed by at most 2e-4 at the five
 evaluations, for seed 0 and for seed 1, while the float32 runs of the two seeds differed by
 0.030, 0.0008, 0.011, 0.007 and 0.0002 (0.010 on average: the tolerance is a fifth of that).
 """
