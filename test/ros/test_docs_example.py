@@ -17,6 +17,22 @@ pytestmark = pytest.mark.ros
 EXAMPLE = REPO / "docs" / "examples" / "follow_actions.py"
 
 
+def _wait_subscribed(helpers, suffix: str, timeout: float) -> None:
+    """Until some process of this test's ROS domain subscribes to a topic ending in `suffix`."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("docs_example_probe", context=context)
+        helpers["wait_for"](lambda: any(node.count_subscribers(name) > 0
+                                        for name, _ in node.get_topic_names_and_types()
+                                        if name.endswith(suffix)),
+                            timeout, f"a subscriber of *{suffix}")
+    finally:
+        rclpy.shutdown(context=context)
+
+
 def test_the_docs_show_the_example_file():
     doc = (REPO / "docs" / "ROS.md").read_text()
     block = doc.split("```python\n# docs/examples/follow_actions.py\n", 1)[1].split("```", 1)[0]
@@ -31,7 +47,7 @@ def test_follower_keeps_the_first_batch_and_stops_cleanly(ros, helpers, tmp_path
                                 env=dict(ros["env"], PYTHONFAULTHANDLER="1"),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(3.0)  # subscribed long before the fleet's policy nodes have loaded torch
+        _wait_subscribed(helpers, "agent_2/action", 60)  # the follower, before the fleet starts
         rc, out, result = helpers["run_fleet"](
             ["--map", "empty:6x6", "--agents", "3", "--max-steps", "5", "--weights", str(weights),
              "--greedy", "--shards", "0", "--namespace", "docs", "--domain-id", str(ros["domain"])],

@@ -243,7 +243,12 @@ def test_ctrl_c_stops_everything(ros, helpers, process_watcher, tmp_path):
     rc, out = fleet.wait(timeout=60)
     assert rc == 130, out
     assert fleet.result()["status"] == "aborted"
-    time.sleep(0.5)
-    alive = [p for p in pids if os.path.exists(f"/proc/{p}") and
-             "Z" not in open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0]]
+
+    def running():
+        return [p for p in pids if os.path.exists(f"/proc/{p}") and
+                "Z" not in open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0]]
+    gone_by = time.monotonic() + 10.0  # the launcher has exited; its children go with it
+    while running() and time.monotonic() < gone_by:
+        time.sleep(0.05)
+    alive = running()
     assert not alive, f"orphans left running: {alive}"

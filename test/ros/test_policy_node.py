@@ -38,7 +38,7 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     answers = []
-    node.create_subscription(AgentAction, "/agent_2/action", answers.append, qos.ACTION_QOS)
+    answers_sub = node.create_subscription(AgentAction, "/agent_2/action", answers.append, qos.ACTION_QOS)
     obs_pub = node.create_publisher(AgentObservation, "/agent_2/observation", qos.STEP_QOS)
 
     def spin_until(predicate, timeout, what):
@@ -48,9 +48,9 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
         assert predicate(), f"timed out waiting for {what}"
 
     try:
-        spin_until(lambda: obs_pub.get_subscription_count() > 0 and len(
-            node.get_publishers_info_by_topic("/agent_2/action")) > 0, 90, "the policy node")
-        time.sleep(0.3)
+        # both directions matched: its reader of our observations, our reader of its actions
+        spin_until(lambda: obs_pub.get_subscription_count() > 0
+                   and answers_sub.get_publisher_count() > 0, 90, "the policy node")
         tokens = np.random.default_rng(0).integers(0, 67, 256).astype(np.uint8)
         obs_pub.publish(AgentObservation(agent_id=2, step=0, tokens=tokens))
         spin_until(lambda: len(answers) == 1, 30, "the first action")

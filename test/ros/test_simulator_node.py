@@ -177,7 +177,9 @@ def test_actions_from_an_unregistered_publisher_are_never_obeyed(ros, tmp_path):
         if msg.step >= 2 and state["intruder"] is None:
             intruder = rclpy.create_node("intruder", context=context)
             state["intruder"] = intruder.create_publisher(AgentAction, "/agent_0/action", qos.ACTION_QOS)
-            time.sleep(0.2)  # let it match the simulator's reader
+            matched_by = time.monotonic() + 5.0  # until it matches the simulator's reader
+            while state["intruder"].get_subscription_count() == 0 and time.monotonic() < matched_by:
+                time.sleep(0.01)
         if state["intruder"] is not None:
             state["intruder"].publish(AgentAction(agent_id=0, step=msg.step, action=1, checkpoint_id="evil"))
         genuine.publish(AgentAction(agent_id=0, step=msg.step, action=4, checkpoint_id="ok"))
