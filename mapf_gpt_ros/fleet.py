@@ -135,6 +135,8 @@ class Fleet:
             self.stop()
             raise
         roles = [c.role for c in self.children]
+        if self.options.lifecycle:
+            self._bring_up()
         log.info(f"started {len(self.children)} processes (1 simulator, {roles.count('policy')} policy"
                  f"{', 1 recorder' if 'recorder' in roles else ''}"
                  f"{', 1 marker node' if 'markers' in roles else ''})")
@@ -264,6 +266,34 @@ class Fleet:
             rc = c.poll()
             if (c.role != "policy" and rc not in (0, None)) or any(c.name in f for f in self.failures):
                 log.error(f"--- last lines of {c.log_path} ---\n{c.tail()}")
+
+    # ------------------------------------------------------------------ lifecycle
+    def transition(self, agents, transition: str, timeout: float = 60.0) -> dict:
+        """With --lifecycle: `transition` (configure, activate, deactivate, cleanup) on the
+        policy nodes of `agents` (ids) -> {agent id: (success, message)}."""
+        from mapf_gpt_ros.graph_client import client_node
+        from mapf_gpt_ros.lifecycle_driver import change_states
+        from mapf_gpt_ros.naming import agent_name
+
+        if not self.options.lifecycle:
+            raise FleetError(["the policy nodes are not managed: start the fleet with lifecycle=True"])
+        names = {agent_name(a): int(a) for a in agents}
+        with client_node(self.plan.namespace, self.plan.env, "mapf_gpt_lifecycle") as (node, executor):
+            answers = change_states(node, executor, list(names), transition, timeout)
+        return {names[name]: answer for name, answer in answers.items()}
+
+    def _bring_up(self) -> None:
+        """configure, then activate, every managed policy node (failures go to the list)."""
+        agents = range(self.plan.num_agents)
+        for transition in ("configure", "activate"):
+            answers = self.transition(agents, transition, timeout=max(60.0, self.config.startup_timeout))
+            bad = {a: why for a, (ok, why) in answers.items() if not ok}
+            if bad:
+                first = min(bad)
+                self.failures.append(f"{len(bad)} policy nodes did not {transition} "
+                                     f"(agent_{first}: {bad[first]})")
+                return
+            log.info(f"{transition}d {len(answers)} managed policy nodes")
 
     # ------------------------------------------------------------------ reload
     def reload(self, path: str, from_step: int = 0, *, expect: int | None = None,

@@ -126,6 +126,10 @@ class FleetOptions:
     markers: bool = option(False, "also run the marker node: NS/fleet/markers "
                                   "(visualization_msgs/MarkerArray of agents, goals, obstacles)")
     timeout: float = option(0.0, "abort the whole fleet after this many seconds (0: no limit)")
+    lifecycle: bool = option(
+        False, "per-agent mode: the policy nodes are managed (lifecycle) nodes; the launcher "
+        "configures (loads the weights) and activates them, and `ros2 lifecycle set "
+        "/agent_3 deactivate` pauses one (it waits, its actions counted missing)")
     use_sim_time: bool = option(
         False, "simulated time: the simulator publishes rosgraph_msgs/Clock on /clock (NS/clock "
         "in a namespace), sim_step seconds per step, and every node of the fleet runs with "

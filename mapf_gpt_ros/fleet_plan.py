@@ -174,6 +174,9 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
         raise FleetOptionError(str(exc)) from None
     n = int(instance.num_agents)
     shards = sim_options.shards_for(n)
+    if fleet.lifecycle and shards:
+        raise FleetOptionError(f"--lifecycle manages per-agent nodes: give --shards 0 "
+                               f"({n} agents would run as {shards} shards)")
     try:
         namespace = fleet_namespace(fleet.namespace)
     except NamespaceError as exc:
@@ -222,6 +225,8 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
             reload_options, weights_dir=str(Path(reload_options.weights_dir).expanduser().resolve()))
     common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
     common += ["--num-agents", str(n)]
+    if fleet.lifecycle:
+        common += ["--lifecycle", "true"]
     if shards == 0:
         for lo in range(0, n, per_process):
             ids = list(range(lo, min(n, lo + per_process)))

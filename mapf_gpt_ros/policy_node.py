@@ -42,6 +42,7 @@ def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
     import time
 
     from mapf_gpt_ros.agent_policy_node import NAME_TOPIC, AgentPolicyNode
+    from mapf_gpt_ros.managed_policy_node import ManagedAgentPolicyNode
     from mapf_gpt_ros.name_guard import refuse_taken_names
     from mapf_gpt_ros.shard_policy_node import ShardPolicyNode
 
@@ -50,9 +51,13 @@ def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
     agents = serving.agents()
     started = served = time.monotonic()
     nodes = []
-    for make in ([lambda a=a: AgentPolicyNode(a, flags, open_topics=False,
+    if serving.lifecycle:  # unconfigured: the weights load at configure
+        makers = [lambda a=a: ManagedAgentPolicyNode(a, flags) for a in agents]
+    else:
+        makers = [lambda a=a: AgentPolicyNode(a, flags, open_topics=False,
                                               share_with=nodes[0] if nodes else None)
                   for a in agents]
+    for make in (makers
                  or [lambda: ShardPolicyNode(serving.shard_id, flags, open_topics=False)]):
         nodes.append(make())
         if executor is not None:
@@ -103,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         except NameTakenError as exc:
             print(f"policy_node: {exc}", file=sys.stderr)
             return NAME_TAKEN
+        if serving.lifecycle:  # topics come and go with the transitions: the executor serves
+            while not stop["flag"]:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            return 0
         batcher = AgentBatcher(nodes) if len(nodes) > 1 else None
         waiter = StepWaiter(nodes[0].context, [node.obs_sub for node in nodes], nodes)
         while not stop["flag"]:

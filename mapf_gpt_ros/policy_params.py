@@ -26,6 +26,9 @@ class ServingOptions:
                                 "before step 0 (0: unknown)")
     shard_id: int = option(-1, "serve shard k's topics instead")
     num_shards: int = option(0, "number of shards of the fleet (with shard_id)")
+    lifecycle: bool = option(False, "per-agent mode: managed (lifecycle) nodes, unconfigured at "
+                                    "start: configure loads the weights, activate decides, "
+                                    "deactivate stops, cleanup frees the model")
     agent_topics: bool = option(True, "shard mode: also publish agent_<k>/action "
                                       "(mapf_gpt_msgs/AgentAction) for every agent of the shard, "
                                       "as a per-agent node does")
@@ -37,6 +40,8 @@ class ServingOptions:
         agents = self.agents()
         if agents and self.shard_id >= 0:
             raise ParameterError("give either agent_id/agent_ids or shard_id, not both")
+        if self.lifecycle and not agents:
+            raise ParameterError("lifecycle is for per-agent nodes (agent_id / agent_ids)")
         if not agents and self.shard_id < 0:
             raise ParameterError("nothing to serve: set agent_id, agent_ids or shard_id")
         if agents:

@@ -113,44 +113,14 @@ def reload_fleet(node, executor, weights: str, from_step: int = 0, discovery: fl
     return results
 
 
-DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
-            "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION", "ROS_STATIC_PEERS")
-
-
 def reload_in_namespace(weights: str, namespace: str, env: dict, **kwargs) -> list[dict]:
-    """reload_fleet from a short-lived node of its own rclpy context, with the fleet's DDS
-    settings (`env`: its domain and profile), so that a program that uses rclpy itself is
-    not disturbed; this process's environment is restored afterwards."""
-    import os
+    """reload_fleet from a short-lived node of its own rclpy context with the fleet's DDS
+    settings (graph_client.client_node), so that a program that uses rclpy itself is not
+    disturbed."""
+    from mapf_gpt_ros.graph_client import client_node
 
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    saved = {key: os.environ.get(key) for key in DDS_KEYS}
-    context = rclpy.Context()
-    try:
-        for key in DDS_KEYS:  # read when the participant is made
-            if key in env:
-                os.environ[key] = env[key]
-            else:
-                os.environ.pop(key, None)
-        rclpy.init(context=context, domain_id=int(env.get("ROS_DOMAIN_ID", "0")))
-        node = rclpy.create_node(f"mapf_gpt_reload_{uuid.uuid4().hex[:8]}", namespace=namespace,
-                                 context=context)
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
+    with client_node(namespace, env, "mapf_gpt_reload") as (node, executor):
         return reload_fleet(node, executor, str(weights), **kwargs)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 def main(args) -> int:
