@@ -42,7 +42,7 @@ class SimulatorOptions:
                                    "Foxglove and the markers draw the grid at this scale")
     origin: str = option("0,0", "x,y in metres of the map's corner (cell (0, 0)'s outer corner) "
                                 "in frame map: NS/map's info.origin; poses, paths and markers "
-                                "are cell centres from there")
+                                "are cell centres from there (a negative x: --origin=-2,1)")
     sim_step: float = option(1.0, "with --use-sim-time: simulated seconds per step (the "
                                   "/clock the simulator publishes advances this much per step)")
 
