@@ -37,6 +37,7 @@ from mapf_gpt_core.robot_world import ExecutionOptions, RobotWorld, check_report
 from mapf_gpt_msgs.msg import FleetState
 from mapf_gpt_ros import simulator_node as sim
 from mapf_gpt_ros.naming import agent_topic
+from mapf_gpt_ros.geometry import parse_origin
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
 from mapf_gpt_ros.publisher_registry import PublisherRegistry
 from mapf_gpt_ros.robot_interface import (FRAME_ID, REPORT_QOS, REPORT_TOPIC, TARGET_QOS,
@@ -64,7 +65,7 @@ class RobotWorldNode(sim.SimulatorNode):
         except ValueError as exc:
             raise ParameterError(str(exc)) from None
         n = self.num_agents
-        origin = getattr(self.options, "origin", None) or (0.0, 0.0)
+        origin = parse_origin(self.options.origin)  # SimulatorOptions.origin: "x,y" metres
         self.geometry = CellGeometry(self.options.cell_size, float(origin[0]), float(origin[1]))
         self.target_pubs = [self.create_publisher(conv_pose_type(), agent_topic(k, n, TARGET_TOPIC),
                                                   TARGET_QOS) for k in range(n)]
