@@ -157,7 +157,7 @@ def main(args) -> int:
             continue
         part = dataclasses.replace(serving, processes=1, first_id=int(a), last_id=int(b - 1))
         children.append(subprocess.Popen([sys.executable, "-m", "mapf_gpt_ros.fake_robots",
-                                          *_flags(part), *_flags(behaviour)]))
+                                          *flags_of(part), *flags_of(behaviour)]))
     stopping = {"sig": None}
 
     def forward(signum, _frame):
@@ -174,7 +174,7 @@ def main(args) -> int:
     return 0 if all(c == 0 for c in codes) else 1
 
 
-def _flags(obj) -> list[str]:
+def flags_of(obj) -> list[str]:
     out = []
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)

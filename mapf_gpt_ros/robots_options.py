@@ -39,11 +39,11 @@ class RobotsOptions:
 def fake_robots_argv(python: str, options: RobotsOptions, behaviour, agents: int, seed: int,
                      namespace: str, domain_id, allow_network: bool) -> list[str]:
     """The fake robots' command line for this fleet."""
-    from mapf_gpt_ros.fake_robots import _flags
+    from mapf_gpt_ros.fake_robots import flags_of
 
     argv = [python, "-m", FAKE_ROBOTS_MODULE, "--agents", str(agents), "--seed", str(seed),
             "--namespace", namespace, "--processes", str(options.fake_robot_processes),
-            *_flags(behaviour)]
+            *flags_of(behaviour)]
     if domain_id is not None:
         argv += ["--domain-id", str(domain_id)]
     if allow_network:
