@@ -66,6 +66,16 @@ def machine() -> str:
             + " / ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 
+def commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=Path(__file__).resolve().parent).stdout.strip() or "?"
+    except OSError:
+        return "?"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--instances", type=int, default=8)
@@ -79,10 +89,23 @@ def main(argv=None) -> int:
                         "on-time robots are waited for, late ones are not)")
     p.add_argument("--max-steps", type=int, default=128)
     p.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "robots"))
+    p.add_argument("--from-csv", action="store_true",
+                   help="redraw summary.md's table and the plot from OUT/results.csv, run nothing")
     args = p.parse_args(argv)
     probs = [float(x) for x in args.delay_probs.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.from_csv:
+        with open(out / "results.csv") as f:
+            rows = [{k: (float(v) if k == "delay_prob" else v if k == "execution" else
+                         float(v) if "." in v else int(v)) for k, v in r.items()}
+                    for r in csv.DictReader(f)]
+        text = (out / "summary.md").read_text()
+        head = text.split("| delay prob |", 1)[0]
+        (out / "summary.md").write_text(head + summarize(rows, probs) + "\n" + NOTES)
+        plot(rows, probs, out / "robots.png")
+        print(summarize(rows, probs))
+        return 0
     print(f"machine: {machine()}", flush=True)
     started = time.time()
     rows = []
@@ -119,27 +142,51 @@ def main(argv=None) -> int:
     table = summarize(rows, probs)
     header = (f"# Robots in the loop: throughput and makespan against delay probability\n\n"
               f"`benchmarks/bench_robots.py --instances {args.instances} --agents {args.agents} "
-              f"--delay-probs {args.delay_probs}` ({time.strftime('%Y-%m-%d')}): {MAP}, "
+              f"--delay-probs {args.delay_probs}` ({time.strftime('%Y-%m-%d')}, commit "
+              f"{commit()}): {MAP}, "
               f"{args.agents} robots, the shipped weights (greedy) with the CS-PIBT shield; a move "
               f"takes {args.move_time:g} s, a late one starts {args.delay_min:g}-{args.delay_max:g} s "
               f"later; report wait {args.report_wait:g} s; at most {args.max_steps} decisions. "
               f"Simulated robot seconds (decisions take none). Machine: {machine()} "
               f"(measured in {time.time() - started:.0f} s of wall time).\n\n")
-    (out / "summary.md").write_text(header + table + "\n")
+    (out / "summary.md").write_text(header + table + "\n" + NOTES)
     print(table)
     plot(rows, probs, out / "robots.png")
     return 0
 
 
+NOTES = """
+Reading it: `lockstep` waits for every robot each step, so its decisions are the in-process
+episode's whatever the delays (the same step counts at every probability, and the same two
+instances unsolved within 128 decisions: the policy's own failures), and every late move
+stretches the whole fleet's step. The dependency graph decides again once the on-time robots
+have arrived; a robot that is late, or that follows another into the cell it is leaving (two
+move times, above the 1.5 s wait), is decided for later, so its decisions differ from the
+episode's even without delays (which is also why it solved the two instances lockstep did not:
+not a property of the rule, a different sequence of decisions). Throughput counts completed
+moves per simulated second over each whole episode, unsolved ones included.
+"""
+
+
+def common_solved(rows, prob) -> set:
+    """Seeds solved by every execution at this delay probability (makespans compare there)."""
+    sets = [{r["seed"] for r in rows if r["delay_prob"] == prob and r["execution"] == mode
+             and r["success"]} for mode in MODES]
+    return set.intersection(*sets)
+
+
 def summarize(rows, probs) -> str:
-    lines = ["| delay prob | execution | success | makespan s (solved, mean) | steps (mean) | "
-             "throughput moves/s (mean) |", "|---|---|---|---|---|---|"]
+    lines = ["| delay prob | execution | success | makespan s (mean over the instances both "
+             "solved) | decision steps (mean) | throughput moves/s (mean, all) |",
+             "|---|---|---|---|---|---|"]
     for prob in probs:
+        both = common_solved(rows, prob)
         for mode in MODES:
             sel = [r for r in rows if r["delay_prob"] == prob and r["execution"] == mode]
             ok = [r for r in sel if r["success"]]
-            mk = np.mean([r["makespan_s"] for r in ok]) if ok else float("nan")
-            lines.append(f"| {prob:g} | {mode} | {len(ok)}/{len(sel)} | {mk:.1f} | "
+            mk = [r["makespan_s"] for r in sel if r["seed"] in both]
+            lines.append(f"| {prob:g} | {mode} | {len(ok)}/{len(sel)} | "
+                         f"{np.mean(mk) if mk else float('nan'):.1f} ({len(mk)}) | "
                          f"{np.mean([r['steps'] for r in sel]):.1f} | "
                          f"{np.mean([r['throughput_moves_per_s'] for r in sel]):.2f} |")
     return "\n".join(lines)
@@ -156,12 +203,13 @@ def plot(rows, probs, path: Path) -> None:
         mk, tp = [], []
         for prob in probs:
             sel = [r for r in rows if r["delay_prob"] == prob and r["execution"] == mode]
-            ok = [r["makespan_s"] for r in sel if r["success"]]
+            both = common_solved(rows, prob)
+            ok = [r["makespan_s"] for r in sel if r["seed"] in both]
             mk.append(np.mean(ok) if ok else np.nan)
             tp.append(np.mean([r["throughput_moves_per_s"] for r in sel]))
         axes[0].plot(probs, mk, marker=marker, label=mode)
         axes[1].plot(probs, tp, marker=marker, label=mode)
-    axes[0].set(xlabel="probability that a move is late", ylabel="makespan (s, solved)")
+    axes[0].set(xlabel="probability that a move is late", ylabel="makespan (s, instances both solved)")
     axes[1].set(xlabel="probability that a move is late", ylabel="throughput (moves / s)")
     for ax in axes:
         ax.grid(alpha=0.3)
