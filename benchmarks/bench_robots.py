@@ -23,6 +23,12 @@ simulated time); the machine and load are printed anyway. Instances: random:16x1
 --agents robots, seeds from the evaluation range (mapf_gpt_core.constants.EVALUATE_SEEDS, at
 an offset no other job uses); nothing here was tuned on them.
 Writes results.csv, summary.md and robots.png into --out.
+
+`--ros` runs the same comparison over real DDS instead (inside the loopback namespace:
+`bash scripts/netns.sh .venv/bin/python benchmarks/bench_robots.py --ros`): `mapf-gpt fleet
+--world robots --fake-robots` per row, fake robots in their own processes on the wall clock,
+one policy process per core; its times include everything a deployment pays (transport,
+decisions on this machine under its load). Writes ros_results.csv, ros_summary.md, ros.png.
 """
 from __future__ import annotations
 
@@ -89,6 +95,7 @@ def main(argv=None) -> int:
                         "on-time robots are waited for, late ones are not)")
     p.add_argument("--max-steps", type=int, default=128)
     p.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "robots"))
+    p.add_argument("--ros", action="store_true", help="over real DDS (see the module docstring)")
     p.add_argument("--from-csv", action="store_true",
                    help="redraw summary.md's table and the plot from OUT/results.csv, run nothing")
     args = p.parse_args(argv)
@@ -107,6 +114,8 @@ def main(argv=None) -> int:
         print(summarize(rows, probs))
         return 0
     print(f"machine: {machine()}", flush=True)
+    if args.ros:
+        return run_ros(args, probs, out)
     started = time.time()
     rows = []
     seeds = [EVALUATE_SEEDS.start + SEED_OFFSET + i for i in range(args.instances)]
@@ -173,6 +182,69 @@ def common_solved(rows, prob) -> set:
     sets = [{r["seed"] for r in rows if r["delay_prob"] == prob and r["execution"] == mode
              and r["success"]} for mode in MODES]
     return set.intersection(*sets)
+
+
+def run_ros(args, probs, out: Path) -> int:
+    """Each row one `mapf-gpt fleet --world robots --fake-robots` run (wall clock)."""
+    import json
+    import subprocess
+    import tempfile
+
+    repo = Path(__file__).resolve().parents[1]
+    started = time.time()
+    rows = []
+    seeds = [EVALUATE_SEEDS.start + SEED_OFFSET + i for i in range(args.instances)]
+    total, done = len(probs) * len(MODES) * len(seeds), 0
+    for prob in probs:
+        for mode, wait in MODES.items():
+            for i, seed in enumerate(seeds):
+                with tempfile.TemporaryDirectory() as tmp:
+                    output = Path(tmp) / "out.json"
+                    argv = [sys.executable, "-m", "mapf_gpt_core.cli", "fleet", "--world", "robots",
+                            "--fake-robots", "--agents", str(args.agents), "--map", MAP,
+                            "--seed", str(seed), "--shield", "cs-pibt", "--greedy",
+                            "--max-steps", str(args.max_steps),
+                            "--report-wait", str(wait or args.report_wait),
+                            "--robot-timeout", "60", "--drain-timeout", "120",
+                            "--move-time", str(args.move_time), "--delay-prob", str(prob),
+                            "--delay-min", str(args.delay_min), "--delay-max", str(args.delay_max),
+                            "--heartbeat", "0.5", "--output", str(output)]
+                    proc = subprocess.run(argv, cwd=repo, capture_output=True, text=True,
+                                          timeout=3600)
+                    if proc.returncode != 0 or not output.exists():
+                        print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+                        return 1
+                    record = json.loads(output.read_text())
+                m = record["metrics"]
+                rows.append({"delay_prob": prob, "execution": mode, "seed": seed,
+                             "success": int(m["CSR"]), "makespan_s": round(m["makespan_s"], 3),
+                             "steps": m["ep_length"], "moves": m["moves_done"],
+                             "throughput_moves_per_s": round(m["throughput_moves_per_s"], 4),
+                             "late_arrivals": m["late_arrivals"],
+                             "startup_s": round(record.get("startup_seconds") or 0.0, 2)})
+                done += 1
+                print(f"[{done}/{total}] p={prob} {mode} seed {seed}: success {m['CSR']:.0f}, "
+                      f"makespan {m['makespan_s']:.1f} s, {m['ep_length']} steps, "
+                      f"{m['throughput_moves_per_s']:.2f} moves/s; load "
+                      f"{os.getloadavg()[0]:.1f}", flush=True)
+    with open(out / "ros_results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    table = summarize(rows, probs)
+    (out / "ros_summary.md").write_text(
+        f"# Robots in the loop over DDS: throughput and makespan against delay probability\n\n"
+        f"`benchmarks/bench_robots.py --ros --instances {args.instances} --agents {args.agents} "
+        f"--delay-probs {args.delay_probs} --move-time {args.move_time:g} --report-wait "
+        f"{args.report_wait:g}` ({time.strftime('%Y-%m-%d')}, commit {commit()}): {MAP}, "
+        f"{args.agents} fake robots in their own process, the shipped weights (greedy) with the "
+        f"CS-PIBT shield, policy processes per core; a move takes {args.move_time:g} s, a late one "
+        f"starts {args.delay_min:g}-{args.delay_max:g} s later. Wall-clock seconds from step 0. "
+        f"Machine: {machine()} (load average at the end; measured in "
+        f"{time.time() - started:.0f} s).\n\n" + table + "\n")
+    print(table)
+    plot(rows, probs, out / "ros.png")
+    return 0
 
 
 def summarize(rows, probs) -> str:

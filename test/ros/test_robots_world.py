@@ -261,3 +261,17 @@ def test_the_docs_show_the_adapter_as_it_is_in_the_example_file():
     block = section.split("```python\n", 1)[1].split("```", 1)[0]
     assert block.startswith("class RobotAdapter(Node):")
     assert block in (REPO / "docs" / "examples" / "robot_adapter.py").read_text()
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["fleet", "--fake-robots"], "--fake-robots needs --world robots"),
+    (["fleet", "--world", "robots", "--robot-timeout", "0"], "robot_timeout must be > 0"),
+    (["fake-robots", "--delay-prob", "2"], "delay_prob must be a probability"),
+    (["fake-robots", "--agents", "4", "--first-id", "5"], "not within 0..3"),
+])
+def test_bad_robot_options_are_one_line_errors(argv, message):
+    proc = subprocess.run([sys.executable, "-m", "mapf_gpt_core.cli", *argv], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
