@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions
-from mapf_gpt_core.fileio import check_writable, check_writable_folder
+from mapf_gpt_core.fileio import check_distinct, check_writable, check_writable_folder
 from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fake_robots import FakeRobotOptions
@@ -144,7 +144,11 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     for name in ("agents", "max_steps"):
         if getattr(instance_options, name) < 1:
             raise FleetOptionError(f"--{name.replace('_', '-')} must be >= 1")
-    # before the instance, the weights or any process: a result that cannot be written is refused
+    # before the instance, the weights or any process: a result that cannot be written, or that
+    # would overwrite an input, is refused
+    check_distinct({"--output": fleet.output, "--record": fleet.record, "--log-dir": fleet.log_dir},
+                   {"--weights": policy_options.weights or DEFAULT_WEIGHTS, "--map": instance_options.map,
+                    "--scen": instance_options.scen})
     for option, path in (("--output", fleet.output), ("--record", fleet.record)):
         if path is not None:
             check_writable(path, option)
