@@ -275,3 +275,23 @@ def test_bad_robot_options_are_one_line_errors(argv, message):
     assert proc.returncode == 2, proc.stderr
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_the_fleet_plan_starts_the_world_node_and_passes_fake_robot_options_through():
+    from mapf_gpt_ros import FleetConfig
+    from mapf_gpt_ros.fleet_plan import plan_fleet
+
+    plan = plan_fleet(FleetConfig(map="random:8x8:0.1", agents=4, seed=5, world="robots",
+                                  fake_robots=True, fake_robot_processes=2, delay_prob=0.25,
+                                  stop_prob=0.05, robot_timeout=1.5, namespace="/bots"))
+    try:
+        world = next(p for p in plan.processes if p.role == "simulator").argv
+        robots = next(p for p in plan.processes if p.role == "robots").argv
+    finally:
+        plan.discard()
+    assert world[2] == "mapf_gpt_ros.world_node"
+    assert world[world.index("--robot-timeout") + 1] == "1.5"
+    assert robots[2] == "mapf_gpt_ros.fake_robots"
+    for flag, value in (("--agents", "4"), ("--seed", "5"), ("--namespace", "/bots"),
+                        ("--processes", "2"), ("--delay-prob", "0.25"), ("--stop-prob", "0.05")):
+        assert robots[robots.index(flag) + 1] == value, flag
