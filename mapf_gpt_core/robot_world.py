@@ -30,7 +30,7 @@ from mapf_gpt_core.config import ConfigError, option
 from mapf_gpt_core.execution import DependencyExecutor
 from mapf_gpt_core.expert.grid import build_neighbors
 from mapf_gpt_core.instances import Instance
-from mapf_gpt_core.shield import ShieldConfig, check_probabilities, make_shield, one_hot, shield_config
+from mapf_gpt_core.shield import check_probabilities, make_shield, one_hot, shield_config
 from mapf_gpt_core.simulator import soft_step
 from mapf_gpt_core.tokenizer import Tokenizer
 

@@ -31,7 +31,9 @@ import sys
 import time
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped
 
+from mapf_gpt_core.config import ConfigError
 from mapf_gpt_core.episode import RolloutResult
 from mapf_gpt_core.robot_world import ExecutionOptions, RobotWorld, check_report
 from mapf_gpt_msgs.msg import FleetState
@@ -61,15 +63,15 @@ class RobotWorldNode(sim.SimulatorNode):
         values = {p.name: p.to_python(self.get_parameter(p.name).value) for p in EXECUTION_PARAMS}
         try:
             self.execution = to_options(ExecutionOptions, values)
-        except ValueError as exc:
+        except ConfigError as exc:
             raise ParameterError(str(exc)) from None
         n = self.num_agents
         origin = getattr(self.options, "origin", None) or (0.0, 0.0)
         self.geometry = CellGeometry(self.options.cell_size, float(origin[0]), float(origin[1]))
-        self.target_pubs = [self.create_publisher(conv_pose_type(), agent_topic(k, n, TARGET_TOPIC),
+        self.target_pubs = [self.create_publisher(PoseStamped, agent_topic(k, n, TARGET_TOPIC),
                                                   TARGET_QOS) for k in range(n)]
         self.report_subs = [self.create_subscription(
-            conv_pose_type(), agent_topic(k, n, REPORT_TOPIC),
+            PoseStamped, agent_topic(k, n, REPORT_TOPIC),
             lambda msg, k=k: self._on_report(k, msg), REPORT_QOS) for k in range(n)]
         # each robot's one publisher, registered by its GID from the graph (rclpy does not
         # say who sent a message): while another is on the topic, its reports are refused
@@ -281,12 +283,6 @@ class RobotWorldNode(sim.SimulatorNode):
             "step0_unix_time": self.step0_unix_time,
         })
         return record
-
-
-def conv_pose_type():
-    from geometry_msgs.msg import PoseStamped
-
-    return PoseStamped
 
 
 def main(argv: list[str] | None = None) -> int:
