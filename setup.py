@@ -37,6 +37,7 @@ setup(
             "policy_node = mapf_gpt_ros.policy_node:main",
             "recorder_node = mapf_gpt_ros.recorder_node:main",
             "marker_node = mapf_gpt_ros.marker_node:main",
+            "world_node = mapf_gpt_ros.world_node:main",
         ]
     },
 )

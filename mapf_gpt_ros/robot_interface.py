@@ -69,7 +69,7 @@ def stamp_seconds(stamp) -> float:
 
 
 def seconds_stamp(t: float):
-    from builtin_interfaces.msg import Time
+    """A message stamp (builtin_interfaces/Time) of `t` seconds."""
+    from rclpy.time import Time
 
-    sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+    return Time(nanoseconds=int(round(t * 1e9))).to_msg()
