@@ -18,6 +18,7 @@ from mapf_gpt_ros.nodecli import ParameterError, to_options
 from mapf_gpt_ros.policy_params import COMMAND, SERVING, ServingOptions
 
 SPIN_TIMEOUT = 0.05  # seconds; also how often an idle process looks at its stop flag
+SERVE_EVERY_S = 0.2  # while a process builds its nodes, it serves their requests this often
 
 
 def read_serving(flags: dict) -> ServingOptions:
@@ -41,22 +42,29 @@ def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
     import time
 
     from mapf_gpt_ros.agent_policy_node import NAME_TOPIC, AgentPolicyNode
+    from mapf_gpt_ros.managed_policy_node import ManagedAgentPolicyNode
     from mapf_gpt_ros.name_guard import refuse_taken_names
     from mapf_gpt_ros.shard_policy_node import ShardPolicyNode
 
     # The fleet size checks the agent ids: pass what the process read.
     flags = {**flags, "num_agents": serving.num_agents, "num_shards": serving.num_shards}
     agents = serving.agents()
-    started = time.monotonic()
+    started = served = time.monotonic()
     nodes = []
-    for make in ([lambda a=a: AgentPolicyNode(a, flags, open_topics=False,
+    if serving.lifecycle:  # unconfigured: the weights load at configure
+        makers = [lambda a=a: ManagedAgentPolicyNode(a, flags) for a in agents]
+    else:
+        makers = [lambda a=a: AgentPolicyNode(a, flags, open_topics=False,
                                               share_with=nodes[0] if nodes else None)
                   for a in agents]
+    for make in (makers
                  or [lambda: ShardPolicyNode(serving.shard_id, flags, open_topics=False)]):
         nodes.append(make())
         if executor is not None:
             executor.add_node(nodes[-1])
-            executor.spin_once(timeout_sec=0)
+            if time.monotonic() - served > SERVE_EVERY_S:  # requests to the nodes made so far
+                executor.spin_once(timeout_sec=0)    # (each pass waits on every entity: not
+                served = time.monotonic()            # after every node of a hundred)
 
     def idle(seconds: float) -> None:
         if executor is None:
@@ -100,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         except NameTakenError as exc:
             print(f"policy_node: {exc}", file=sys.stderr)
             return NAME_TAKEN
+        if serving.lifecycle:  # topics come and go with the transitions: the executor serves
+            while not stop["flag"]:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+            return 0
         batcher = AgentBatcher(nodes) if len(nodes) > 1 else None
         waiter = StepWaiter(nodes[0].context, [node.obs_sub for node in nodes], nodes)
         while not stop["flag"]:
