@@ -66,6 +66,9 @@ class RobotWorldNode(sim.SimulatorNode):
             self.execution = to_options(ExecutionOptions, values)
         except ConfigError as exc:
             raise ParameterError(str(exc)) from None
+        if self.get_parameter("use_sim_time").value:
+            raise ParameterError("the robots world runs on the robots' clock (their stamps are "
+                                 "wall time): --use-sim-time is for the simulated world")
         n = self.num_agents
         origin = parse_origin(self.options.origin)  # SimulatorOptions.origin: "x,y" metres
         self.geometry = CellGeometry(self.options.cell_size, float(origin[0]), float(origin[1]))
