@@ -98,6 +98,7 @@ class GeometryPublisher:
         self.n, self.cell, self.origin = int(num_agents), float(cell_size), parse_origin(origin)
         self.poses_pub = node.create_publisher(PoseArray, qos.FLEET_POSES_TOPIC, qos.GEOMETRY_QOS)
         self.per_agent = bool(per_agent)
+        self.max_trail = None   # None: the whole trail; a lifelong simulator sets a bound
         self.pose_pubs, self.path_pubs, self.plan_pubs, self.paths = [], [], [], []
         if self.per_agent:
             for k in range(self.n):
@@ -125,6 +126,8 @@ class GeometryPublisher:
             path = self.paths[k]
             path.header.stamp = stamp
             path.poses.append(pose)
+            if self.max_trail is not None and len(path.poses) > self.max_trail:
+                del path.poses[0]   # lifelong fleets: the last max_trail poses (flat memory)
             self.path_pubs[k].publish(path)
 
     def publish_plans(self, positions, actions, stamp) -> None:
