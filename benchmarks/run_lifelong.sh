@@ -1,30 +1,58 @@
 #!/usr/bin/env bash
 # The committed lifelong benchmark run: every suite and agent count of the published lifelong
-# scenarios, in rounds of growing instance counts (each round resumes the last), three
-# processes side by side: `search`, then `pibt` followed by the policy with the cs-pibt shield
-# and the plain policy. Results land in runs/lifelong/{search,pibt,policy}/results.csv;
-# benchmarks/results/lifelong/ is written from them by
+# scenarios, in rounds of growing instance counts (each round resumes the last), as three
+# processes side by side: `search` on random, mazes and puzzles; `search` on the warehouse and
+# cities; `pibt`; the policy with the cs-pibt shield, then the plain policy, on random, mazes
+# and puzzles and, in a process of its own, on the warehouse and cities.
+# Results land in runs/lifelong/{search,pibt,policy,policy-plain}/results.csv (the two search
+# processes share one file: disjoint suites, one append per row); the committed views are
+# written from them with
 #   python -m training.benchmark_lifelong_views runs/lifelong/*/results.csv --out benchmarks/results/lifelong
-# Usage: nohup nice -n 5 bash benchmarks/run_lifelong.sh > runs/lifelong/log.txt 2>&1 &
+# Usage: nohup nice -n 5 bash benchmarks/run_lifelong.sh [PART] > runs/lifelong/log.txt 2>&1 &
+# PART: all (default), search-a, search-b, pibt, policy-a or policy-b.
 set -u
 cd "$(dirname "$0")/.."
 OUT=runs/lifelong
 export MAPF_GPT_LMAPF_CACHE="$PWD/$OUT/cache"
 mkdir -p "$OUT"
-run() {  # DIR ALGORITHMS INSTANCES
-  .venv/bin/mapf-gpt benchmark --lifelong --algorithms "$2" --instances "$3" \
-      --out "$OUT/$1" --no-views --quiet
+run() {  # DIR ALGORITHMS INSTANCES [more options]
+  local dir=$1 alg=$2 n=$3
+  shift 3
+  .venv/bin/mapf-gpt benchmark --lifelong --algorithms "$alg" --instances "$n" \
+      --out "$OUT/$dir" --no-views --quiet "$@"
 }
-(
-  for n in 16 32; do run search search $n; done
-  echo "search done $(date -u +%H:%M:%S)"
-) > "$OUT/search.log" 2>&1 &
-(
-  for n in 16 32; do run pibt pibt $n; done
-  echo "pibt done $(date -u +%H:%M:%S)"
-  for n in 1 2 4 8 16 32; do run policy policy+cs-pibt $n; done
-  for n in 1 2 4 8; do run policy-plain policy $n; done
-  echo "policy done $(date -u +%H:%M:%S)"
-) > "$OUT/policy.log" 2>&1 &
+part=${1:-all}
+if [ "$part" = all ] || [ "$part" = search-a ]; then
+  (
+    for n in 16 32; do run search search $n --suite random,mazes,puzzles; done
+    echo "search-a done $(date -u +%H:%M:%S)"
+  ) > "$OUT/search-a.log" 2>&1 &
+fi
+if [ "$part" = all ] || [ "$part" = search-b ]; then
+  (
+    for n in 16 32; do run search search $n --suite warehouse,cities; done
+    echo "search-b done $(date -u +%H:%M:%S)"
+  ) > "$OUT/search-b.log" 2>&1 &
+fi
+if [ "$part" = all ] || [ "$part" = pibt ]; then
+  (
+    for n in 16 32; do run pibt pibt $n; done
+    echo "pibt done $(date -u +%H:%M:%S)"
+  ) > "$OUT/pibt.log" 2>&1 &
+fi
+if [ "$part" = all ] || [ "$part" = policy-a ]; then
+  (
+    for n in 1 2 4 8 16 32; do run policy policy+cs-pibt $n --suite random,mazes,puzzles; done
+    for n in 1 2 4 8; do run policy-plain policy $n --suite random,mazes,puzzles; done
+    echo "policy-a done $(date -u +%H:%M:%S)"
+  ) > "$OUT/policy-a.log" 2>&1 &
+fi
+if [ "$part" = all ] || [ "$part" = policy-b ]; then
+  (
+    for n in 1 2 4 8 16 32; do run policy policy+cs-pibt $n --suite warehouse,cities; done
+    for n in 1 2 4 8; do run policy-plain policy $n --suite warehouse,cities; done
+    echo "policy-b done $(date -u +%H:%M:%S)"
+  ) > "$OUT/policy-b.log" 2>&1 &
+fi
 wait
-echo "all done $(date -u +%H:%M:%S)"
+echo "$part done $(date -u +%H:%M:%S)"

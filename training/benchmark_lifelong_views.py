@@ -215,7 +215,7 @@ def write_views(rows: list[dict], out_dir, published: dict | None = None) -> lis
 
 def main(argv: list[str] | None = None) -> int:
     """Merge lifelong results files (e.g. one per algorithm run side by side) into one
-    results.csv under --out and write the views there."""
+    results.csv under --out (one row per episode key) and write the views there."""
     import argparse
     import sys
 
@@ -239,6 +239,15 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as e:
             print(f"error: cannot read {path}: {e.strerror}", file=sys.stderr)
             return 2
+    from training.benchmark import KEY_COLUMNS
+
+    seen, unique = set(), []
+    for r in rows:  # one row per episode: a key run twice keeps its first row
+        key = tuple(r[c] for c in KEY_COLUMNS)
+        if key not in seen:
+            seen.add(key)
+            unique.append(r)
+    rows = unique
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.csv", "w", newline="") as f:

@@ -124,3 +124,16 @@ def test_bad_lifelong_requests_are_one_line_errors(tmp_path, capsys, argv, messa
     assert bm.main(_args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_merging_results_files_keeps_one_row_per_episode(tmp_path):
+    head = ",".join(bl.COLUMNS)
+    a = tmp_path / "a.csv"
+    b = tmp_path / "b.csv"
+    a.write_text(head + "\npuzzles,puzzle-00,2,0,pibt,,0.0,0.0,512,256,0.5,0.25\n")
+    b.write_text(head + "\npuzzles,puzzle-00,2,0,pibt,,0.0,0.0,512,256,0.7,0.5\n"
+                 "puzzles,puzzle-00,2,0,search,,0.0,0.0,512,256,0.9,0.75\n")
+    assert views.main([str(a), str(b), "--out", str(tmp_path / "v")]) == 0
+    rows = _rows(tmp_path / "v" / "results.csv")
+    assert [(r["algorithm"], r["throughput"]) for r in rows] == [("pibt", "0.25"), ("search", "0.75")]
+    assert "| 2 | 1 | 0.250 | 0.750 |" in (tmp_path / "v" / "summary.md").read_text()
