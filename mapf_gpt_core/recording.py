@@ -235,8 +235,9 @@ class EpisodeRecorder:
             rec.log(f"stats/{name}", rr.Scalars(float(value)))
         self._positions.append(positions.copy())
 
-    def close(self, metrics: dict | None = None) -> Path:
-        """Finish the file and rename it over `path` (OutputError if it cannot be written)."""
+    def close(self, metrics: dict | None = None, path: str | os.PathLike | None = None) -> Path:
+        """Finish the file and rename it over `path` (default: the recorder's own; another one
+        keeps an old file there whole); OutputError if it cannot be written."""
         if self._closed:
             return self.path
         rr, rec = self._rr, self._rec
@@ -252,7 +253,7 @@ class EpisodeRecorder:
             rec.flush()
             rec.disconnect()
         self._closed = True
-        return commit(self.partial, self.path)
+        return commit(self.partial, self.path if path is None else Path(path))
 
     def __enter__(self):
         return self

@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 
+from mapf_gpt_core.policy import PolicyOutputError
+
 
 class AgentBatcher:
     def __init__(self, nodes: list, gather_s: float = 0.01):
@@ -45,8 +47,13 @@ class AgentBatcher:
         self.pending = []
         for items in groups.values():
             t0 = time.perf_counter()
-            actions, probabilities = items[0][0].policy.decide(
-                np.stack([tokens for _, _, tokens in items]))
+            try:
+                actions, probabilities = items[0][0].policy.decide(
+                    np.stack([tokens for _, _, tokens in items]))
+            except PolicyOutputError as exc:  # these agents wait; the simulator counts them
+                items[0][0].get_logger().error(f"step {items[0][1]}: no actions for "
+                                               f"{len(items)} agents: {exc}")
+                continue
             decision_ms = (time.perf_counter() - t0) * 1e3
             for (node, step, _), action, p in zip(items, actions, probabilities):
                 node.publish_action(step, int(action), decision_ms, p)

@@ -13,6 +13,8 @@ import time
 
 from rclpy.node import Node
 
+from mapf_gpt_core.policy import PolicyOutputError
+
 from mapf_gpt_msgs.msg import AgentAction, AgentObservation
 
 from mapf_gpt_ros import conversions as conv
@@ -20,6 +22,7 @@ from mapf_gpt_ros import qos
 from mapf_gpt_ros.name_guard import refuse_taken_name
 from mapf_gpt_ros.naming import agent_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
+from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
 from mapf_gpt_ros.weights_reloader import WeightsReloader
 
 
@@ -40,9 +43,12 @@ class AgentPolicyNode(Node):
         self.batcher = None  # an AgentBatcher when several per-agent nodes share the process
         self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload)
         refuse_taken_name(self, created, "~/action")  # before any topic exists
+        self.matches = MatchCounter()
         self.act_pub = self.create_publisher(AgentAction, "~/action", qos.ACTION_QOS)
         self.obs_sub = self.create_subscription(AgentObservation, "~/observation",
-                                                self._on_observation, qos.STEP_QOS)
+                                                self._on_observation, qos.STEP_QOS,
+                                                event_callbacks=self.matches.callbacks(0))
+        self.sender = SenderGate(self, self.obs_sub, matches=self.matches)  # observations count only from the simulator
         self.reloader.attach()
         self.get_logger().info(f"serving agent {agent} with {self.reloader.weights_path} "
                                f"(checkpoint {self.policy.checkpoint_id})")
@@ -52,6 +58,10 @@ class AgentPolicyNode(Node):
         return self.reloader.policy
 
     def _on_observation(self, msg) -> None:
+        why = self.sender.refusal()
+        if why is not None:  # before its step is used for anything
+            self.get_logger().warning(f"ignored observation: {why}", throttle_duration_sec=5.0)
+            return
         if msg.agent_id != self.agent:
             self.get_logger().warning(f"ignored observation for agent {msg.agent_id} on agent "
                                       f"{self.agent}'s topic")
@@ -69,7 +79,11 @@ class AgentPolicyNode(Node):
             self.batcher.add(self, int(msg.step), tokens)
             return
         t0 = time.perf_counter()
-        actions, probabilities = self.policy.decide(tokens[None, :])
+        try:
+            actions, probabilities = self.policy.decide(tokens[None, :])
+        except PolicyOutputError as exc:  # the agent waits; the simulator counts it missed
+            self.get_logger().error(f"step {msg.step}: no action: {exc}", throttle_duration_sec=5.0)
+            return
         self.publish_action(int(msg.step), int(actions[0]), (time.perf_counter() - t0) * 1e3,
                             probabilities[0])
 

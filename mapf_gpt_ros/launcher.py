@@ -189,7 +189,8 @@ def main(args) -> int:
     from mapf_gpt_core.model import CheckpointError
     from mapf_gpt_ros.environment import fleet_environment
     from mapf_gpt_ros.name_guard import NAME_TAKEN
-    from mapf_gpt_ros.naming import NamespaceError, fleet_namespace
+    from mapf_gpt_ros.naming import NamespaceError, agent_name, fleet_namespace, in_namespace, shard_name
+    from mapf_gpt_ros.publisher_registry import vouch
     from mapf_gpt_ros.nodecli import argv_of
 
     try:
@@ -239,6 +240,7 @@ def main(args) -> int:
             text = interface_profile(fleet.interface, fleet.peers)
         except ValueError as exc:  # ipaddress: not an IPv4 address
             print(f"mapf-gpt fleet: --interface/--peers: {exc}", file=sys.stderr)
+            shutil.rmtree(workdir, ignore_errors=True)
             return 2
         profile = workdir / "fastdds_interface.xml"
         profile.write_text(text)
@@ -247,10 +249,12 @@ def main(args) -> int:
         weights, weights_text = _resolve_weights(policy_options, workdir)
     except (CheckpointError, OSError) as exc:
         print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
+        shutil.rmtree(workdir, ignore_errors=True)
         return 2
     # The simulator writes into the work folder; --output is replaced (atomically) only by the
     # finished summary, so an old file there survives a failed run.
     result_json = workdir / "result.json"
+    vouch_file = workdir / "vouched"  # restarted policy nodes, for the simulator (private folder)
 
     py = sys.executable
     # The simulator gets the resolved instance and layout, so it builds exactly this one.
@@ -259,7 +263,8 @@ def main(args) -> int:
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
     sim_argv = [py, "-m", SIMULATOR_MODULE,
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
-                "--output", str(result_json), "--expect-recorder", "true" if fleet.record else "false"]
+                "--output", str(result_json), "--expect-recorder", "true" if fleet.record else "false",
+                "--vouch-file", str(vouch_file)]
     if reload_options.weights_dir:
         reload_options = dataclasses.replace(
             reload_options, weights_dir=str(Path(reload_options.weights_dir).expanduser().resolve()))
@@ -281,7 +286,7 @@ def main(args) -> int:
     print(f"[fleet] {n} agents on {args_map} ({mode}), namespace {namespace}, weights: {weights_text}, "
           f"domain {env.get('ROS_DOMAIN_ID', '0')}, "
           f"{'interface ' + fleet.interface if fleet.interface else 'network allowed' if fleet.allow_network else 'loopback only'}, "
-          f"logs in {log_dir}" + ("" if fleet.log_dir else " (removed after a clean run)"), flush=True)
+          f"logs in {log_dir}" + ("" if fleet.log_dir else " (removed at the end; --log-dir keeps them)"), flush=True)
     failures: list[str] = []
     try:
         simulator = Child("simulator", sim_argv, env, log_dir, "simulator")
@@ -295,11 +300,13 @@ def main(args) -> int:
                 name = f"policy_agent_{ids[0]}" if len(ids) == 1 else f"policy_agents_{ids[0]}-{ids[-1]}"
                 policies.append(Child(name, [py, "-m", POLICY_MODULE, *flag, *policy_common, *ros_ns],
                                       env, log_dir, "policy"))
+                policies[-1].node_names = [in_namespace(namespace, agent_name(i, n)) for i in ids]
         else:
             for s in range(shards):
                 policies.append(Child(f"policy_shard_{s}", [py, "-m", POLICY_MODULE, "--shard-id", str(s),
                                       "--num-shards", str(shards), *policy_common, *ros_ns],
                                       env, log_dir, "policy"))
+                policies[-1].node_names = [in_namespace(namespace, shard_name(s, shards))]
         children += policies
         recorder = None
         if fleet.record:
@@ -326,6 +333,7 @@ def main(args) -> int:
                 if fleet.restart_policy_nodes and c.restarts < MAX_RESTARTS:
                     c.restarts += 1
                     print(f"[fleet] {c.name} exited with {rc}; restarting ({c.restarts}/{MAX_RESTARTS})", flush=True)
+                    vouch(vouch_file, c.node_names)  # before it starts: the simulator may take its new publisher
                     c.start()
                 elif not getattr(c, "reported", False):
                     c.reported = True
@@ -376,6 +384,7 @@ def main(args) -> int:
             signal.signal(s, h)
 
     summary = None
+    result_kept = False
     if result_json.exists():
         summary = json.loads(result_json.read_text())
         summary["fleet"] = {
@@ -388,6 +397,7 @@ def main(args) -> int:
             atomic_write_json(fleet.output or result_json, summary, indent=None)
         except OutputError as exc:
             failures.append(f"{exc} (the simulator's result is kept in {result_json})")
+            result_kept = True
         print(metrics_table(summary), flush=True)
     else:
         failures.append("the simulator wrote no result")
@@ -397,8 +407,8 @@ def main(args) -> int:
         rc = c.poll()
         if c.role != "policy" and rc not in (0, None) or any(c.name in f for f in failures):
             print(f"[fleet] --- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr, flush=True)
-    if not failures and interrupted["sig"] is None and fleet.log_dir is None:
-        shutil.rmtree(workdir, ignore_errors=True)  # kept (logs, weights) when something failed
+    if not result_kept:  # the work folder goes on every path, unless it holds the only result
+        shutil.rmtree(workdir, ignore_errors=True)
     if interrupted["sig"] is not None:
         return 130
     return 1 if failures else 0

@@ -4,9 +4,13 @@ It streams every step as it arrives (mapf_gpt_core.recording.EpisodeRecorder: ma
 agents per step, per-step counters) into a temporary file beside the output, readable while
 the episode runs; when the simulator publishes the final state it adds the trajectories and
 the episode's metrics (from /fleet/result), renames the file into place and exits.
-SIGINT/SIGTERM close and rename it too. Until then an old file at the output stays whole; a
-write that fails (full or read-only disk) removes the temporary and exits 2.
-Steps that arrive before /map are held back until it comes.
+SIGINT/SIGTERM close and rename it too once the final state was seen. A recording that never
+saw it (the simulator died) does not replace the output: an old file there stays whole, the
+partial stream is kept beside it as NAME.incomplete.rrd, and the node exits 1. A write that
+fails (full or read-only disk) removes the temporary and exits 2.
+Steps that arrive before /map are held back until it comes. /map, /fleet/state and
+/fleet/result count only from the fleet's simulator (publisher_registry.SenderGate): a
+forged final state cannot end the recording.
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ from mapf_gpt_msgs.msg import EpisodeResult, FleetState
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
 from nav_msgs.msg import OccupancyGrid
 
 
@@ -83,10 +88,20 @@ class StreamingRecording:
             self.final_status = state["status"]
 
     def close(self, metrics: dict | None = None) -> bool:
+        """Finish the file: over the output when the episode's final state was seen, else
+        beside it as `incomplete_path` (False when nothing was recorded)."""
         if self.recorder is None:
             return False
-        self.recorder.close(metrics)
+        self.recorder.close(metrics, None if self.final_status is not None else incomplete_path(self.path))
         return True
+
+
+def incomplete_path(path: str) -> str:
+    """Where a recording without the episode's end goes: NAME.incomplete.rrd beside NAME.rrd."""
+    import os
+
+    stem, suffix = os.path.splitext(path)
+    return f"{stem}.incomplete{suffix or '.rrd'}"
 
 
 class RecorderNode(Node):
@@ -99,23 +114,41 @@ class RecorderNode(Node):
         self.options = to_options(RecorderOptions, COMMAND.declare(self))
         self.recording = StreamingRecording(self.options.output, self.options.app_id)
         self.result: dict = {}
-        self.create_subscription(OccupancyGrid, qos.MAP_TOPIC, self._on_map, qos.MAP_QOS)
-        self.create_subscription(FleetState, qos.FLEET_STATE_TOPIC, self._on_state, qos.STATE_QOS)
-        self.create_subscription(EpisodeResult, qos.RESULT_TOPIC, self._on_result, qos.RESULT_QOS)
+        self.matches = MatchCounter()
+        self.gates = {kind: SenderGate(self, self.create_subscription(
+            *args, event_callbacks=self.matches.callbacks(kind)), matches=self.matches, key=kind)
+            for kind, args in (
+            ("map", (OccupancyGrid, qos.MAP_TOPIC, self._on_map, qos.MAP_QOS)),
+            ("state", (FleetState, qos.FLEET_STATE_TOPIC, self._on_state, qos.STATE_QOS)),
+            ("result", (EpisodeResult, qos.RESULT_TOPIC, self._on_result, qos.RESULT_QOS)))}
+
+    def _refused(self, kind: str) -> bool:
+        why = self.gates[kind].refusal()
+        if why is not None:
+            self.get_logger().warning(f"ignored {kind} message: {why}", throttle_duration_sec=5.0)
+        return why is not None
 
     def _on_map(self, msg) -> None:
+        if self._refused("map"):
+            return
         try:
             self.recording.set_map(conv.occupancy_to_grid(msg))
         except conv.MessageError as exc:
             self.get_logger().warning(f"ignored map: {exc}")
 
     def _on_state(self, msg) -> None:
+        if self._refused("state"):
+            return
         try:
             self.recording.add(conv.read_fleet_state(msg))
+            if msg.status != FleetState.STATUS_RUNNING:
+                self.get_logger().info(f"final state at step {msg.step} (status {msg.status})")
         except conv.MessageError as exc:
             self.get_logger().warning(f"ignored fleet state: {exc}")
 
     def _on_result(self, msg) -> None:
+        if self._refused("result"):
+            return
         self.result = conv.read_episode_result(msg)
 
     def run(self, executor, stop: dict) -> int:
@@ -133,6 +166,11 @@ class RecorderNode(Node):
             self.get_logger().error(f"{why}: nothing recorded")
             return 1
         recording.close(self.result or None)
+        if recording.final_status is None:
+            self.get_logger().error(
+                f"the episode did not end (no final /fleet/state): {options.output} is left as it "
+                f"was; the {recording.steps} steps recorded are in {incomplete_path(options.output)}")
+            return 1
         self.get_logger().info(f"wrote {options.output} ({recording.steps} steps)")
         return 0
 

@@ -12,6 +12,8 @@ import time
 import numpy as np
 from rclpy.node import Node
 
+from mapf_gpt_core.policy import PolicyOutputError
+
 from mapf_gpt_msgs.msg import ActionArray, ObservationArray
 
 from mapf_gpt_ros import conversions as conv
@@ -19,7 +21,22 @@ from mapf_gpt_ros import qos
 from mapf_gpt_ros.name_guard import refuse_taken_name
 from mapf_gpt_ros.naming import shard_bounds, shard_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
+from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
 from mapf_gpt_ros.weights_reloader import WeightsReloader
+
+
+MAX_SHARD_AGENTS = 1 << 20  # a shard of a fleet whose size the node was not told
+
+
+def shard_size_refusal(msg, expected_ids) -> str | None:
+    """Why an ObservationArray is larger than the shard (its agent ids, or tokens for more
+    agents than that), checked on the message's lengths before anything is converted."""
+    most = MAX_SHARD_AGENTS if expected_ids is None else int(expected_ids.size)
+    n, tokens = len(msg.agent_ids), len(msg.tokens)
+    if n > most or tokens > most * conv.NUM_TOKENS:
+        return (f"step {msg.step}: {n:,} agent ids and {tokens:,} tokens, more than the shard's "
+                f"{most:,} agents")
+    return None
 
 
 class ShardPolicyNode(Node):
@@ -40,9 +57,12 @@ class ShardPolicyNode(Node):
             self.expected_ids = np.arange(bounds[shard], bounds[shard + 1])
         self.reloader = WeightsReloader(self, self.config.policy, self.shard, self.config.reload)
         refuse_taken_name(self, created, "~/action")  # before any topic exists
+        self.matches = MatchCounter()
         self.act_pub = self.create_publisher(ActionArray, "~/action", qos.ACTION_QOS)
         self.obs_sub = self.create_subscription(ObservationArray, "~/observation",
-                                                self._on_observation, qos.STEP_QOS)
+                                                self._on_observation, qos.STEP_QOS,
+                                                event_callbacks=self.matches.callbacks(0))
+        self.sender = SenderGate(self, self.obs_sub, matches=self.matches)  # observations count only from the simulator
         self.reloader.attach()
         self.get_logger().info(f"serving shard {shard} with {self.reloader.weights_path} "
                                f"(checkpoint {self.policy.checkpoint_id})")
@@ -52,6 +72,10 @@ class ShardPolicyNode(Node):
         return self.reloader.policy
 
     def _on_observation(self, msg) -> None:
+        why = self.sender.refusal() or shard_size_refusal(msg, self.expected_ids)
+        if why is not None:  # before the message is converted or its step used
+            self.get_logger().warning(f"ignored observation: {why}", throttle_duration_sec=5.0)
+            return
         try:
             ids, tokens = conv.read_observation_array(msg)
         except conv.MessageError as exc:
@@ -59,10 +83,15 @@ class ShardPolicyNode(Node):
             return
         if self.expected_ids is not None and not np.array_equal(ids, self.expected_ids):
             self.get_logger().warning(f"step {msg.step}: shard {self.shard} got agent ids "
-                                      f"{ids[:4].tolist()}..., not its own; answering them anyway")
+                                      f"{ids[:4].tolist()}..., not its own; ignored")
+            return
         self.reloader.apply(msg.step)
         t0 = time.perf_counter()
-        actions, probabilities = self.policy.decide(tokens)  # (a shield ranks by probabilities)
+        try:
+            actions, probabilities = self.policy.decide(tokens)  # (a shield ranks by probabilities)
+        except PolicyOutputError as exc:  # the shard's agents wait; the simulator counts them
+            self.get_logger().error(f"step {msg.step}: no actions: {exc}", throttle_duration_sec=5.0)
+            return
         decision_ms = (time.perf_counter() - t0) * 1e3
         self.reloader.served(msg.step)
         self.act_pub.publish(conv.make_action_array(

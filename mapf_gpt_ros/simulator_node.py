@@ -39,7 +39,7 @@ from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
 from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, check_not_taken, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
-from mapf_gpt_ros.publisher_registry import PublisherRegistry
+from mapf_gpt_ros.publisher_registry import MatchCounter, PublisherRegistry
 from nav_msgs.msg import OccupancyGrid
 
 
@@ -49,6 +49,9 @@ class SimulatorNodeOptions:
 
     expect_recorder: bool = option(False, "also wait for a /fleet/state subscriber before step 0")
     output: str | None = option(None, "write the result JSON (metrics, trajectories, actions) here")
+    vouch_file: str | None = option(None, "the launcher's list of restarted policy nodes (one "
+                                          "name a line): only these may replace a registered "
+                                          "action publisher that is gone")
 
 
 LIVE = ("step_period",)
@@ -119,13 +122,15 @@ class SimulatorNode(Node):
         self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP_TOPIC, qos.MAP_QOS)
         self.state_pub = self.create_publisher(FleetState, qos.FLEET_STATE_TOPIC, qos.STATE_QOS)
         self.result_pub = self.create_publisher(EpisodeResult, qos.RESULT_TOPIC, qos.RESULT_QOS)
+        self.matches = MatchCounter()  # publishers ever matched per action topic (the registry's)
         if self.num_shards == 0:
             self.bounds = None
             self.obs_pubs = [self.create_publisher(
                 AgentObservation, agent_topic(i, n, "observation"), qos.STEP_QOS) for i in range(n)]
             self.act_subs = [self.create_subscription(
                 AgentAction, agent_topic(i, n, "action"),
-                lambda msg, i=i: self._on_agent_action(i, msg), qos.ACTION_QOS) for i in range(n)]
+                lambda msg, i=i: self._on_agent_action(i, msg), qos.ACTION_QOS,
+                event_callbacks=self.matches.callbacks(i)) for i in range(n)]
         else:
             k = self.num_shards
             self.bounds = shard_bounds(n, k)
@@ -133,9 +138,12 @@ class SimulatorNode(Node):
                 ObservationArray, shard_topic(s, k, "observation"), qos.STEP_QOS) for s in range(k)]
             self.act_subs = [self.create_subscription(
                 ActionArray, shard_topic(s, k, "action"),
-                lambda msg, s=s: self._on_shard_action(s, msg), qos.ACTION_QOS) for s in range(k)]
+                lambda msg, s=s: self._on_shard_action(s, msg), qos.ACTION_QOS,
+                event_callbacks=self.matches.callbacks(s)) for s in range(k)]
         self.inbox = ActionInbox(n, self.bounds)
-        self.registry = PublisherRegistry(self, self.act_subs)  # registered in wait_for_peers
+        self.registry = PublisherRegistry(self, self.act_subs,  # registered in wait_for_peers
+                                          vouch_file=self.node_options.vouch_file or None,
+                                          matches=self.matches)
         self.waiter = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -257,6 +265,7 @@ class SimulatorNode(Node):
             from mapf_gpt_ros.step_wait import StepWaiter
             self.waiter = StepWaiter(self.context, self.act_subs, [self])
         while not self.stop_requested:
+            self.registry.poll()  # a policy node that left is seen even when nothing comes
             if self.inbox.received[live].all():
                 return
             remaining = deadline - time.monotonic()

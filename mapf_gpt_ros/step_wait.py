@@ -8,7 +8,10 @@ overhead. StepWaiter keeps one rcl wait set for the process, re-arms it with C c
 wake-up drains every ready step subscription with `take_message` into its normal callback.
 The nodes' other entities (parameter and reload services, the reload broadcast, timers) sit
 in the same wait set, so their arrival wakes the loop; `wait` then reports them and the caller
-lets the executor serve them (rare, so its cost does not matter).
+lets the executor serve them (rare, so its cost does not matter). The step subscriptions'
+own events (a publisher matched, incompatible QoS) are in the wait set too and run before the
+messages of the same wake-up: a sender check (publisher_registry) then knows of a new
+publisher before it judges that publisher's first message.
 """
 from __future__ import annotations
 
@@ -22,9 +25,11 @@ class StepWaiter:
         self.other_subs = [s for n in nodes for s in n.subscriptions if id(s) not in step_ids]
         self.services = [s for n in nodes for s in n.services]
         self.timers = [t for n in nodes for t in n.timers]
+        self.events = [h for s in self.step_subs for h in getattr(s, "event_handlers", ())]
         with context.handle:
             self.wait_set = _rclpy.WaitSet(len(self.step_subs) + len(self.other_subs), 0,
-                                           len(self.timers), 0, len(self.services), 0, context.handle)
+                                           len(self.timers), 0, len(self.services), len(self.events),
+                                           context.handle)
         self._sub_handles = [s.handle for s in self.step_subs + self.other_subs]
         self._service_handles = [s.handle for s in self.services]
         self._timer_handles = [t.handle for t in self.timers]
@@ -41,7 +46,12 @@ class StepWaiter:
             ws.add_service(h)
         for h in self._timer_handles:
             ws.add_timer(h)
+        for e in self.events:
+            e.add_to_wait_set(ws)
         ws.wait(max(0, int(timeout_s * 1e9)))
+        for e in self.events:  # before the messages: see the module's docstring
+            if e.is_ready(ws):
+                _run(e.execute(e.take_data()))
         ready = ws.get_ready_entities("subscription")
         taken, others = 0, False
         for pointer in ready:
@@ -65,3 +75,13 @@ class StepWaiter:
                 return n
             callback(taken[0])
             n += 1
+
+
+def _run(coroutine) -> None:
+    """Run an event handler's `execute` (a coroutine that does not await anything that
+    suspends: it calls its callback) to its end, here."""
+    try:
+        coroutine.send(None)
+    except StopIteration:
+        return
+    coroutine.close()

@@ -67,6 +67,7 @@ def test_setting_weights_reloads_like_the_service(context, helpers, tmp_path):
     node = AgentPolicyNode(0, {"weights": str(left), "num_agents": 1, "greedy": True}, context=context)
     sent = []
     node.act_pub.publish = sent.append  # in-process: look at what the node would publish
+    node.sender.refusal = lambda: None  # in-process: no simulator publishes (test_hostile_ros checks the gate)
     tokens = np.zeros(256, np.uint8)
     try:
         refused = set_param(node, "weights", str(broken))

@@ -34,7 +34,7 @@ def test_policy_node_answers_ignores_bad_input_and_watches_its_file(ros, helpers
                             env=ros["env"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = rclpy.create_node("fake_simulator", context=context)
+    node = rclpy.create_node("simulator", context=context)  # observations count only from it
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     answers = []
