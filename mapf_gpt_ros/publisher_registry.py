@@ -36,7 +36,9 @@ from __future__ import annotations
 import os
 import time
 
-SIMULATOR_NODE = "simulator"  # simulator_node.NODE_NAME (test_hostile_ros checks they agree)
+# The nodes that run a fleet's episode: simulator_node's and the robots world node's names
+# (test_hostile_ros checks they agree). A fleet has one of them.
+SIMULATOR_NODES = ("simulator", "world")
 GRAPH_WAIT_S = 1.0            # how long a changed publisher count may take to show in the graph
 POLL_S = 0.1                  # how often the counts are looked at between messages
 LAG_S = 5.0                   # how long the graph may lag the matches before it is believed
@@ -121,9 +123,9 @@ class _Sightings:
         return True
 
 
-def simulator_of(node) -> str:
-    """The fully qualified name of the simulator node of `node`'s namespace."""
-    return f"{node.get_namespace().rstrip('/')}/{SIMULATOR_NODE}"
+def simulators_of(node) -> tuple[str, ...]:
+    """The fully qualified names the episode's node of `node`'s namespace may have."""
+    return tuple(f"{node.get_namespace().rstrip('/')}/{name}" for name in SIMULATOR_NODES)
 
 
 def read_vouches(path: str | None) -> dict[str, int]:
@@ -249,8 +251,9 @@ class PublisherRegistry:
 
 class SenderGate:
     """`SenderGate(node, subscription, expected)`: `refusal()` per message -> None while the
-    topic's one publisher is node `expected` (fully qualified, default: the simulator of the
-    node's namespace), else why the message does not count."""
+    topic's one publisher is the node first seen alone there among `expected` (fully qualified
+    names; default: the simulator or robots world node of the node's namespace), else why the
+    message does not count."""
 
     def __init__(self, node, subscription, expected: str | None = None, poll: bool = True,
                  matches: MatchCounter | None = None, key=0):
@@ -258,10 +261,11 @@ class SenderGate:
         self.sub = subscription
         self.matches, self.key, self.seen_matches = matches or _NoMatches(), key, -1
         self.shown = _Sightings()
-        self.expected = expected or simulator_of(node)
+        self.expected = (expected,) if isinstance(expected, str) else tuple(expected or simulators_of(node))
+        self.expected_text = " or ".join(self.expected)
         self.registered: bytes | None = None
         self.seen_count = -1
-        self.reason: str | None = f"no publisher of {self.expected} seen on {subscription.topic_name} yet"
+        self.reason: str | None = f"no publisher of {self.expected_text} seen on {subscription.topic_name} yet"
         self.rejected = 0
         if poll:  # a publisher that leaves is seen even when no message comes
             node.create_timer(POLL_S, self.poll)
@@ -287,7 +291,7 @@ class SenderGate:
         count, publishers = _settled_gids(self.node, self.sub, 0.0 if self.shown.since else GRAPH_WAIT_S)
         if self.registered is None and count == 1 and len(publishers) == 1:
             gid, name = next(iter(publishers.items()))
-            if name == self.expected:
+            if name in self.expected:
                 self.registered = gid
         if self.shown.lagging(self.node, topic, count, publishers, matches):  # look again next time
             self.reason = (f"{topic} has {count} matched publisher(s) ({matches} so far), the graph "
@@ -296,10 +300,10 @@ class SenderGate:
         self.seen_count, self.seen_matches = count, matches
         others = sorted(name for gid, name in publishers.items() if gid != self.registered)
         if others:
-            self.reason = (f"publisher(s) other than {self.expected} on {topic} ({', '.join(others)}): "
+            self.reason = (f"publisher(s) other than {self.expected_text} on {topic} ({', '.join(others)}): "
                            f"its messages are ambiguous")
         elif self.registered is None or self.registered not in publishers:
-            self.reason = f"{self.expected} does not publish on {topic}"
+            self.reason = f"{self.expected_text} does not publish on {topic}"
         else:
             self.reason = None
             return

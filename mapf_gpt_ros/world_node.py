@@ -38,7 +38,7 @@ from mapf_gpt_msgs.msg import FleetState
 from mapf_gpt_ros import simulator_node as sim
 from mapf_gpt_ros.naming import agent_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
-from mapf_gpt_ros.publisher_registry import PublisherRegistry
+from mapf_gpt_ros.publisher_registry import MatchCounter, PublisherRegistry
 from mapf_gpt_ros.robot_interface import (FRAME_ID, REPORT_QOS, REPORT_TOPIC, TARGET_QOS,
                                           TARGET_TOPIC, CellGeometry, stamp_seconds)
 
@@ -68,12 +68,17 @@ class RobotWorldNode(sim.SimulatorNode):
         self.geometry = CellGeometry(self.options.cell_size, float(origin[0]), float(origin[1]))
         self.target_pubs = [self.create_publisher(conv_pose_type(), agent_topic(k, n, TARGET_TOPIC),
                                                   TARGET_QOS) for k in range(n)]
+        self.report_matches = MatchCounter()
         self.report_subs = [self.create_subscription(
             conv_pose_type(), agent_topic(k, n, REPORT_TOPIC),
-            lambda msg, k=k: self._on_report(k, msg), REPORT_QOS) for k in range(n)]
+            lambda msg, k=k: self._on_report(k, msg), REPORT_QOS,
+            event_callbacks=self.report_matches.callbacks(k)) for k in range(n)]
         # each robot's one publisher, registered by its GID from the graph (rclpy does not
         # say who sent a message): while another is on the topic, its reports are refused
-        self.report_registry = PublisherRegistry(self, self.report_subs)
+        # (a robot whose publisher is gone comes back only if named in the vouch file)
+        self.report_registry = PublisherRegistry(self, self.report_subs,
+                                                 vouch_file=self.node_options.vouch_file or None,
+                                                 matches=self.report_matches)
         self.world = None
         self.reports: list[tuple[int, int, int, float]] = []
         self.report_log: list[list] = []             # every accepted report (the output JSON)

@@ -260,9 +260,9 @@ def test_the_simulators_topics_count_only_from_the_simulator():
     graph = _Graph("/fleet_a")
     sub = _Sub(graph, "/fleet_a/fleet/state")
     gate = SenderGate(graph, sub, poll=False)
-    assert gate.expected == "/fleet_a/simulator"
+    assert gate.expected == ("/fleet_a/simulator", "/fleet_a/world")
     graph.publishers[sub.topic_name] = [_Info(9, "rogue", "/fleet_a")]
-    assert "other than /fleet_a/simulator" in gate.refusal()
+    assert "other than /fleet_a/simulator or /fleet_a/world" in gate.refusal()
     graph.publishers[sub.topic_name] = []                      # it leaves (seen by the poll)
     gate.poll()
     graph.publishers[sub.topic_name] = [_Info(1, "simulator", "/fleet_a")]
@@ -278,10 +278,11 @@ def test_the_simulators_topics_count_only_from_the_simulator():
 
 
 def test_the_gate_names_the_simulator_node():
-    from mapf_gpt_ros.publisher_registry import SIMULATOR_NODE
-    from mapf_gpt_ros.simulator_node import NODE_NAME
+    from mapf_gpt_ros.publisher_registry import SIMULATOR_NODES
+    from mapf_gpt_ros.simulator_node import SimulatorNode
+    from mapf_gpt_ros.world_node import RobotWorldNode
 
-    assert SIMULATOR_NODE == NODE_NAME
+    assert SIMULATOR_NODES == (SimulatorNode.node_name, RobotWorldNode.node_name)
 
 
 # ------------------------------------------------------------------------------ sizes
@@ -400,7 +401,7 @@ def test_a_forged_observation_step_is_never_served_nor_scheduled_by(ros, helpers
         rclpy.shutdown(context=context)
         proc.kill()
         out = proc.communicate(timeout=30)[0]
-    assert "other than /simulator on /agent_1/observation (/rogue)" in out, out[-3000:]
+    assert "other than /simulator or /world on /agent_1/observation (/rogue)" in out, out[-3000:]
 
 
 _ROGUE_STATE = """
@@ -483,7 +484,7 @@ def test_a_forged_final_state_does_not_end_the_recording(ros, tmp_path):
     assert proc.returncode == 0, out_text[-3000:]
     # (states published before the recorder's reader matched are not resent: volatile QoS)
     assert "final state at step 5 (status 2)" in out_text and "4294967295" not in out_text, out_text
-    assert "other than /simulator on /fleet/state (/rogue)" in out_text
+    assert "other than /simulator or /world on /fleet/state (/rogue)" in out_text
 
 
 @pytest.mark.ros
