@@ -175,6 +175,9 @@ class Fleet:
                 if self.options.restart_policy_nodes and c.restarts < MAX_RESTARTS:
                     c.restarts += 1
                     log.info(f"{c.name} exited with {rc}; restarting ({c.restarts}/{MAX_RESTARTS})")
+                    from mapf_gpt_ros.publisher_registry import vouch
+                    spec = next(s for s in self.plan.processes if s.name == c.name)
+                    vouch(self.plan.vouch_file, spec.node_names)  # before it starts: see publisher_registry
                     c.start()
                 elif not c.reported:
                     c.reported = True
@@ -315,7 +318,7 @@ class Fleet:
     # ------------------------------------------------------------------ stop
     def stop(self) -> None:
         """End every process (SIGINT, then SIGKILL after a grace period), restore the signal
-        handlers, and remove the work folder after a clean run without --log-dir."""
+        handlers, and remove the work folder (unless it holds the only copy of the result)."""
         if self._stopped:
             return
         self._stopped = True
@@ -325,8 +328,7 @@ class Fleet:
             for s, h in self._old_handlers.items():
                 signal.signal(s, h)
             self._old_handlers = {}
-            clean = self._result is not None and self._result.ok
-            if clean and self.options.log_dir is None:
-                self.plan.discard()  # kept (logs, weights) when something failed
-            elif self._result is None and self._started is None:
-                self.plan.discard()  # never started: nothing to look at
+            # The work folder goes on every path (the failing nodes' last log lines were printed;
+            # --log-dir keeps logs), unless it holds the only copy of the simulator's result.
+            if not any("the simulator's result is kept in" in f for f in self.failures):
+                self.plan.discard()
