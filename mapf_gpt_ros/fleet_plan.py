@@ -251,7 +251,7 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
                 "--output", str(plan.result_json),
                 "--expect-recorder", "true" if fleet.record else "false",
                 "--publish-clock", "true" if fleet.use_sim_time else "false",
-                "--agent-topics", "true" if plan.agent_topics else "false", 
+                "--agent-topics", "true" if plan.agent_topics else "false",
                 "--vouch-file", str(plan.vouch_file), *ros_ns]
     plan.processes.append(ProcessSpec("simulator", sim_argv, "simulator"))
     if reload_options.weights_dir:
