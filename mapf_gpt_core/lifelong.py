@@ -31,13 +31,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.maps import connected_components
 from mapf_gpt_core.simulator import Simulator, _as_positions
 
 UNBOUNDED = None  # max_episode_steps of an episode that never ends
 
 
-class GoalError(ValueError):
+class GoalError(MapfGptError, ValueError):
     """A goal the lifelong rules cannot accept (off the map, on an obstacle, unreachable from
     the agent, an empty sequence, an agent that does not exist). The message names it."""
 

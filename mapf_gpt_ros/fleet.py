@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.fileio import OutputError, atomic_write_json
 from mapf_gpt_ros.fleet_config import FleetConfig
 from mapf_gpt_ros.fleet_options import MAX_RESTARTS, FleetOptions
@@ -42,7 +43,7 @@ log.addHandler(logging.NullHandler())
 POLL_S = 0.05
 
 
-class FleetError(RuntimeError):
+class FleetError(MapfGptError, RuntimeError):
     """The fleet produced no result (the simulator wrote none); `failures` says why."""
 
     def __init__(self, failures: list[str]):
@@ -135,6 +136,8 @@ class Fleet:
             self.stop()
             raise
         roles = [c.role for c in self.children]
+        if self.options.lifecycle:
+            self._bring_up()
         log.info(f"started {len(self.children)} processes (1 simulator, {roles.count('policy')} policy"
                  f"{', 1 recorder' if 'recorder' in roles else ''}"
                  f"{', 1 marker node' if 'markers' in roles else ''})")
@@ -172,6 +175,9 @@ class Fleet:
                 if self.options.restart_policy_nodes and c.restarts < MAX_RESTARTS:
                     c.restarts += 1
                     log.info(f"{c.name} exited with {rc}; restarting ({c.restarts}/{MAX_RESTARTS})")
+                    from mapf_gpt_ros.publisher_registry import vouch
+                    spec = next(s for s in self.plan.processes if s.name == c.name)
+                    vouch(self.plan.vouch_file, spec.node_names)  # before it starts: see publisher_registry
                     c.start()
                 elif not c.reported:
                     c.reported = True
@@ -267,6 +273,34 @@ class Fleet:
             if (c.role != "policy" and rc not in (0, None)) or any(c.name in f for f in self.failures):
                 log.error(f"--- last lines of {c.log_path} ---\n{c.tail()}")
 
+    # ------------------------------------------------------------------ lifecycle
+    def transition(self, agents, transition: str, timeout: float = 60.0) -> dict:
+        """With --lifecycle: `transition` (configure, activate, deactivate, cleanup) on the
+        policy nodes of `agents` (ids) -> {agent id: (success, message)}."""
+        from mapf_gpt_ros.graph_client import client_node
+        from mapf_gpt_ros.lifecycle_driver import change_states
+        from mapf_gpt_ros.naming import agent_name
+
+        if not self.options.lifecycle:
+            raise FleetError(["the policy nodes are not managed: start the fleet with lifecycle=True"])
+        names = {agent_name(a): int(a) for a in agents}
+        with client_node(self.plan.namespace, self.plan.env, "mapf_gpt_lifecycle") as (node, executor):
+            answers = change_states(node, executor, list(names), transition, timeout)
+        return {names[name]: answer for name, answer in answers.items()}
+
+    def _bring_up(self) -> None:
+        """configure, then activate, every managed policy node (failures go to the list)."""
+        agents = range(self.plan.num_agents)
+        for transition in ("configure", "activate"):
+            answers = self.transition(agents, transition, timeout=max(60.0, self.config.startup_timeout))
+            bad = {a: why for a, (ok, why) in answers.items() if not ok}
+            if bad:
+                first = min(bad)
+                self.failures.append(f"{len(bad)} policy nodes did not {transition} "
+                                     f"(agent_{first}: {bad[first]})")
+                return
+            log.info(f"{transition}d {len(answers)} managed policy nodes")
+
     # ------------------------------------------------------------------ reload
     def reload(self, path: str, from_step: int = 0, *, expect: int | None = None,
                broadcast: bool = False, discovery: float = 30.0, timeout: float = 30.0) -> list[dict]:
@@ -284,7 +318,7 @@ class Fleet:
     # ------------------------------------------------------------------ stop
     def stop(self) -> None:
         """End every process (SIGINT, then SIGKILL after a grace period), restore the signal
-        handlers, and remove the work folder after a clean run without --log-dir."""
+        handlers, and remove the work folder (unless it holds the only copy of the result)."""
         if self._stopped:
             return
         self._stopped = True
@@ -294,8 +328,7 @@ class Fleet:
             for s, h in self._old_handlers.items():
                 signal.signal(s, h)
             self._old_handlers = {}
-            clean = self._result is not None and self._result.ok
-            if clean and self.options.log_dir is None:
-                self.plan.discard()  # kept (logs, weights) when something failed
-            elif self._result is None and self._started is None:
-                self.plan.discard()  # never started: nothing to look at
+            # The work folder goes on every path (the failing nodes' last log lines were printed;
+            # --log-dir keeps logs), unless it holds the only copy of the simulator's result.
+            if not any("the simulator's result is kept in" in f for f in self.failures):
+                self.plan.discard()

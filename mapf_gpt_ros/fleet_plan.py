@@ -45,6 +45,7 @@ class ProcessSpec:
     name: str        # also its log file's name
     argv: list[str]
     role: str        # simulator | policy | recorder | markers
+    node_names: list[str] = field(default_factory=list)  # a policy process's nodes, fully qualified
 
 
 @dataclass
@@ -78,8 +79,14 @@ class FleetPlan:
         return [f"{self.num_agents} agents on {spec} ({self.mode}, shield {shield}), namespace "
                 f"{self.namespace}, weights: {self.weights_text}, domain "
                 f"{self.env.get('ROS_DOMAIN_ID', '0')}, {where}, logs in {self.log_dir}"
-                + ("" if fleet.log_dir else " (removed after a clean run)"),
+                + ("" if fleet.log_dir else " (removed at the end; --log-dir keeps them)"),
                 topics_line(self.num_agents, self.shards, fleet.agent_topics)]
+
+    @property
+    def vouch_file(self) -> Path:
+        """Where the fleet names the policy nodes it restarted, for the simulator: only their
+        new publishers may replace registered ones (publisher_registry; a private folder)."""
+        return self.workdir / "vouched"
 
     def discard(self) -> None:
         shutil.rmtree(self.workdir, ignore_errors=True)
@@ -118,10 +125,11 @@ def resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
         weights = str(DEFAULT_WEIGHTS)
     if weights:
         path = Path(weights).expanduser().resolve()
-        from mapf_gpt_core.model import read_checkpoint
+        from mapf_gpt_core.checkpoint import read_checkpoint
         read_checkpoint(path)  # fail here, clearly, rather than in every policy node
         return str(path), f"{path}"
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
     log.warning(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a "
                 f"RANDOM initialisation of preset {policy.preset} (seed {policy.seed}). Its "
                 f"actions are meaningless; pass --weights FILE for a trained model.")
@@ -148,7 +156,7 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     """The FleetPlan of `config` (see the module docstring for what it raises)."""
     from mapf_gpt_ros.nodecli import argv_of
     from mapf_gpt_ros.environment import fleet_environment, interface_profile
-    from mapf_gpt_ros.naming import NamespaceError, fleet_namespace
+    from mapf_gpt_ros.naming import NamespaceError, agent_name, fleet_namespace, in_namespace, shard_name
 
     parts = config.parts()
     instance_options: InstanceOptions = parts[InstanceOptions]
@@ -190,6 +198,9 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
             raise FleetOptionError(str(exc)) from None
     n = int(instance.num_agents)
     shards = sim_options.shards_for(n)
+    if fleet.lifecycle and shards:
+        raise FleetOptionError(f"--lifecycle manages per-agent nodes: give --shards 0 "
+                               f"({n} agents would run as {shards} shards)")
     try:
         namespace = fleet_namespace(fleet.namespace)
     except NamespaceError as exc:
@@ -240,27 +251,30 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
                 "--output", str(plan.result_json),
                 "--expect-recorder", "true" if fleet.record else "false",
                 "--publish-clock", "true" if fleet.use_sim_time else "false",
-                "--agent-topics", "true" if plan.agent_topics else "false", *ros_ns]
+                "--agent-topics", "true" if plan.agent_topics else "false",
+                "--vouch-file", str(plan.vouch_file), *ros_ns]
     plan.processes.append(ProcessSpec("simulator", sim_argv, "simulator"))
     if reload_options.weights_dir:
         reload_options = dataclasses.replace(
             reload_options, weights_dir=str(Path(reload_options.weights_dir).expanduser().resolve()))
     common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
     common += ["--num-agents", str(n)]
+    if fleet.lifecycle:
+        common += ["--lifecycle", "true"]
     if shards == 0:
         for lo in range(0, n, per_process):
             ids = list(range(lo, min(n, lo + per_process)))
             flag = ["--agent-id", str(ids[0])] if len(ids) == 1 else ["--agent-ids", *map(str, ids)]
             name = f"policy_agent_{ids[0]}" if len(ids) == 1 else f"policy_agents_{ids[0]}-{ids[-1]}"
             plan.processes.append(ProcessSpec(name, [py, "-m", POLICY_MODULE, *flag, *common, *ros_ns],
-                                              "policy"))
+                                              "policy", [in_namespace(namespace, agent_name(i, n)) for i in ids]))
     else:
         for s in range(shards):
             plan.processes.append(ProcessSpec(
                 f"policy_shard_{s}", [py, "-m", POLICY_MODULE, "--shard-id", str(s), "--num-shards",
                                       str(shards), "--agent-topics",
                                       "true" if plan.agent_topics else "false", *common, *ros_ns],
-                "policy"))
+                "policy", [in_namespace(namespace, shard_name(s, shards))]))
     if fleet.record:
         plan.processes.append(ProcessSpec(
             "recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(fleet.record).resolve()), *ros_ns],

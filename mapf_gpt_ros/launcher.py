@@ -85,7 +85,7 @@ class _Console(logging.Handler):
 def main(args) -> int:
     from mapf_gpt_core.commands.outputs import report
     from mapf_gpt_core.fileio import OutputError
-    from mapf_gpt_core.model import CheckpointError
+    from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_ros.fleet import Fleet, FleetError, log
     from mapf_gpt_ros.fleet_config import FleetConfig
     from mapf_gpt_ros.fleet_options import FleetOptionError

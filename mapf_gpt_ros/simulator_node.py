@@ -29,6 +29,7 @@ from rclpy.node import Node
 from mapf_gpt_core.commands.options import InstanceOptions
 from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.config import option
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fileio import OutputError, atomic_write_json, check_writable
 from mapf_gpt_msgs.msg import (ActionArray, AgentAction, AgentGoals, AgentObservation,
@@ -43,7 +44,7 @@ from mapf_gpt_ros.geometry import GeometryPublisher, parse_origin
 from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, check_not_taken, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
 from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
-from mapf_gpt_ros.publisher_registry import PublisherRegistry
+from mapf_gpt_ros.publisher_registry import MatchCounter, PublisherRegistry
 from nav_msgs.msg import OccupancyGrid
 
 
@@ -72,7 +73,7 @@ COMMAND = NodeCommand(
 )
 
 
-class InstanceError(ValueError):
+class InstanceError(MapfGptError, ValueError):
     """The map, scen or agent count of the parameters make no instance."""
 
 
@@ -160,13 +161,15 @@ class SimulatorNode(Node):
             from rosgraph_msgs.msg import Clock
 
             self.clock_pub = self.create_publisher(Clock, qos.CLOCK_TOPIC, qos.CLOCK_QOS)
+        self.matches = MatchCounter()  # publishers ever matched per action topic (the registry's)
         if self.num_shards == 0:
             self.bounds = None
             self.obs_pubs = [self.create_publisher(
                 AgentObservation, agent_topic(i, n, "observation"), qos.STEP_QOS) for i in range(n)]
             self.act_subs = [self.create_subscription(
                 AgentAction, agent_topic(i, n, "action"),
-                lambda msg, i=i: self._on_agent_action(i, msg), qos.ACTION_QOS) for i in range(n)]
+                lambda msg, i=i: self._on_agent_action(i, msg), qos.ACTION_QOS,
+                event_callbacks=self.matches.callbacks(i)) for i in range(n)]
         else:
             k = self.num_shards
             self.bounds = shard_bounds(n, k)
@@ -174,7 +177,8 @@ class SimulatorNode(Node):
                 ObservationArray, shard_topic(s, k, "observation"), qos.STEP_QOS) for s in range(k)]
             self.act_subs = [self.create_subscription(
                 ActionArray, shard_topic(s, k, "action"),
-                lambda msg, s=s: self._on_shard_action(s, msg), qos.ACTION_QOS) for s in range(k)]
+                lambda msg, s=s: self._on_shard_action(s, msg), qos.ACTION_QOS,
+                event_callbacks=self.matches.callbacks(s)) for s in range(k)]
         self.inbox = ActionInbox(n, self.bounds)
         self.goal_subs = []
         if self.goal_queue is not None:
@@ -185,7 +189,9 @@ class SimulatorNode(Node):
                 self.goal_subs += [self.create_subscription(
                     AgentGoals, agent_topic(i, n, "goals"), lambda msg, i=i: self._on_goals(i, msg),
                     qos.ACTION_QOS) for i in range(n)]
-        self.registry = PublisherRegistry(self, self.act_subs)  # registered in wait_for_peers
+        self.registry = PublisherRegistry(self, self.act_subs,  # registered in wait_for_peers
+                                          vouch_file=self.node_options.vouch_file or None,
+                                          matches=self.matches)
         self.waiter = None
         self._housekeeping = time.monotonic()
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -388,6 +394,7 @@ class SimulatorNode(Node):
             self._housekeeping = time.monotonic()
             executor.spin_once(timeout_sec=0)
         while not self.stop_requested:
+            self.registry.poll()  # a policy node that left is seen even when nothing comes
             if self.inbox.received[live].all():
                 return
             remaining = deadline - time.monotonic()

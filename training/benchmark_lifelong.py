@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS_DIR = ROOT / "benchmarks" / "maps" / "pogema" / "lmapf"
 PUBLISHED_DIR = ROOT / "benchmarks" / "published" / "lmapf"
@@ -68,7 +69,10 @@ LIFELONG_SUITES: dict[str, LifelongSuite] = {s.name: s for s in (
 )}
 
 
-class LifelongBenchmarkError(ValueError):
+DEFAULT_OUT = "out/benchmark-lifelong"
+
+
+class LifelongBenchmarkError(MapfGptError, ValueError):
     """A lifelong benchmark request that cannot run (suite, agents, algorithm, files)."""
 
 
@@ -391,39 +395,31 @@ def run_tasks(tasks, settings: LifelongSettings, writer, workers: int, progress:
 
 def main(args) -> int:
     """`mapf-gpt benchmark --lifelong` (the options of training.benchmark.add_arguments)."""
-    from mapf_gpt_core.expert.lifelong_search import SearchError
-    from mapf_gpt_core.model import CheckpointError
-    from training.benchmark import (BenchmarkError, ResultsWriter, check_settings, finished_keys,
-                                    parse_agents, weights_and_id)
-    from training.benchmark_suites import SuiteError
+    from training.benchmark import ResultsWriter, check_settings, finished_keys, parse_agents, weights_and_id
 
-    try:
-        suites = [s.strip() for s in args.suite.split(",") if s.strip()]
-        if not suites:
-            raise LifelongBenchmarkError("--suite is empty")
-        for s in suites:
-            get_lifelong_suite(s)
-        agents = parse_agents(args.agents)
-        algorithms = parse_algorithms(args.algorithms or DEFAULT_ALGORITHMS)
-        if args.instances is not None and args.instances < 1:
-            raise LifelongBenchmarkError("--instances must be >= 1")
-        if args.workers < 1 or args.threads < 1:
-            raise LifelongBenchmarkError("--workers and --threads must be >= 1")
-        weights, weights_id = weights_and_id(args.weights, any(a.startswith("policy") for a in algorithms))
-        settings = LifelongSettings(weights, weights_id, bool(args.greedy), int(args.policy_seed),
-                                    int(args.threads), int(args.search_window),
-                                    int(args.search_iterations), int(args.search_neighbourhood))
-        settings.search_config()  # SearchError on bad settings
-        out = Path(args.out or "out/benchmark-lifelong")
-        out.mkdir(parents=True, exist_ok=True)
-        os.environ.setdefault(CACHE_ENV, str(out.resolve()))  # inherited by the workers
-        tasks = plan_tasks(suites, agents, args.instances, algorithms)
-        check_settings(out, settings)
-        results = out / "results.csv"
-        finished = finished_keys(results, COLUMNS)
-    except (LifelongBenchmarkError, BenchmarkError, SuiteError, CheckpointError, SearchError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    suites = [s.strip() for s in args.suite.split(",") if s.strip()]
+    if not suites:
+        raise LifelongBenchmarkError("--suite is empty")
+    for s in suites:
+        get_lifelong_suite(s)
+    agents = parse_agents(args.agents)
+    algorithms = parse_algorithms(args.algorithms or DEFAULT_ALGORITHMS)
+    if args.instances is not None and args.instances < 1:
+        raise LifelongBenchmarkError("--instances must be >= 1")
+    if args.workers < 1 or args.threads < 1:
+        raise LifelongBenchmarkError("--workers and --threads must be >= 1")
+    weights, weights_id = weights_and_id(args.weights, any(a.startswith("policy") for a in algorithms))
+    settings = LifelongSettings(weights, weights_id, bool(args.greedy), int(args.policy_seed),
+                                int(args.threads), int(args.search_window),
+                                int(args.search_iterations), int(args.search_neighbourhood))
+    settings.search_config()  # SearchError on bad settings
+    out = Path(args.out or DEFAULT_OUT)
+    out.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault(CACHE_ENV, str(out.resolve()))  # inherited by the workers
+    tasks = plan_tasks(suites, agents, args.instances, algorithms)
+    check_settings(out, settings)
+    results = out / "results.csv"
+    finished = finished_keys(results, COLUMNS)
     todo = [t for t in tasks if t.key(settings.weights_id) not in finished]
     print(f"lifelong: {len(tasks)} episodes requested, {len(tasks) - len(todo)} already in "
           f"{results}, running {len(todo)} with {args.workers} worker(s)"
@@ -436,12 +432,7 @@ def main(args) -> int:
     finally:
         writer.close()
     print(f"finished in {time.perf_counter() - t0:.1f} s", flush=True)
-    if not args.no_views:
-        from training.benchmark_lifelong_views import load_results, write_views
-
-        written = write_views(load_results(results), out)
-        print("wrote " + ", ".join(str(p) for p in written))
-    return 0
+    return 0  # training.benchmark_command then draws the views (benchmark_lifelong_views)
 
 
 def published_rows(suite_name: str, published_dir: str | None = None) -> list[dict]:

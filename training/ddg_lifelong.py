@@ -85,7 +85,7 @@ def ddg_pairs(instance, trajectory, actions, goals, settings: dict, seed: int):
     """DDG pairs of one lifelong episode: (tokens, actions, info) or (None, None, info)."""
     from mapf_gpt_core.expert import solve
     from mapf_gpt_core.instances import Instance
-    from training.generate import expert_options, expert_pairs
+    from training.expert_data import expert_options, expert_pairs
 
     d = settings["ddg"]
     ts, rises = window_rises(instance, trajectory, goals, d["stride"], d["fast"], seed)
@@ -114,7 +114,7 @@ def dagger_pairs(instance, trajectory, actions, goals, settings: dict, seed: int
     action towards the current goals."""
     from mapf_gpt_core.expert import paths_to_actions, solve
     from mapf_gpt_core.tokenizer import Tokenizer
-    from training.generate import expert_options
+    from training.expert_data import expert_options
 
     d = settings["ddg"]
     tok = Tokenizer(instance.grid)

@@ -18,7 +18,10 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from mapf_gpt_core.config import ConfigError, add_options, from_args, option
+from mapf_gpt_core.config import add_options, from_args, option
+from mapf_gpt_core.errors import OptionError
+from training.expert_data import build_shard, warm_up
+from training.shards import write_shard
 
 BACKENDS = ("processes", "ray")
 REQUIREMENT = "ray==2.*"
@@ -28,7 +31,7 @@ LOOPBACK = "127.0.0.1"
 _LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
-class RayUnavailable(ConfigError):
+class RayUnavailable(OptionError):
     """--backend ray without the ray package, or a Ray that cannot be started or reached."""
 
 
@@ -44,10 +47,10 @@ class CollectionBackend:
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
-            raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+            raise OptionError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.ray_address is not None:
             if not self.ray_address.strip():
-                raise ConfigError("--ray-address must not be empty")
+                raise OptionError("--ray-address must not be empty")
             self.backend = "ray"
 
     @property
@@ -99,7 +102,7 @@ class RaySession:
 
     def __init__(self, num_cpus: int, address: str | None = None):
         if address is None and num_cpus < 1:
-            raise ConfigError(f"a local Ray needs at least 1 CPU, got {num_cpus}")
+            raise OptionError(f"a local Ray needs at least 1 CPU, got {num_cpus}")
         self.num_cpus = num_cpus
         self.address = address
         self.owned = False
@@ -136,15 +139,13 @@ class RaySession:
 
 def _build_task(build, settings: dict, split: str, index: int):
     """One shard's pairs on a Ray worker (solver and kernels compiled once per worker)."""
-    from training.generate import warm_up
-
     warm_up(settings["solver"]["algorithm"])
     return build(settings, split, index)
 
 
 class RayShardPool:
     """Runs shard jobs `(root, settings, split, index)` as Ray tasks of `build(settings, split,
-    index) -> (tokens, actions, stats)` (training.generate.build_shard by default) and writes
+    index) -> (tokens, actions, stats)` (training.expert_data.build_shard by default) and writes
     each finished shard on the driver; iterate `pool(jobs)` for (split, manifest entry) in
     completion order, as the multiprocessing pool's imap_unordered gives them.
 
@@ -153,15 +154,11 @@ class RayShardPool:
     and recorded, and the next run resumes from them."""
 
     def __init__(self, build=None, stop: threading.Event | None = None):
-        if build is None:
-            from training.generate import build_shard as build
-        self.build = build
+        self.build = build or build_shard
         self.stop = stop
 
     def __call__(self, jobs):
         import ray
-
-        from training.shards import write_shard
 
         task = ray.remote(num_cpus=1)(_build_task)
         pending = {task.remote(self.build, settings, split, index): (root, split, index)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mapf_gpt_core.constants import NUM_ACTIONS, NUM_TOKENS, VOCAB_SIZE
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.fileio import (InputFileError, atomic_write, atomic_write_json, check_input_file,
                                   file_digest, read_json)
 MANIFEST = "manifest.json"
@@ -36,7 +37,7 @@ FORMAT_VERSION = 1
 SPLITS = ("train", "val")
 
 
-class DatasetError(ValueError):
+class DatasetError(MapfGptError, ValueError):
     """A dataset is missing, corrupt or does not match what was asked for."""
 
 

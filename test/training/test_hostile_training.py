@@ -149,7 +149,8 @@ def _config(*argv) -> TrainConfig:
 
 
 def test_options_a_resumed_run_would_ignore_are_refused(tmp_path):
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     _dataset(tmp_path / "data")
     init = tmp_path / "init.pt"
@@ -170,7 +171,8 @@ def test_options_a_resumed_run_would_ignore_are_refused(tmp_path):
 
 
 def test_a_run_started_from_weights_resumes_with_the_same_init_from(tmp_path):
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     _dataset(tmp_path / "data")
     init = tmp_path / "init.pt"
