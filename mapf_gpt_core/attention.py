@@ -15,8 +15,12 @@ bf16 kernel and the backward is:
 - for the last block's one query (`attention`), the float32 kernel on the saved bf16 inputs,
   output and log-sum-exp (a small cost: one query row).
 
-Everything else (float32, inference, CUDA, dropout) calls F.scaled_dot_product_attention
-exactly as before, so float32 and inference outputs are bit-identical.
+The last query in CPU inference (`attention` with gradients off) is two batched matmuls and a
+float32 softmax (`_rowwise_attention`): the flash kernel with one query row rounds a (batch,
+head) pair differently depending on how the batch's pairs fall on the threads, which made a
+row's logits depend on the rows batched with it. Everything else (full self-attention,
+training, CUDA, dropout) calls F.scaled_dot_product_attention exactly as before, so float32
+training outputs and gradients are bit-identical.
 """
 from __future__ import annotations
 
@@ -156,7 +160,20 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: floa
     """softmax(q k^T / sqrt(d)) v over (B, heads, T, d) tensors, every position seeing every key."""
     if _trains_bf16_on_cpu((q, k, v), dropout_p):
         return _Bf16ForwardFloat32Backward.apply(q, k, v)
+    if q.device.type == "cpu" and dropout_p == 0.0 and not torch.is_grad_enabled():
+        return _rowwise_attention(q, k, v)
     return F.scaled_dot_product_attention(q, k, v, attn_mask=None, dropout_p=dropout_p, is_causal=False)
+
+
+def _rowwise_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """CPU inference: the attention as two batched matmuls and a float32 softmax, each
+    (batch, head) pair computed alike whatever the batch holds. With few query rows (the last
+    block's one query) the CPU flash kernel rounds a pair differently depending on how the
+    batch's pairs fall on the threads (measured on an AVX2 machine with 2 threads: up to 1 ulp
+    in ~1% of outputs when the same rows came in another batch), so a row's logits would
+    depend on the rows batched with it."""
+    scores = torch.matmul(q, k.transpose(-1, -2)).float() * (q.shape[-1] ** -0.5)
+    return torch.matmul(torch.softmax(scores, dim=-1).to(v.dtype), v)
 
 
 def packed_attention(qkv: torch.Tensor, n_head: int, dropout_p: float = 0.0) -> torch.Tensor:

@@ -160,8 +160,13 @@ MLP_ROWS = 16384
 @dataclass(frozen=True, eq=False)
 class InferencePlan:
     """Two shortcuts for inference that give the plain forward's logits bit for bit on CPU
-    (LayerNorm, GELU and the CPU matmuls compute each row alike at any row count; tested in
-    test_model and test_decision_speed_paths):
+    for the same batch, and for a row in any batch of 12 rows or more (LayerNorm, GELU, the
+    last query's row-wise attention and the CPU matmuls compute each row alike at those row
+    counts; tested in test_model and test_decision_speed_paths, which CI runs on an AVX2 AMD
+    EPYC). Exception measured on the AVX2 machine (MKL 2024.2): a matmul of 1-11 rows
+    other than 4 and 8 takes another kernel and rounds some outputs differently, so a row's
+    logits in such a small batch differ from the same row's in a larger one by up to ~1e-6
+    (measured for the shipped weights, 2026-12-22):
 
     - Block 0's embedding x0 = wte[token] + wpe[position] and its q/k/v projection
       c_attn(ln_1(x0)) depend on (token, position) only: vocab_size x block_size rows (67 x 256)

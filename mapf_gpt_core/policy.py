@@ -140,7 +140,9 @@ class Policy:
     compile: wrap the model with torch.compile (slow first call; worth it for long runs).
     shortcuts: on CPU, compute each distinct token row once and run the model with its
     InferencePlan, built per weights (block 0 looked up in a table, the MLPs in row slices):
-    the same logits bit for bit. The plan alone is 1.09-1.19x faster for the shipped weights;
+    the same logits bit for bit wherever each batch the plain path and the shortcut run holds 12
+    rows or more (a batch of 1-11 rows, other than 4 or 8, may differ by up to ~1e-6 on
+    AVX2 CPUs: see model.InferencePlan). The plan alone is 1.09-1.19x faster for the shipped weights;
     distinct rows matter in open space (16,384 agents on an empty 2048x2048 map: about half
     the rows are distinct, 2x overall), not on mazes (benchmarks/results/decision.md).
     False runs every row through the plain forward (the yardstick in tests and benchmarks).
@@ -284,7 +286,8 @@ class Policy:
 
     def _all_logits(self, tokens: torch.Tensor) -> torch.Tensor:
         """(N, 5) float32 logits. With the shortcuts on CPU each distinct row is computed once:
-        a row's logits do not depend on the rows batched with it there (tested), and a large
+        a row's logits do not depend on the rows batched with it there in batches of 12 rows or
+        more (tested; see model.InferencePlan for smaller ones), and a large
         fleet in open space sees many identical observations."""
         distinct = None
         if self._cpu_shortcuts:  # tokens are checked to be < vocab_size: bytes when that fits

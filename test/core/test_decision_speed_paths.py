@@ -6,7 +6,9 @@ up, the MLPs in row slices) do less work.
 "Old path": a separate process with MAPF_GPT_KEEP_FREED_MEMORY=0 (glibc's default malloc, as
 before the fix), the old CPU batch size of 256 and the plain forward (no shortcuts); it writes its
 logits and seeded sampled actions for the same token rows, which this process compares bit for
-bit with the new path (the default Policy).
+bit with the new path (the default Policy). Every batch either path runs here holds well over 12
+rows: on AVX2 CPUs a matmul of 1-11 rows (other than 4 and 8) rounds differently, so below 12
+rows a row's logits are not bitwise those of the same row in a larger batch (model.InferencePlan).
 """
 from __future__ import annotations
 
