@@ -13,13 +13,17 @@ import time
 
 from rclpy.node import Node
 
+from mapf_gpt_core.policy import PolicyOutputError
+
 from mapf_gpt_msgs.msg import AgentAction, AgentObservation
 
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
+from mapf_gpt_ros.clock_watch import ClockWatch
 from mapf_gpt_ros.name_guard import refuse_taken_name
 from mapf_gpt_ros.naming import agent_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
+from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
 from mapf_gpt_ros.weights_reloader import WeightsReloader
 
 NAME_TOPIC = "~/action"  # the name check also looks for another publisher of this topic
@@ -31,7 +35,8 @@ class AgentPolicyNode(Node):
     CheckpointError when it cannot serve, NameTakenError when another fleet
     already serves this agent in this namespace."""
 
-    def __init__(self, agent: int, flags: dict, open_topics: bool = True, **node_kwargs):
+    def __init__(self, agent: int, flags: dict, open_topics: bool = True, share_with=None,
+                 **node_kwargs):
         own = {**flags, "agent_id": int(agent), "agent_ids": [int(agent)]}
         self.created = time.monotonic()
         super().__init__(agent_name(agent), parameter_overrides=COMMAND.overrides_for(own),
@@ -40,7 +45,12 @@ class AgentPolicyNode(Node):
         self.config.serving.check()
         self.agent = int(agent)
         self.batcher = None  # an AgentBatcher when several per-agent nodes share the process
-        self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload)
+        # `share_with`: a node of this process with the same policy options, whose model this
+        # one shares (its own sampler seed; a reload swaps only its own): 0.4 s less per node.
+        if share_with is not None and share_with.config.policy != self.config.policy:
+            share_with = None
+        self.reloader = WeightsReloader(self, self.config.policy, self.agent, self.config.reload,
+                                        share_with=None if share_with is None else share_with.reloader)
         self.obs_sub = None
         if open_topics:
             refuse_taken_name(self, self.created, NAME_TOPIC)  # before any topic exists
@@ -48,10 +58,14 @@ class AgentPolicyNode(Node):
 
     def open(self) -> None:
         """Create the topics and the reload entry points (after the name check)."""
+        self.matches = MatchCounter()
         self.act_pub = self.create_publisher(AgentAction, "~/action", qos.ACTION_QOS)
         self.obs_sub = self.create_subscription(AgentObservation, "~/observation",
-                                                self._on_observation, qos.STEP_QOS)
+                                                self._on_observation, qos.STEP_QOS,
+                                                event_callbacks=self.matches.callbacks(0))
+        self.sender = SenderGate(self, self.obs_sub, matches=self.matches)  # observations count only from the simulator
         self.reloader.attach()
+        self.clock_watch = ClockWatch(self)  # a /clock jumping back: one log line
         self.get_logger().info(f"serving agent {self.agent} with {self.reloader.weights_path} "
                                f"(checkpoint {self.policy.checkpoint_id})")
 
@@ -60,6 +74,10 @@ class AgentPolicyNode(Node):
         return self.reloader.policy
 
     def _on_observation(self, msg) -> None:
+        why = self.sender.refusal()
+        if why is not None:  # before its step is used for anything
+            self.get_logger().warning(f"ignored observation: {why}", throttle_duration_sec=5.0)
+            return
         if msg.agent_id != self.agent:
             self.get_logger().warning(f"ignored observation for agent {msg.agent_id} on agent "
                                       f"{self.agent}'s topic")
@@ -77,7 +95,11 @@ class AgentPolicyNode(Node):
             self.batcher.add(self, int(msg.step), tokens)
             return
         t0 = time.perf_counter()
-        actions, probabilities = self.policy.decide(tokens[None, :])
+        try:
+            actions, probabilities = self.policy.decide(tokens[None, :])
+        except PolicyOutputError as exc:  # the agent waits; the simulator counts it missed
+            self.get_logger().error(f"step {msg.step}: no action: {exc}", throttle_duration_sec=5.0)
+            return
         self.publish_action(int(msg.step), int(actions[0]), (time.perf_counter() - t0) * 1e3,
                             probabilities[0])
 

@@ -59,10 +59,10 @@ def _header(msg, stamp):
 
 
 def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = FRAME_ID,
-                      resolution: float = CELL_SIZE):
+                      resolution: float = CELL_SIZE, origin=(0.0, 0.0)):
     """nav_msgs/OccupancyGrid of a (H, W) bool grid (True = obstacle): 100 occupied, 0 free,
     `resolution` m cells, data row-major with cell (row, col) at index row * W + col (so +x
-    is +col and +y is +row, origin at the map's corner)."""
+    is +col and +y is +row), the map's corner at `origin` (x, y) metres."""
     from nav_msgs.msg import OccupancyGrid
 
     grid = np.asarray(grid, dtype=bool)
@@ -74,6 +74,7 @@ def grid_to_occupancy(grid: np.ndarray, stamp=None, frame_id: str = FRAME_ID,
         msg.header.stamp = stamp
     msg.info.resolution = float(resolution)
     msg.info.height, msg.info.width = int(grid.shape[0]), int(grid.shape[1])
+    msg.info.origin.position.x, msg.info.origin.position.y = (float(v) for v in origin)
     msg.info.origin.orientation.w = 1.0
     msg.data = array.array("b", np.where(grid, OCCUPIED, FREE).astype(np.int8).tobytes())
     return msg
@@ -226,7 +227,9 @@ def read_action_array(msg) -> tuple[np.ndarray, np.ndarray]:
 
 def make_fleet_state(step: int, positions: np.ndarray, goals: np.ndarray, on_goal: np.ndarray,
                      executed_actions: np.ndarray | None, status: int, missed: int = 0,
-                     rejected: int = 0, late: int = 0, step_latency_ms: float = 0.0, stamp=None):
+                     rejected: int = 0, late: int = 0, step_latency_ms: float = 0.0, stamp=None,
+                     goals_reached: np.ndarray | None = None):
+    """goals_reached: lifelong episodes' goals reached per agent (None: one-shot)."""
     from mapf_gpt_msgs.msg import FleetState
 
     positions = np.asarray(positions)
@@ -242,6 +245,10 @@ def make_fleet_state(step: int, positions: np.ndarray, goals: np.ndarray, on_goa
     msg.executed_actions = _u8(executed_actions if executed_actions is not None else [])
     msg.missed_actions, msg.rejected_messages, msg.late_messages = int(missed), int(rejected), int(late)
     msg.step_latency_ms = float(step_latency_ms)
+    if goals_reached is not None:
+        reached = np.asarray(goals_reached, dtype=np.int64)
+        msg.goals_reached = _u32(reached)
+        msg.total_goals_reached = int(reached.sum())
     return msg
 
 
@@ -265,6 +272,8 @@ def read_fleet_state(msg) -> dict:
         "on_goal": on_goal, "executed_actions": executed,
         "missed_actions": int(msg.missed_actions), "rejected_messages": int(msg.rejected_messages),
         "late_messages": int(msg.late_messages), "step_latency_ms": float(msg.step_latency_ms),
+        "goals_reached": _as_np(msg.goals_reached, np.uint32).astype(np.int64),
+        "total_goals_reached": int(msg.total_goals_reached),
     }
 
 
@@ -285,6 +294,10 @@ def make_episode_result(status: int, metrics: dict, stamp=None):
     msg.late_messages = int(metrics["late_messages"])
     msg.mean_step_latency_ms = float(metrics["mean_step_latency_ms"])
     msg.max_step_latency_ms = float(metrics["max_step_latency_ms"])
+    if "avg_throughput" in metrics:
+        msg.lifelong = True
+        msg.goals_reached = int(metrics["goals_reached"])
+        msg.throughput = float(metrics["avg_throughput"])
     return msg
 
 
@@ -297,4 +310,6 @@ def read_episode_result(msg) -> dict:
         "late_messages": int(msg.late_messages),
         "mean_step_latency_ms": float(msg.mean_step_latency_ms),
         "max_step_latency_ms": float(msg.max_step_latency_ms),
+        **({"goals_reached": int(msg.goals_reached), "avg_throughput": float(msg.throughput)}
+           if msg.lifelong else {}),
     }

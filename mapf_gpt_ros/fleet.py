@@ -136,6 +136,8 @@ class Fleet:
             self.stop()
             raise
         roles = [c.role for c in self.children]
+        if self.options.lifecycle:
+            self._bring_up()
         log.info(f"started {len(self.children)} processes (1 simulator, {roles.count('policy')} policy"
                  f"{', 1 recorder' if 'recorder' in roles else ''}"
                  f"{', 1 marker node' if 'markers' in roles else ''})")
@@ -173,6 +175,9 @@ class Fleet:
                 if self.options.restart_policy_nodes and c.restarts < MAX_RESTARTS:
                     c.restarts += 1
                     log.info(f"{c.name} exited with {rc}; restarting ({c.restarts}/{MAX_RESTARTS})")
+                    from mapf_gpt_ros.publisher_registry import vouch
+                    spec = next(s for s in self.plan.processes if s.name == c.name)
+                    vouch(self.plan.vouch_file, spec.node_names)  # before it starts: see publisher_registry
                     c.start()
                 elif not c.reported:
                     c.reported = True
@@ -254,8 +259,10 @@ class Fleet:
         m = record["metrics"]
         return FleetResult(
             status=record["status"], metrics=m,
-            trajectories=np.asarray(record["trajectory"], dtype=np.int64),
-            actions=np.asarray(record["actions"], dtype=np.int64).reshape(-1, plan.num_agents),
+            # a lifelong fleet keeps no trajectory (its --stream file has the steps)
+            trajectories=np.asarray(record.get("trajectory", np.zeros((0, plan.num_agents, 2))),
+                                    dtype=np.int64),
+            actions=np.asarray(record.get("actions", []), dtype=np.int64).reshape(-1, plan.num_agents),
             missed_actions=int(m["missed_actions"]), rejected_messages=int(m["rejected_messages"]),
             late_messages=int(m["late_messages"]), startup_seconds=startup, wall_seconds=wall,
             failures=list(self.failures), interrupted=self.interrupted is not None, record=record)
@@ -265,6 +272,34 @@ class Fleet:
             rc = c.poll()
             if (c.role != "policy" and rc not in (0, None)) or any(c.name in f for f in self.failures):
                 log.error(f"--- last lines of {c.log_path} ---\n{c.tail()}")
+
+    # ------------------------------------------------------------------ lifecycle
+    def transition(self, agents, transition: str, timeout: float = 60.0) -> dict:
+        """With --lifecycle: `transition` (configure, activate, deactivate, cleanup) on the
+        policy nodes of `agents` (ids) -> {agent id: (success, message)}."""
+        from mapf_gpt_ros.graph_client import client_node
+        from mapf_gpt_ros.lifecycle_driver import change_states
+        from mapf_gpt_ros.naming import agent_name
+
+        if not self.options.lifecycle:
+            raise FleetError(["the policy nodes are not managed: start the fleet with lifecycle=True"])
+        names = {agent_name(a): int(a) for a in agents}
+        with client_node(self.plan.namespace, self.plan.env, "mapf_gpt_lifecycle") as (node, executor):
+            answers = change_states(node, executor, list(names), transition, timeout)
+        return {names[name]: answer for name, answer in answers.items()}
+
+    def _bring_up(self) -> None:
+        """configure, then activate, every managed policy node (failures go to the list)."""
+        agents = range(self.plan.num_agents)
+        for transition in ("configure", "activate"):
+            answers = self.transition(agents, transition, timeout=max(60.0, self.config.startup_timeout))
+            bad = {a: why for a, (ok, why) in answers.items() if not ok}
+            if bad:
+                first = min(bad)
+                self.failures.append(f"{len(bad)} policy nodes did not {transition} "
+                                     f"(agent_{first}: {bad[first]})")
+                return
+            log.info(f"{transition}d {len(answers)} managed policy nodes")
 
     # ------------------------------------------------------------------ reload
     def reload(self, path: str, from_step: int = 0, *, expect: int | None = None,
@@ -283,7 +318,7 @@ class Fleet:
     # ------------------------------------------------------------------ stop
     def stop(self) -> None:
         """End every process (SIGINT, then SIGKILL after a grace period), restore the signal
-        handlers, and remove the work folder after a clean run without --log-dir."""
+        handlers, and remove the work folder (unless it holds the only copy of the result)."""
         if self._stopped:
             return
         self._stopped = True
@@ -293,8 +328,7 @@ class Fleet:
             for s, h in self._old_handlers.items():
                 signal.signal(s, h)
             self._old_handlers = {}
-            clean = self._result is not None and self._result.ok
-            if clean and self.options.log_dir is None:
-                self.plan.discard()  # kept (logs, weights) when something failed
-            elif self._result is None and self._started is None:
-                self.plan.discard()  # never started: nothing to look at
+            # The work folder goes on every path (the failing nodes' last log lines were printed;
+            # --log-dir keeps logs), unless it holds the only copy of the simulator's result.
+            if not any("the simulator's result is kept in" in f for f in self.failures):
+                self.plan.discard()
