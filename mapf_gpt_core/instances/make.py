@@ -29,8 +29,9 @@ def make_instance(map_spec, num_agents: int, seed: int = 0, scen=None, max_dista
 
     With `scen`, the first `num_agents` agents of that file on `map_spec` (or, when `map_spec`
     is None, on the map file the scen names, looked up beside the scen). Without, a generated
-    instance on `load_map(map_spec, seed)`."""
-    check_agent_count(num_agents)
+    instance on `load_map(map_spec, seed)`. `num_agents` None: every agent line of the scen."""
+    if num_agents is not None or scen is None:
+        check_agent_count(num_agents)
     if scen is not None:
         data = read_scen(scen, num_agents)
         if map_spec is None:
