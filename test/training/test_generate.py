@@ -248,10 +248,15 @@ def test_workers_stop_with_the_main_process(tmp_path, sig):
         time.sleep(0.2)
         workers = _children(proc.pid)
     assert len(workers) == 2, proc.communicate(timeout=30)
-    busy_by = time.time() + 120  # they are working on shards once the first one is written
-    while time.time() < busy_by and not list(out.glob("train/*.npy")) and proc.poll() is None:
+    def recorded() -> int:  # shards the manifest lists: the workers are past their first ones
+        try:
+            return len(json.loads((out / shards.MANIFEST).read_text())["splits"]["train"]["shards"])
+        except (OSError, ValueError, KeyError):
+            return 0
+    busy_by = time.time() + 120
+    while time.time() < busy_by and not recorded() and proc.poll() is None:
         time.sleep(0.05)
-    assert list(out.glob("train/*.npy")), "no worker wrote a shard in 120 s"
+    assert recorded(), "no shard recorded in 120 s"
     proc.send_signal(getattr(signal, sig))
     _, stderr = proc.communicate(timeout=60)
     if sig == "SIGTERM":
