@@ -41,10 +41,13 @@ def test_managed_nodes_pause_and_resume(ros, helpers, tmp_path):
     get_state = node.create_client(GetState, "/agent_1/get_state")
 
     def state_of() -> str:
+        deadline = time.monotonic() + 60
+        while not get_state.service_is_ready() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)  # (a request sent before the match is lost)
         future = get_state.call_async(GetState.Request())
-        deadline = time.monotonic() + 30
         while not future.done() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
+        assert future.done(), "agent_1/get_state did not answer in 60 s"
         return future.result().current_state.label
 
     def wait_steps(k: int) -> int:
