@@ -45,19 +45,13 @@ import numpy as np
 from numba import njit, prange
 
 from mapf_gpt_core.maps import connected_components
+# (VALUE_LIMIT and TOKEN_ABOVE are named here too, for importers of this module)
+from mapf_gpt_core.costtogo_values import (TOKEN_ABOVE, TOKEN_BELOW, TOKEN_UNDEFINED,  # noqa: F401
+                                          TOKEN_ZERO, VALUE_LIMIT, WINDOW_RADIUS, WINDOW_SIDE,
+                                          encode_value, greedy_bits)
+from mapf_gpt_core.numba_cache import drop_stale
 
-WINDOW_RADIUS = 5
-WINDOW_SIDE = 2 * WINDOW_RADIUS + 1
-WINDOW_CELLS = WINDOW_SIDE * WINDOW_SIDE
-VALUE_LIMIT = 20
-TOKEN_ZERO = 20  # token of the value 0
-TOKEN_UNDEFINED = 41  # -80
-TOKEN_BELOW = 42  # -40
-TOKEN_ABOVE = 43  # +40
-
-# Window positions of the four neighbours of the centre, in greedy-bit order (up, down, left,
-# right); the first is the most significant bit.
-_UP, _DOWN, _LEFT, _RIGHT = 49, 71, 59, 61
+drop_stale("costtogo")  # this module compiles costtogo_values.py's kernels into its own
 
 MODE_MANHATTAN, MODE_UNREACHABLE, MODE_PATCH = 0, 1, 2
 _UNDEF = -1  # patch value: obstacle, off the map or not connected to the goal
@@ -67,37 +61,6 @@ _INF = np.int64(1) << 40
 PATCH_SLACK = 20  # cells of patch beyond the window on each side
 FIRST_MARGIN = 8  # initial margin of the BFS box around goal and patch (grows x4)
 DEFAULT_MEMORY_BUDGET = 512 * 2**20
-
-
-@njit(cache=True, inline="always")
-def encode_value(d: int, m: int) -> int:
-    """Token of a window cell with distance d (-1 = undefined) seen by an agent at distance m."""
-    if d < 0:
-        return TOKEN_UNDEFINED
-    if m < 0:
-        return TOKEN_BELOW  # quirk: the reference subtracts its "unreachable" marker
-    v = d - m
-    if v > VALUE_LIMIT:
-        return TOKEN_ABOVE
-    if v < -VALUE_LIMIT:
-        return TOKEN_BELOW
-    return v + TOKEN_ZERO
-
-
-@njit(cache=True, inline="always")
-def greedy_bits(window: np.ndarray) -> int:
-    """4-bit up/down/left/right mask of moves that strictly decrease the distance, read from an
-    encoded window row (adjacent cells differ by at most 1, so 'decrease' is token 19)."""
-    bits = 0
-    if window[_UP] == TOKEN_ZERO - 1:
-        bits |= 8
-    if window[_DOWN] == TOKEN_ZERO - 1:
-        bits |= 4
-    if window[_LEFT] == TOKEN_ZERO - 1:
-        bits |= 2
-    if window[_RIGHT] == TOKEN_ZERO - 1:
-        bits |= 1
-    return bits
 
 
 # --- static map data ---------------------------------------------------------------------

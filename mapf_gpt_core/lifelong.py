@@ -31,13 +31,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.maps import connected_components
 from mapf_gpt_core.simulator import Simulator, _as_positions
 
 UNBOUNDED = None  # max_episode_steps of an episode that never ends
 
 
-class GoalError(ValueError):
+class GoalError(MapfGptError, ValueError):
     """A goal the lifelong rules cannot accept (off the map, on an obstacle, unreachable from
     the agent, an empty sequence, an agent that does not exist). The message names it."""
 
@@ -227,10 +228,13 @@ class GoalQueue:
         raise AttributeError(name)
 
     def stream(self, grid, starts, components: Components) -> "GoalQueue":
-        self._grid = np.asarray(grid, dtype=bool)
-        self._components = components
-        self._start_labels = components.labels[starts[:, 0], starts[:, 1]].copy()
-        self._queues = [deque() for _ in range(len(starts))]
+        """Bind to the episode (again: goals pushed before it started are kept; the fallback
+        starts afresh)."""
+        if self._bound is None or len(self._queues) != len(starts):
+            self._grid = np.asarray(grid, dtype=bool)
+            self._components = components
+            self._start_labels = components.labels[starts[:, 0], starts[:, 1]].copy()
+            self._queues = [deque() for _ in range(len(starts))]
         self._fallback = self.fallback.stream(grid, starts, components)
         self._bound = True
         return self

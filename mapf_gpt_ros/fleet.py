@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.fileio import OutputError, atomic_write_json
 from mapf_gpt_ros.fleet_config import FleetConfig
 from mapf_gpt_ros.fleet_options import MAX_RESTARTS, FleetOptions
@@ -42,7 +43,7 @@ log.addHandler(logging.NullHandler())
 POLL_S = 0.05
 
 
-class FleetError(RuntimeError):
+class FleetError(MapfGptError, RuntimeError):
     """The fleet produced no result (the simulator wrote none); `failures` says why."""
 
     def __init__(self, failures: list[str]):
@@ -174,6 +175,9 @@ class Fleet:
                 if self.options.restart_policy_nodes and c.restarts < MAX_RESTARTS:
                     c.restarts += 1
                     log.info(f"{c.name} exited with {rc}; restarting ({c.restarts}/{MAX_RESTARTS})")
+                    from mapf_gpt_ros.publisher_registry import vouch
+                    spec = next(s for s in self.plan.processes if s.name == c.name)
+                    vouch(self.plan.vouch_file, spec.node_names)  # before it starts: see publisher_registry
                     c.start()
                 elif not c.reported:
                     c.reported = True
@@ -255,8 +259,10 @@ class Fleet:
         m = record["metrics"]
         return FleetResult(
             status=record["status"], metrics=m,
-            trajectories=np.asarray(record["trajectory"], dtype=np.int64),
-            actions=np.asarray(record["actions"], dtype=np.int64).reshape(-1, plan.num_agents),
+            # a lifelong fleet keeps no trajectory (its --stream file has the steps)
+            trajectories=np.asarray(record.get("trajectory", np.zeros((0, plan.num_agents, 2))),
+                                    dtype=np.int64),
+            actions=np.asarray(record.get("actions", []), dtype=np.int64).reshape(-1, plan.num_agents),
             missed_actions=int(m["missed_actions"]), rejected_messages=int(m["rejected_messages"]),
             late_messages=int(m["late_messages"]), startup_seconds=startup, wall_seconds=wall,
             failures=list(self.failures), interrupted=self.interrupted is not None, record=record)
@@ -312,7 +318,7 @@ class Fleet:
     # ------------------------------------------------------------------ stop
     def stop(self) -> None:
         """End every process (SIGINT, then SIGKILL after a grace period), restore the signal
-        handlers, and remove the work folder after a clean run without --log-dir."""
+        handlers, and remove the work folder (unless it holds the only copy of the result)."""
         if self._stopped:
             return
         self._stopped = True
@@ -322,8 +328,7 @@ class Fleet:
             for s, h in self._old_handlers.items():
                 signal.signal(s, h)
             self._old_handlers = {}
-            clean = self._result is not None and self._result.ok
-            if clean and self.options.log_dir is None:
-                self.plan.discard()  # kept (logs, weights) when something failed
-            elif self._result is None and self._started is None:
-                self.plan.discard()  # never started: nothing to look at
+            # The work folder goes on every path (the failing nodes' last log lines were printed;
+            # --log-dir keeps logs), unless it holds the only copy of the simulator's result.
+            if not any("the simulator's result is kept in" in f for f in self.failures):
+                self.plan.discard()

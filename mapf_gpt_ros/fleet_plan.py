@@ -21,6 +21,7 @@ from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions
 from mapf_gpt_core.fileio import check_distinct, check_writable, check_writable_folder
+from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fake_robots import FakeRobotOptions
@@ -29,6 +30,7 @@ from mapf_gpt_ros.fleet_config import FleetConfig
 from mapf_gpt_ros.robots_options import RobotsOptions, fake_robots_argv, world_argv
 from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, FleetOptionError, FleetOptions,
                                         ReloadOptions, SimulatorOptions, agent_topics_on)
+from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 
 POLICY_MODULE = "mapf_gpt_ros.policy_node"
 SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
@@ -43,6 +45,7 @@ class ProcessSpec:
     name: str        # also its log file's name
     argv: list[str]
     role: str        # simulator | policy | recorder | markers
+    node_names: list[str] = field(default_factory=list)  # a policy process's nodes, fully qualified
 
 
 @dataclass
@@ -76,8 +79,14 @@ class FleetPlan:
         return [f"{self.num_agents} agents on {spec} ({self.mode}, shield {shield}), namespace "
                 f"{self.namespace}, weights: {self.weights_text}, domain "
                 f"{self.env.get('ROS_DOMAIN_ID', '0')}, {where}, logs in {self.log_dir}"
-                + ("" if fleet.log_dir else " (removed after a clean run)"),
+                + ("" if fleet.log_dir else " (removed at the end; --log-dir keeps them)"),
                 topics_line(self.num_agents, self.shards, fleet.agent_topics)]
+
+    @property
+    def vouch_file(self) -> Path:
+        """Where the fleet names the policy nodes it restarted, for the simulator: only their
+        new publishers may replace registered ones (publisher_registry; a private folder)."""
+        return self.workdir / "vouched"
 
     def discard(self) -> None:
         shutil.rmtree(self.workdir, ignore_errors=True)
@@ -116,10 +125,11 @@ def resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
         weights = str(DEFAULT_WEIGHTS)
     if weights:
         path = Path(weights).expanduser().resolve()
-        from mapf_gpt_core.model import read_checkpoint
+        from mapf_gpt_core.checkpoint import read_checkpoint
         read_checkpoint(path)  # fail here, clearly, rather than in every policy node
         return str(path), f"{path}"
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
     log.warning(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a "
                 f"RANDOM initialisation of preset {policy.preset} (seed {policy.seed}). Its "
                 f"actions are meaningless; pass --weights FILE for a trained model.")
@@ -146,7 +156,7 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     """The FleetPlan of `config` (see the module docstring for what it raises)."""
     from mapf_gpt_ros.nodecli import argv_of
     from mapf_gpt_ros.environment import fleet_environment, interface_profile
-    from mapf_gpt_ros.naming import NamespaceError, fleet_namespace
+    from mapf_gpt_ros.naming import NamespaceError, agent_name, fleet_namespace, in_namespace, shard_name
 
     parts = config.parts()
     instance_options: InstanceOptions = parts[InstanceOptions]
@@ -155,9 +165,18 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     sim_options: SimulatorOptions = parts[SimulatorOptions]
     shield: ShieldConfig = parts[ShieldConfig]
     fleet: FleetOptions = parts[FleetOptions]
-    for name in ("agents", "max_steps"):
-        if getattr(instance_options, name) < 1:
-            raise FleetOptionError(f"--{name.replace('_', '-')} must be >= 1")
+    lifelong: LifelongOptions = parts[LifelongOptions]
+    lifelong_fleet: LifelongFleetOptions = parts[LifelongFleetOptions]
+    if instance_options.agents < 1:
+        raise FleetOptionError("--agents must be >= 1")
+    if instance_options.max_steps < (0 if lifelong.lifelong else 1):
+        raise FleetOptionError("--max-steps must be >= 1 (>= 0 with --lifelong: 0 runs until stopped)")
+    if lifelong_fleet.stream is not None:
+        if not lifelong.lifelong:
+            raise FleetOptionError("--stream needs --lifelong")
+        check_writable(lifelong_fleet.stream, "--stream")
+    if lifelong.lifelong and config.part(RobotsOptions).world != "simulator":
+        raise FleetOptionError("--lifelong runs with --world simulator only")
     # before the instance, the weights or any process: a result that cannot be written, or that
     # would overwrite an input, is refused
     check_distinct({"--output": fleet.output, "--record": fleet.record, "--log-dir": fleet.log_dir},
@@ -172,6 +191,11 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
         instance = instance_options.make()
     except (ValueError, OSError) as exc:  # make_instance's user errors: bad map, scen, agents
         raise FleetOptionError(str(exc)) from None
+    if lifelong.lifelong:   # a bad --goals file is refused before any process starts
+        try:
+            lifelong.make(instance, instance_options.seed)
+        except (ValueError, OSError) as exc:
+            raise FleetOptionError(str(exc)) from None
     n = int(instance.num_agents)
     shards = sim_options.shards_for(n)
     if fleet.lifecycle and shards:
@@ -212,13 +236,23 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
     ros_ns = ros_arguments(namespace, fleet.use_sim_time)
+    node_lifelong = []
+    if lifelong.lifelong:
+        if lifelong.goals:
+            lifelong = dataclasses.replace(lifelong, goals=str(Path(lifelong.goals).resolve()))
+        if lifelong_fleet.stream:
+            lifelong_fleet = dataclasses.replace(lifelong_fleet,
+                                                 stream=str(Path(lifelong_fleet.stream).resolve()))
+        node_lifelong = argv_of(lifelong, lifelong_fleet)
     robots = config.part(RobotsOptions)
     sim_argv = [*world_argv(py, robots, config.part(ExecutionOptions), SIMULATOR_MODULE),
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
+                *node_lifelong,
                 "--output", str(plan.result_json),
                 "--expect-recorder", "true" if fleet.record else "false",
                 "--publish-clock", "true" if fleet.use_sim_time else "false",
-                "--agent-topics", "true" if plan.agent_topics else "false", *ros_ns]
+                "--agent-topics", "true" if plan.agent_topics else "false",
+                "--vouch-file", str(plan.vouch_file), *ros_ns]
     plan.processes.append(ProcessSpec("simulator", sim_argv, "simulator"))
     if reload_options.weights_dir:
         reload_options = dataclasses.replace(
@@ -233,14 +267,14 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
             flag = ["--agent-id", str(ids[0])] if len(ids) == 1 else ["--agent-ids", *map(str, ids)]
             name = f"policy_agent_{ids[0]}" if len(ids) == 1 else f"policy_agents_{ids[0]}-{ids[-1]}"
             plan.processes.append(ProcessSpec(name, [py, "-m", POLICY_MODULE, *flag, *common, *ros_ns],
-                                              "policy"))
+                                              "policy", [in_namespace(namespace, agent_name(i, n)) for i in ids]))
     else:
         for s in range(shards):
             plan.processes.append(ProcessSpec(
                 f"policy_shard_{s}", [py, "-m", POLICY_MODULE, "--shard-id", str(s), "--num-shards",
                                       str(shards), "--agent-topics",
                                       "true" if plan.agent_topics else "false", *common, *ros_ns],
-                "policy"))
+                "policy", [in_namespace(namespace, shard_name(s, shards))]))
     if fleet.record:
         plan.processes.append(ProcessSpec(
             "recorder", [py, "-m", RECORDER_MODULE, "--output", str(Path(fleet.record).resolve()), *ros_ns],

@@ -16,6 +16,8 @@ import time
 import numpy as np
 from rclpy.node import Node
 
+from mapf_gpt_core.policy import PolicyOutputError
+
 from mapf_gpt_msgs.msg import ActionArray, AgentAction, ObservationArray
 
 from mapf_gpt_ros import conversions as conv
@@ -24,9 +26,24 @@ from mapf_gpt_ros.clock_watch import ClockWatch
 from mapf_gpt_ros.name_guard import refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_name
 from mapf_gpt_ros.policy_params import COMMAND, read_config
+from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
 from mapf_gpt_ros.weights_reloader import WeightsReloader
 
 NAME_TOPIC = "~/action"  # the name check also looks for another publisher of this topic
+
+
+MAX_SHARD_AGENTS = 1 << 20  # a shard of a fleet whose size the node was not told
+
+
+def shard_size_refusal(msg, expected_ids) -> str | None:
+    """Why an ObservationArray is larger than the shard (its agent ids, or tokens for more
+    agents than that), checked on the message's lengths before anything is converted."""
+    most = MAX_SHARD_AGENTS if expected_ids is None else int(expected_ids.size)
+    n, tokens = len(msg.agent_ids), len(msg.tokens)
+    if n > most or tokens > most * conv.NUM_TOKENS:
+        return (f"step {msg.step}: {n:,} agent ids and {tokens:,} tokens, more than the shard's "
+                f"{most:,} agents")
+    return None
 
 
 class ShardPolicyNode(Node):
@@ -54,12 +71,15 @@ class ShardPolicyNode(Node):
     def open(self) -> None:
         """Create the topics and the reload entry points (after the name check)."""
         serving = self.config.serving
+        self.matches = MatchCounter()
         self.act_pub = self.create_publisher(ActionArray, "~/action", qos.ACTION_QOS)
         self.agent_pubs: dict[int, object] = {}  # agent id -> its agent_<k>/action publisher
         if serving.agent_topics and self.expected_ids is not None:
             self._agent_publishers(self.expected_ids)
         self.obs_sub = self.create_subscription(ObservationArray, "~/observation",
-                                                self._on_observation, qos.STEP_QOS)
+                                                self._on_observation, qos.STEP_QOS,
+                                                event_callbacks=self.matches.callbacks(0))
+        self.sender = SenderGate(self, self.obs_sub, matches=self.matches)  # observations count only from the simulator
         self.reloader.attach()
         self.clock_watch = ClockWatch(self)  # a /clock jumping back: one log line
         self.get_logger().info(f"serving shard {self.shard} with {self.reloader.weights_path} "
@@ -70,6 +90,10 @@ class ShardPolicyNode(Node):
         return self.reloader.policy
 
     def _on_observation(self, msg) -> None:
+        why = self.sender.refusal() or shard_size_refusal(msg, self.expected_ids)
+        if why is not None:  # before the message is converted or its step used
+            self.get_logger().warning(f"ignored observation: {why}", throttle_duration_sec=5.0)
+            return
         try:
             ids, tokens = conv.read_observation_array(msg)
         except conv.MessageError as exc:
@@ -77,10 +101,15 @@ class ShardPolicyNode(Node):
             return
         if self.expected_ids is not None and not np.array_equal(ids, self.expected_ids):
             self.get_logger().warning(f"step {msg.step}: shard {self.shard} got agent ids "
-                                      f"{ids[:4].tolist()}..., not its own; answering them anyway")
+                                      f"{ids[:4].tolist()}..., not its own; ignored")
+            return
         self.reloader.apply(msg.step)
         t0 = time.perf_counter()
-        actions, probabilities = self.policy.decide(tokens)  # (a shield ranks by probabilities)
+        try:
+            actions, probabilities = self.policy.decide(tokens)  # (a shield ranks by probabilities)
+        except PolicyOutputError as exc:  # the shard's agents wait; the simulator counts them
+            self.get_logger().error(f"step {msg.step}: no actions: {exc}", throttle_duration_sec=5.0)
+            return
         decision_ms = (time.perf_counter() - t0) * 1e3
         self.reloader.served(msg.step)
         stamp = self.get_clock().now().to_msg()

@@ -29,6 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.config import add_options, option
+from mapf_gpt_core.errors import MapfGptError, OptionError
+from training.benchmark_suites import SUITES
+
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
 BASE_ALGORITHMS = ("policy", "lacam*", "pibt", "baseline")
@@ -43,7 +47,7 @@ SETTINGS_FILE = "settings.json"
 EXPERT_SEED = 0
 
 
-class BenchmarkError(ValueError):
+class BenchmarkError(MapfGptError, ValueError):
     """A request the benchmark cannot run (bad algorithm, agent list, settings mismatch)."""
 
 
@@ -345,46 +349,46 @@ def run_tasks(tasks: list[Task], settings: Settings, writer: ResultsWriter, work
 # Command line
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from training.benchmark_suites import SUITES
+    add_options(p, BenchmarkOptions)
 
-    p.add_argument("--suite", default=",".join(SUITES),
-                   help=f"comma-separated suites ({', '.join(SUITES)})")
-    p.add_argument("--agents", default=None,
-                   help="comma-separated agent counts for every chosen suite (default: each suite's own)")
-    p.add_argument("--instances", type=int, default=None,
-                   help="per suite and agent count: the suite's first N instances (default: all)")
-    p.add_argument("--lifelong", action="store_true",
-                   help="the published lifelong scenarios (on_target restart, throughput); "
-                        "see training/benchmark_lifelong.py")
-    p.add_argument("--algorithms", default=None,
-                   help="comma-separated: policy, policy+naive, policy+cs-pibt, lacam*, pibt, baseline "
-                        f"(default {','.join(BASE_ALGORITHMS)}); with --lifelong: policy, "
-                        "policy+naive, policy+cs-pibt, pibt, search (default policy+cs-pibt,pibt,search)")
-    p.add_argument("--weights", default=None,
-                   help="checkpoint for `policy` (default: the shipped weights/default.pt)")
-    p.add_argument("--lacam-time-limit", type=float, default=2.0, help="LaCAM* seconds per instance")
-    p.add_argument("--greedy", action="store_true", help="policy: argmax actions instead of sampling")
-    p.add_argument("--policy-seed", type=int, default=0, help="policy: seed of the action sampler (reset every episode)")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads per worker")
-    p.add_argument("--search-window", type=int, default=8,
-                   help="--lifelong search: steps planned ahead every step")
-    p.add_argument("--search-iterations", type=int, default=48,
-                   help="--lifelong search: LNS rounds per step")
-    p.add_argument("--search-neighbourhood", type=int, default=8,
-                   help="--lifelong search: agents replanned together per LNS round")
-    p.add_argument("--out", default=None,
-                   help="output folder: results.csv, plots, summary.md (default out/benchmark, "
-                        "with --lifelong out/benchmark-lifelong)")
-    p.add_argument("--no-views", action="store_true", help="skip the plots and the summary")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+@dataclass
+class BenchmarkOptions:
+    """`mapf-gpt benchmark`'s options."""
+
+    suite: str = option(",".join(SUITES), f"comma-separated suites ({', '.join(SUITES)})")
+    agents: str | None = option(None, "comma-separated agent counts for every chosen suite "
+                                "(default: each suite's own)")
+    instances: int | None = option(None, "per suite and agent count: the suite's first N instances "
+                                   "(default: all)")
+    lifelong: bool = option(False, "the published lifelong scenarios (on_target restart, "
+                            "throughput); see training/benchmark_lifelong.py")
+    algorithms: str | None = option(
+        None, "comma-separated: policy, policy+naive, policy+cs-pibt, lacam*, pibt, baseline "
+        f"(default {','.join(BASE_ALGORITHMS)}); with --lifelong: policy, policy+naive, "
+        "policy+cs-pibt, pibt, search (default policy+cs-pibt,pibt,search)")
+    weights: str | None = option(None, "checkpoint for `policy` (default: the shipped "
+                                 "weights/default.pt)")
+    lacam_time_limit: float = option(2.0, "LaCAM* seconds per instance")
+    greedy: bool = option(False, "policy: argmax actions instead of sampling")
+    policy_seed: int = option(0, "policy: seed of the action sampler (reset every episode)")
+    workers: int = option(1, "parallel worker processes")
+    threads: int = option(1, "torch CPU threads per worker")
+    search_window: int = option(8, "--lifelong search: steps planned ahead every step")
+    search_iterations: int = option(48, "--lifelong search: LNS rounds per step")
+    search_neighbourhood: int = option(8, "--lifelong search: agents replanned together per LNS "
+                                       "round")
+    out: str | None = option(None, "output folder: results.csv, plots, summary.md (default "
+                             "out/benchmark, with --lifelong out/benchmark-lifelong)")
+    no_views: bool = option(False, "skip the plots and the summary")
+    quiet: bool = option(False, "no progress bar")
 
 
 def weights_and_id(path: str | None, needed: bool) -> tuple[str | None, str]:
     """The weights file (the shipped one by default) and its id, when a policy runs."""
     if not needed:
         return None, ""
-    from mapf_gpt_core.model import read_checkpoint
+    from mapf_gpt_core.checkpoint import read_checkpoint
     from mapf_gpt_core.policy import ID_LENGTH
 
     if path is None:
@@ -402,36 +406,31 @@ def _settings(args, algorithms: list[AlgorithmSpec]) -> Settings:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.model import CheckpointError
-    from training.benchmark_suites import SuiteError, get_suite
+    from training.benchmark_suites import get_suite
 
-    if getattr(args, "lifelong", False):
-        from training.benchmark_lifelong import main as lifelong_main
-        return lifelong_main(args)
-    try:
-        suites = [s.strip() for s in args.suite.split(",") if s.strip()]
-        if not suites:
-            raise BenchmarkError("--suite is empty")
-        for s in suites:
-            get_suite(s)
-        agents = parse_agents(args.agents)
-        algorithms = parse_algorithms(args.algorithms or ",".join(BASE_ALGORITHMS))
-        if args.instances is not None and args.instances < 1:
-            raise BenchmarkError("--instances must be >= 1")
-        if args.workers < 1 or args.threads < 1:
-            raise BenchmarkError("--workers and --threads must be >= 1")
-        if not args.lacam_time_limit > 0:
-            raise BenchmarkError("--lacam-time-limit must be positive")
-        settings = _settings(args, algorithms)
-        tasks = plan_tasks(suites, agents, args.instances, algorithms)
-        out = Path(args.out or "out/benchmark")
-        out.mkdir(parents=True, exist_ok=True)
-        check_settings(out, settings)
-        results = out / RESULTS_FILE
-        finished = finished_keys(results)
-    except (BenchmarkError, SuiteError, CheckpointError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    if getattr(args, "lifelong", False):  # training.benchmark_command sends it to benchmark_lifelong
+        raise OptionError("--lifelong: run the lifelong protocol through `mapf-gpt benchmark` "
+                          "(training.benchmark_command)")
+    suites = [s.strip() for s in args.suite.split(",") if s.strip()]
+    if not suites:
+        raise BenchmarkError("--suite is empty")
+    for s in suites:
+        get_suite(s)
+    agents = parse_agents(args.agents)
+    algorithms = parse_algorithms(args.algorithms or ",".join(BASE_ALGORITHMS))
+    if args.instances is not None and args.instances < 1:
+        raise BenchmarkError("--instances must be >= 1")
+    if args.workers < 1 or args.threads < 1:
+        raise BenchmarkError("--workers and --threads must be >= 1")
+    if not args.lacam_time_limit > 0:
+        raise BenchmarkError("--lacam-time-limit must be positive")
+    settings = _settings(args, algorithms)
+    tasks = plan_tasks(suites, agents, args.instances, algorithms)
+    out = Path(args.out or "out/benchmark")
+    out.mkdir(parents=True, exist_ok=True)
+    check_settings(out, settings)
+    results = out / RESULTS_FILE
+    finished = finished_keys(results)
     todo = [t for t in tasks if t.key(settings.weights_id) not in finished]
     print(f"{len(tasks)} episodes requested, {len(tasks) - len(todo)} already in {results}, "
           f"running {len(todo)} with {args.workers} worker(s)"
@@ -450,10 +449,3 @@ def main(args: argparse.Namespace) -> int:
         written = write_views(load_results(results), out)
         print("wrote " + ", ".join(str(p) for p in written))
     return 0
-
-
-if __name__ == "__main__":
-    _parser = argparse.ArgumentParser(prog="python -m training.benchmark", description=DESCRIPTION,
-                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))

@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.fileio import OutputError, atomic_write
 from training.curves import CURVES_NAME, plot_curves
 from training.train_config import TrainConfig
@@ -78,7 +78,7 @@ def export_weights(src: Path, dst: Path) -> None:
 
 
 def check_resume_agrees(cfg: TrainConfig, resume: str, ckpt) -> None:
-    """ConfigError when an option that decides the model disagrees with the checkpoint being
+    """OptionError when an option that decides the model disagrees with the checkpoint being
     resumed (it would otherwise be silently ignored): --init-from must be the one the run
     started from, and a non-default --preset or any --n-layer/--n-head/--n-embd must describe
     the checkpoint's model."""
@@ -88,7 +88,7 @@ def check_resume_agrees(cfg: TrainConfig, resume: str, ckpt) -> None:
     if cfg.init_from is not None:
         before = started.get("init_from")
         if before is None or os.path.realpath(str(before)) != os.path.realpath(cfg.init_from):
-            raise ConfigError(
+            raise OptionError(
                 f"--init-from {cfg.init_from} conflicts with resuming {resume}, which "
                 + (f"started from {before}" if before else "did not start from --init-from")
                 + ": drop one of them (or use another --out)")
@@ -97,12 +97,12 @@ def check_resume_agrees(cfg: TrainConfig, resume: str, ckpt) -> None:
         return
     base = PRESETS.get(cfg.preset)
     if base is None:
-        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
+        raise OptionError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
     wanted = {k: overrides.get(k, getattr(base, k)) for k in ("n_layer", "n_head", "n_embd")}
     have = {k: getattr(ckpt.config, k) for k in wanted}
     if wanted != have:
         diff = ", ".join(f"{k} {wanted[k]} vs {have[k]}" for k in wanted if wanted[k] != have[k])
-        raise ConfigError(f"--preset {cfg.preset}" + "".join(f" --{k.replace('_', '-')} {v}" for k, v in overrides.items())
+        raise OptionError(f"--preset {cfg.preset}" + "".join(f" --{k.replace('_', '-')} {v}" for k, v in overrides.items())
                           + f" conflicts with resuming {resume}, whose model differs ({diff}): the model of a "
                           f"resumed run is the checkpoint's; drop these options or use another --out")
 
@@ -111,13 +111,13 @@ def build_model(cfg: TrainConfig):
     from mapf_gpt_core.model import GPT, PRESETS
 
     if cfg.preset not in PRESETS:
-        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
+        raise OptionError(f"unknown preset {cfg.preset!r}; choose one of {sorted(PRESETS)}")
     overrides = {k: v for k, v in (("n_layer", cfg.n_layer), ("n_head", cfg.n_head),
                                    ("n_embd", cfg.n_embd), ("dropout", cfg.dropout)) if v is not None}
     try:  # GPTConfig checks its fields (ValueError) and nothing else here raises
         config = dataclasses.replace(PRESETS[cfg.preset], **overrides)
     except ValueError as exc:
-        raise ConfigError(f"--preset {cfg.preset} with {overrides}: {exc}") from exc
+        raise OptionError(f"--preset {cfg.preset} with {overrides}: {exc}") from exc
     return GPT(config)
 
 
@@ -137,7 +137,9 @@ def draw_curves(log_path: Path) -> None:
     stop a run."""
     try:
         plot_curves(log_path, log_path.with_name(CURVES_NAME))
-    except Exception as error:  # noqa: BLE001 - matplotlib can fail in many ways
+    except (OSError, ValueError, RuntimeError, ImportError) as error:
+        # a log or picture it cannot read or write, a record it cannot plot, no matplotlib
+        # or no backend for it: a warning, the run goes on
         print(f"warning: {CURVES_NAME} not drawn: {type(error).__name__}: {error}",
               file=sys.stderr, flush=True)
 
@@ -190,7 +192,7 @@ def train(cfg: TrainConfig) -> dict:
         try:
             device = torch.device(cfg.device)
         except RuntimeError as exc:
-            raise ConfigError(f"--device {cfg.device!r}: {exc}") from exc
+            raise OptionError(f"--device {cfg.device!r}: {exc}") from exc
     elif torch.cuda.is_available():
         device = torch.device(f"cuda:{local_rank}")
     else:
@@ -435,36 +437,29 @@ def train(cfg: TrainConfig) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_core.commands.outputs import check_outputs
-
-    from training.shards import DatasetError
 
     export = args.export or [None, None]
     if export[1] is not None and Path(export[1]).name == CHECKPOINT_NAME:
-        print(f"error: --export {export[1]}: an export holds no optimizer or data position, so "
-              f"it cannot resume; it may not be named {CHECKPOINT_NAME} like a run's checkpoint "
-              f"(name it e.g. weights.pt)", file=sys.stderr)
-        return 2
-    if status := check_outputs(files={"--export": export[1]},
-                               folders={"--out": None if args.export else args.out},
-                               inputs={"CKPT of --export": export[0]}):
-        return status
-    try:
-        cfg = TrainConfig.from_args(args)
-        if cfg.export:
-            export_weights(Path(cfg.export[0]), Path(cfg.export[1]))
-            print(f"wrote weights of {cfg.export[0]} to {cfg.export[1]}")
-            return 0
-        summary = train(cfg)
-    except (DatasetError, CheckpointError, ConfigError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        raise OptionError(f"--export {export[1]}: an export holds no optimizer or data position, "
+                          f"so it cannot resume; it may not be named {CHECKPOINT_NAME} like a run's "
+                          f"checkpoint (name it e.g. weights.pt)")
+    check_outputs(files={"--export": export[1]},
+                  folders={"--out": None if args.export else args.out},
+                  inputs={"CKPT of --export": export[0]})
+    cfg = TrainConfig.from_args(args)
+    if cfg.export:
+        export_weights(Path(cfg.export[0]), Path(cfg.export[1]))
+        print(f"wrote weights of {cfg.export[0]} to {cfg.export[1]}")
+        return 0
+    summary = train(cfg)
     return 128 + signal.SIGTERM if summary["stopped_by_signal"] else 0
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.train", description=DESCRIPTION,
                                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

@@ -11,7 +11,8 @@ from mapf_gpt_core import cli
 from mapf_gpt_core.episode_record import COMMON_KEYS, EPISODE_RECORD_SCHEMA, EPISODE_RECORD_VERSION
 from mapf_gpt_core.instances import Instance
 from mapf_gpt_core.maps import empty_grid
-from mapf_gpt_core.model import random_model, save_checkpoint
+from mapf_gpt_core.checkpoint import save_checkpoint
+from mapf_gpt_core.model import random_model
 from mapf_gpt_core.rollout import rollout
 
 

@@ -261,3 +261,37 @@ def test_the_docs_show_the_adapter_as_it_is_in_the_example_file():
     block = section.split("```python\n", 1)[1].split("```", 1)[0]
     assert block.startswith("class RobotAdapter(Node):")
     assert block in (REPO / "docs" / "examples" / "robot_adapter.py").read_text()
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["fleet", "--fake-robots"], "--fake-robots needs --world robots"),
+    (["fleet", "--world", "robots", "--robot-timeout", "0"], "robot_timeout must be > 0"),
+    (["fake-robots", "--delay-prob", "2"], "delay_prob must be a probability"),
+    (["fake-robots", "--agents", "4", "--first-id", "5"], "not within 0..3"),
+])
+def test_bad_robot_options_are_one_line_errors(argv, message):
+    proc = subprocess.run([sys.executable, "-m", "mapf_gpt_core.cli", *argv], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_the_fleet_plan_starts_the_world_node_and_passes_fake_robot_options_through():
+    from mapf_gpt_ros import FleetConfig
+    from mapf_gpt_ros.fleet_plan import plan_fleet
+
+    plan = plan_fleet(FleetConfig(map="random:8x8:0.1", agents=4, seed=5, world="robots",
+                                  fake_robots=True, fake_robot_processes=2, delay_prob=0.25,
+                                  stop_prob=0.05, robot_timeout=1.5, namespace="/bots"))
+    try:
+        world = next(p for p in plan.processes if p.role == "simulator").argv
+        robots = next(p for p in plan.processes if p.role == "robots").argv
+    finally:
+        plan.discard()
+    assert world[2] == "mapf_gpt_ros.world_node"
+    assert world[world.index("--robot-timeout") + 1] == "1.5"
+    assert robots[2] == "mapf_gpt_ros.fake_robots"
+    for flag, value in (("--agents", "4"), ("--seed", "5"), ("--namespace", "/bots"),
+                        ("--processes", "2"), ("--delay-prob", "0.25"), ("--stop-prob", "0.05")):
+        assert robots[robots.index(flag) + 1] == value, flag

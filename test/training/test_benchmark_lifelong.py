@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from training import benchmark as bm
+from training import benchmark_command
 from training import benchmark_lifelong as bl
 from training import benchmark_lifelong_views as views
 
@@ -75,7 +76,7 @@ def test_tiny_lifelong_run_writes_rows_views_and_resumes(tmp_path, monkeypatch):
     out = tmp_path / "run"
     common = ("--suite", "puzzles", "--agents", "3", "--algorithms", "pibt,search",
               "--search-iterations", "8", "--search-window", "5", "--out", str(out), "--quiet")
-    assert bm.main(_args(*common, "--instances", "2")) == 0
+    assert benchmark_command.main(_args(*common, "--instances", "2")) == 0
     rows = _rows(out / "results.csv")
     assert tuple(rows[0]) == bl.COLUMNS
     assert [(r["map"], r["algorithm"]) for r in rows] == [
@@ -93,16 +94,16 @@ def test_tiny_lifelong_run_writes_rows_views_and_resumes(tmp_path, monkeypatch):
     ran = []
     real = bl.LifelongRunner.run
     monkeypatch.setattr(bl.LifelongRunner, "run", lambda self, t: ran.append(t) or real(self, t))
-    assert bm.main(_args(*common, "--instances", "3", "--no-views")) == 0
+    assert benchmark_command.main(_args(*common, "--instances", "3", "--no-views")) == 0
     assert [(t.map, t.algorithm) for t in ran] == [("puzzle-02", "pibt"), ("puzzle-02", "search")]
     assert (out / "results.csv").read_text().startswith(first)
     ran.clear()
-    assert bm.main(_args(*common, "--instances", "3", "--no-views")) == 0
+    assert benchmark_command.main(_args(*common, "--instances", "3", "--no-views")) == 0
     assert ran == []
     # other search settings: refused on the same folder
     other = ("--suite", "puzzles", "--agents", "3", "--algorithms", "pibt,search",
              "--search-iterations", "9", "--search-window", "5", "--out", str(out), "--quiet")
-    assert bm.main(_args(*other, "--instances", "3")) == 2
+    assert benchmark_command.main(_args(*other, "--instances", "3")) == 2
 
 
 def test_the_same_episode_gives_the_same_row():
@@ -121,6 +122,19 @@ def test_the_same_episode_gives_the_same_row():
     (("--suite", "puzzles", "--algorithms", "search", "--search-window", "0"), "window must be >= 1"),
 ])
 def test_bad_lifelong_requests_are_one_line_errors(tmp_path, capsys, argv, message):
-    assert bm.main(_args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
+    assert benchmark_command.main(_args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_merging_results_files_keeps_one_row_per_episode(tmp_path):
+    head = ",".join(bl.COLUMNS)
+    a = tmp_path / "a.csv"
+    b = tmp_path / "b.csv"
+    a.write_text(head + "\npuzzles,puzzle-00,2,0,pibt,,0.0,0.0,512,256,0.5,0.25\n")
+    b.write_text(head + "\npuzzles,puzzle-00,2,0,pibt,,0.0,0.0,512,256,0.7,0.5\n"
+                 "puzzles,puzzle-00,2,0,search,,0.0,0.0,512,256,0.9,0.75\n")
+    assert views.main([str(a), str(b), "--out", str(tmp_path / "v")]) == 0
+    rows = _rows(tmp_path / "v" / "results.csv")
+    assert [(r["algorithm"], r["throughput"]) for r in rows] == [("pibt", "0.25"), ("search", "0.75")]
+    assert "| 2 | 1 | 0.250 | 0.750 |" in (tmp_path / "v" / "summary.md").read_text()
