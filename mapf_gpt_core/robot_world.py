@@ -92,6 +92,8 @@ class RobotWorld:
     `report(ids, cells (K, 2), stamps, now)`, `update(now)` (losses), `done`, `finished`,
     `result()`."""
 
+    lifelong = False  # one-shot MAPF: each robot has one goal (what the simulator node asks)
+
     def __init__(self, instance: Instance, max_steps: int = 256, shield=None,
                  options: ExecutionOptions | None = None, now: float = 0.0):
         if not isinstance(instance, Instance):

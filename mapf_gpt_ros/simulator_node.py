@@ -54,6 +54,9 @@ class SimulatorNodeOptions:
 
     expect_recorder: bool = option(False, "also wait for a /fleet/state subscriber before step 0")
     output: str | None = option(None, "write the result JSON (metrics, trajectories, actions) here")
+    vouch_file: str | None = option(None, "the launcher's list of restarted policy nodes (one "
+                                          "name a line): only these may replace a registered "
+                                          "action publisher that is gone")
     publish_clock: bool = option(False, "publish rosgraph_msgs/Clock on /clock (sim_step seconds "
                                         "per step) and stamp everything with it: for fleets whose "
                                         "nodes run with use_sim_time")
