@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # The committed lifelong benchmark run: every suite and agent count of the published lifelong
-# scenarios, in rounds of growing instance counts (each round resumes the last), as three
-# processes side by side: `search` on random, mazes and puzzles; `search` on the warehouse and
-# cities; `pibt`; the policy with the cs-pibt shield, then the plain policy, on random, mazes
+# scenarios, in rounds of growing instance counts (each round resumes the last), as processes
+# side by side: `search` on random, mazes and puzzles; `search` on the warehouse; `search` on
+# cities tiles; `pibt`; the policy with the cs-pibt shield, then the plain policy, on random, mazes
 # and puzzles and, in a process of its own, on the warehouse and cities.
-# Results land in runs/lifelong/{search,pibt,policy,policy-plain}/results.csv (the two search
+# Results land in runs/lifelong/{search,pibt,policy,policy-plain}/results.csv (the search
 # processes share one file: disjoint suites, one append per row); the committed views are
 # written from them with
 #   python -m training.benchmark_lifelong_views runs/lifelong/*/results.csv --out benchmarks/results/lifelong
 # Usage: nohup nice -n 5 bash benchmarks/run_lifelong.sh [PART] > runs/lifelong/log.txt 2>&1 &
-# PART: all (default), search-a, search-b, pibt, policy-a or policy-b.
+# PART: all (default), search-a, search-b, search-c, pibt, policy-a or policy-b.
 set -u
 cd "$(dirname "$0")/.."
 OUT=runs/lifelong
@@ -30,9 +30,15 @@ if [ "$part" = all ] || [ "$part" = search-a ]; then
 fi
 if [ "$part" = all ] || [ "$part" = search-b ]; then
   (
-    for n in 16 32; do run search search $n --suite warehouse,cities; done
+    for n in 16 32; do run search search $n --suite warehouse; done
     echo "search-b done $(date -u +%H:%M:%S)"
   ) > "$OUT/search-b.log" 2>&1 &
+fi
+if [ "$part" = all ] || [ "$part" = search-c ]; then
+  (
+    for n in 16 32; do run search search $n --suite cities; done
+    echo "search-c done $(date -u +%H:%M:%S)"
+  ) > "$OUT/search-c.log" 2>&1 &
 fi
 if [ "$part" = all ] || [ "$part" = pibt ]; then
   (
