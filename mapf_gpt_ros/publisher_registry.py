@@ -39,7 +39,7 @@ import time
 # The nodes that run a fleet's episode: simulator_node's and the robots world node's names
 # (test_hostile_ros checks they agree). A fleet has one of them.
 SIMULATOR_NODES = ("simulator", "world")
-GRAPH_WAIT_S = 1.0            # how long a changed publisher count may take to show in the graph
+GRAPH_WAIT_S = 0.2            # how long a message waits for a changed count to show in the graph
 POLL_S = 0.1                  # how often the counts are looked at between messages
 LAG_S = 5.0                   # how long the graph may lag the matches before it is believed
 MAX_VOUCH_BYTES = 1 << 20
@@ -200,10 +200,11 @@ class PublisherRegistry:
 
     def poll(self) -> None:
         """Look at every topic now (the simulator calls this while it waits), so a
-        publisher that leaves is seen even when no message comes."""
+        publisher that leaves is seen even when no message comes. Never waits for the graph:
+        the other agents' answers are being collected."""
         for i in range(len(self.subs)):
             if self._changed(i):
-                self._refresh(i)
+                self._refresh(i, wait_s=0.0)
 
     def _may_replace(self, name: str) -> bool:
         """One unused vouch for node `name`: consume it."""
@@ -213,11 +214,11 @@ class PublisherRegistry:
             return True
         return False
 
-    def _refresh(self, i: int) -> None:
+    def _refresh(self, i: int, wait_s: float = GRAPH_WAIT_S) -> None:
         sub = self.subs[i]
         log = self.node.get_logger()
         matches = self.matches.get(i)
-        count, publishers = _settled_gids(self.node, sub, 0.0 if self.shown[i].since else GRAPH_WAIT_S)
+        count, publishers = _settled_gids(self.node, sub, 0.0 if self.shown[i].since else wait_s)
         if self.shown[i].lagging(self.node, sub.topic_name, count, publishers, matches):
             self.reason[i] = (f"{sub.topic_name} has {count} matched publisher(s) ({matches} so far), "
                               f"the graph shows {len(publishers)} ({len(self.shown[i].gids)} so far)")
@@ -256,11 +257,12 @@ class SenderGate:
     message does not count."""
 
     def __init__(self, node, subscription, expected: str | None = None, poll: bool = True,
-                 matches: MatchCounter | None = None, key=0):
+                 matches: MatchCounter | None = None, key=0, strict: bool = True):
         self.node = node
         self.sub = subscription
         self.matches, self.key, self.seen_matches = matches or _NoMatches(), key, -1
         self.shown = _Sightings()
+        self.strict = strict  # False: refuse only while a stranger is seen (a lagging graph passes)
         self.expected = (expected,) if isinstance(expected, str) else tuple(expected or simulators_of(node))
         self.expected_text = " or ".join(self.expected)
         self.registered: bytes | None = None
@@ -294,16 +296,23 @@ class SenderGate:
             if name in self.expected:
                 self.registered = gid
         if self.shown.lagging(self.node, topic, count, publishers, matches):  # look again next time
+            strangers = [n for g, n in publishers.items() if g != self.registered and n not in self.expected]
             self.reason = (f"{topic} has {count} matched publisher(s) ({matches} so far), the graph "
-                           f"shows {len(publishers)} ({len(self.shown.gids)} so far)")
+                           f"shows {len(publishers)} ({len(self.shown.gids)} so far)"
+                           + (f", among them {', '.join(sorted(strangers))}" if strangers else ""))
+            if not self.strict and not strangers:
+                self.reason = None
             return
         self.seen_count, self.seen_matches = count, matches
-        others = sorted(name for gid, name in publishers.items() if gid != self.registered)
+        others = sorted(name for gid, name in publishers.items() if gid != self.registered
+                        and not (self.registered is None and name in self.expected and len(publishers) == 1))
         if others:
             self.reason = (f"publisher(s) other than {self.expected_text} on {topic} ({', '.join(others)}): "
                            f"its messages are ambiguous")
         elif self.registered is None or self.registered not in publishers:
-            self.reason = f"{self.expected_text} does not publish on {topic}"
+            self.reason = None if not self.strict else f"{self.expected_text} does not publish on {topic}"
+            if self.reason is None:
+                return
         else:
             self.reason = None
             return

@@ -116,7 +116,8 @@ class RecorderNode(Node):
         self.result: dict = {}
         self.matches = MatchCounter()
         self.gates = {kind: SenderGate(self, self.create_subscription(
-            *args, event_callbacks=self.matches.callbacks(kind)), matches=self.matches, key=kind)
+            *args, event_callbacks=self.matches.callbacks(kind)), matches=self.matches, key=kind,
+            strict=False)  # a recording that misses the simulator's steps is worse than none
             for kind, args in (
             ("map", (OccupancyGrid, qos.MAP_TOPIC, self._on_map, qos.MAP_QOS)),
             ("state", (FleetState, qos.FLEET_STATE_TOPIC, self._on_state, qos.STATE_QOS)),
