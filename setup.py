@@ -21,6 +21,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/mapf_gpt_ros"]),
         ("share/mapf_gpt_ros", ["package.xml"]),
+        ("share/mapf_gpt_ros/rviz", ["rviz/mapf_gpt_fleet.rviz"]),
     ],
     entry_points={
         # Each layer registers its own subcommand table; mapf_gpt_core.cli discovers them.
@@ -37,6 +38,7 @@ setup(
             "policy_node = mapf_gpt_ros.policy_node:main",
             "recorder_node = mapf_gpt_ros.recorder_node:main",
             "marker_node = mapf_gpt_ros.marker_node:main",
+            "world_node = mapf_gpt_ros.world_node:main",
         ]
     },
 )

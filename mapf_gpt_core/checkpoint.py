@@ -19,9 +19,10 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.fileio import atomic_write, file_digest
 from mapf_gpt_core.constants import NUM_TOKENS, VOCAB_SIZE
-from mapf_gpt_core.model import GPT, GPTConfig, _unwrap
+from mapf_gpt_core.model import GPT, GPTConfig, unwrap
 
 # Prefixes that wrappers add to state-dict keys: torch.compile and DistributedDataParallel.
 _WRAPPER_PREFIXES = ("_orig_mod.", "module.")
@@ -45,7 +46,7 @@ MAX_ABS_WEIGHT = 1e4
 MAX_CHECKPOINT_BYTES = 8 << 30
 
 
-class CheckpointError(ValueError):
+class CheckpointError(MapfGptError, ValueError):
     """A weights file that cannot be used: missing, unreadable, foreign, or mismatched."""
 
 
@@ -123,11 +124,25 @@ def _config_from_args(path: Path, args: object) -> GPTConfig:
     return config
 
 
+_SHAPES: dict[tuple, dict] = {}  # per config: a process that reads one checkpoint for many nodes
+CPU_SHAPES_PARAMS = 32_000_000  # up to ~this many parameters the shapes come from a CPU build
+
+
 def _expected_shapes(config: GPTConfig) -> dict[str, torch.Size]:
-    """Every tensor name and shape of a model with `config`, without allocating it: the module
-    tree is built on the meta device (parameters without storage)."""
-    with torch.device("meta"):
-        return {k: v.shape for k, v in GPT(config).state_dict().items()}
+    """Every tensor name and shape of a model with `config`, once per config. A small model
+    is built on the CPU with torch's random state saved and restored (so reading a checkpoint
+    draws nothing from it); a large one on the meta device (parameters without storage), which
+    costs seconds of one-time set-up in a fresh process but allocates nothing."""
+    key = tuple(sorted(vars(config).items()))
+    if key not in _SHAPES:
+        approx = 12 * config.n_layer * config.n_embd ** 2 + (config.vocab_size + config.block_size) * config.n_embd
+        if approx <= CPU_SHAPES_PARAMS:
+            with torch.random.fork_rng(devices=[]):
+                _SHAPES[key] = {k: v.shape for k, v in GPT(config).state_dict().items()}
+        else:
+            with torch.device("meta"):
+                _SHAPES[key] = {k: v.shape for k, v in GPT(config).state_dict().items()}
+    return dict(_SHAPES[key])
 
 
 def _check_state_dict(path: Path, config: GPTConfig, state: object) -> dict:
@@ -275,7 +290,7 @@ def _check_loadable(value, where: str) -> None:
 def save_checkpoint(path: str | os.PathLike, model: nn.Module, **metadata) -> Path:
     """Write `model` in MAPF-GPT's layout ({'model', 'model_args', **metadata}), atomically:
     the file appears complete or not at all, so a policy hot-reloading it never sees half."""
-    gpt = _unwrap(model)
+    gpt = unwrap(model)
     reserved = {"model", "model_args"} & set(metadata)
     if reserved:
         raise ValueError(f"metadata may not use the reserved keys {sorted(reserved)}")

@@ -24,8 +24,10 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
+from mapf_gpt_core.errors import MapfGptError
 
-class OutputError(OSError):
+
+class OutputError(MapfGptError, OSError):
     """An output that cannot be written. str() is one line naming the path and the reason;
     `errno` is the failed call's, when there was one."""
 
@@ -34,7 +36,7 @@ class OutputError(OSError):
         self.errno = code
 
 
-class InputFileError(ValueError):
+class InputFileError(MapfGptError, ValueError):
     """An input file that is not read: missing, not a regular file, or larger than its bound.
     str() is one line naming the path and the reason."""
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.fileio import OutputError, atomic_write_json
 from mapf_gpt_ros.fleet_config import FleetConfig
 from mapf_gpt_ros.fleet_options import MAX_RESTARTS, FleetOptions
@@ -42,7 +43,7 @@ log.addHandler(logging.NullHandler())
 POLL_S = 0.05
 
 
-class FleetError(RuntimeError):
+class FleetError(MapfGptError, RuntimeError):
     """The fleet produced no result (the simulator wrote none); `failures` says why."""
 
     def __init__(self, failures: list[str]):
@@ -135,6 +136,8 @@ class Fleet:
             self.stop()
             raise
         roles = [c.role for c in self.children]
+        if self.options.lifecycle:
+            self._bring_up()
         log.info(f"started {len(self.children)} processes (1 simulator, {roles.count('policy')} policy"
                  f"{', 1 recorder' if 'recorder' in roles else ''}"
                  f"{', 1 marker node' if 'markers' in roles else ''})")
@@ -256,8 +259,10 @@ class Fleet:
         m = record["metrics"]
         return FleetResult(
             status=record["status"], metrics=m,
-            trajectories=np.asarray(record["trajectory"], dtype=np.int64),
-            actions=np.asarray(record["actions"], dtype=np.int64).reshape(-1, plan.num_agents),
+            # a lifelong fleet keeps no trajectory (its --stream file has the steps)
+            trajectories=np.asarray(record.get("trajectory", np.zeros((0, plan.num_agents, 2))),
+                                    dtype=np.int64),
+            actions=np.asarray(record.get("actions", []), dtype=np.int64).reshape(-1, plan.num_agents),
             missed_actions=int(m["missed_actions"]), rejected_messages=int(m["rejected_messages"]),
             late_messages=int(m["late_messages"]), startup_seconds=startup, wall_seconds=wall,
             failures=list(self.failures), interrupted=self.interrupted is not None, record=record)
@@ -267,6 +272,34 @@ class Fleet:
             rc = c.poll()
             if (c.role != "policy" and rc not in (0, None)) or any(c.name in f for f in self.failures):
                 log.error(f"--- last lines of {c.log_path} ---\n{c.tail()}")
+
+    # ------------------------------------------------------------------ lifecycle
+    def transition(self, agents, transition: str, timeout: float = 60.0) -> dict:
+        """With --lifecycle: `transition` (configure, activate, deactivate, cleanup) on the
+        policy nodes of `agents` (ids) -> {agent id: (success, message)}."""
+        from mapf_gpt_ros.graph_client import client_node
+        from mapf_gpt_ros.lifecycle_driver import change_states
+        from mapf_gpt_ros.naming import agent_name
+
+        if not self.options.lifecycle:
+            raise FleetError(["the policy nodes are not managed: start the fleet with lifecycle=True"])
+        names = {agent_name(a): int(a) for a in agents}
+        with client_node(self.plan.namespace, self.plan.env, "mapf_gpt_lifecycle") as (node, executor):
+            answers = change_states(node, executor, list(names), transition, timeout)
+        return {names[name]: answer for name, answer in answers.items()}
+
+    def _bring_up(self) -> None:
+        """configure, then activate, every managed policy node (failures go to the list)."""
+        agents = range(self.plan.num_agents)
+        for transition in ("configure", "activate"):
+            answers = self.transition(agents, transition, timeout=max(60.0, self.config.startup_timeout))
+            bad = {a: why for a, (ok, why) in answers.items() if not ok}
+            if bad:
+                first = min(bad)
+                self.failures.append(f"{len(bad)} policy nodes did not {transition} "
+                                     f"(agent_{first}: {bad[first]})")
+                return
+            log.info(f"{transition}d {len(answers)} managed policy nodes")
 
     # ------------------------------------------------------------------ reload
     def reload(self, path: str, from_step: int = 0, *, expect: int | None = None,

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions
 from mapf_gpt_core.fileio import check_distinct, check_writable, check_writable_folder
+from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fake_robots import FakeRobotOptions
@@ -29,6 +30,7 @@ from mapf_gpt_ros.fleet_config import FleetConfig
 from mapf_gpt_ros.robots_options import RobotsOptions, fake_robots_argv, world_argv
 from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, FleetOptionError, FleetOptions,
                                         ReloadOptions, SimulatorOptions, agent_topics_on)
+from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 
 POLICY_MODULE = "mapf_gpt_ros.policy_node"
 SIMULATOR_MODULE = "mapf_gpt_ros.simulator_node"
@@ -123,16 +125,31 @@ def resolve_weights(policy: PolicyOptions, workdir: Path) -> tuple[str, str]:
         weights = str(DEFAULT_WEIGHTS)
     if weights:
         path = Path(weights).expanduser().resolve()
-        from mapf_gpt_core.model import read_checkpoint
+        from mapf_gpt_core.checkpoint import read_checkpoint
         read_checkpoint(path)  # fail here, clearly, rather than in every policy node
         return str(path), f"{path}"
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
     log.warning(f"WARNING: no --weights given and {DEFAULT_WEIGHTS} does not exist: using a "
                 f"RANDOM initialisation of preset {policy.preset} (seed {policy.seed}). Its "
                 f"actions are meaningless; pass --weights FILE for a trained model.")
     path = workdir / f"random_{policy.preset}_seed{policy.seed}.pt"
     save_checkpoint(path, random_model(policy.preset, seed=policy.seed), note="random init (mapf-gpt fleet)")
     return str(path), f"random-init {policy.preset} (seed {policy.seed})"
+
+
+def ros_arguments(namespace: str, use_sim_time: bool) -> list[str]:
+    """The --ros-args every node of the fleet gets: its namespace (every name is relative)
+    and, with simulated time, use_sim_time and /clock moved into the namespace (so two
+    fleets' clocks never meet)."""
+    args = []
+    if namespace != "/":
+        args += ["-r", f"__ns:={namespace}"]
+    if use_sim_time:
+        args += ["-p", "use_sim_time:=true"]
+        if namespace != "/":
+            args += ["-r", f"/clock:={namespace}/clock"]
+    return ["--ros-args", *args] if args else []
 
 
 def plan_fleet(config: FleetConfig) -> FleetPlan:
@@ -148,9 +165,18 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     sim_options: SimulatorOptions = parts[SimulatorOptions]
     shield: ShieldConfig = parts[ShieldConfig]
     fleet: FleetOptions = parts[FleetOptions]
-    for name in ("agents", "max_steps"):
-        if getattr(instance_options, name) < 1:
-            raise FleetOptionError(f"--{name.replace('_', '-')} must be >= 1")
+    lifelong: LifelongOptions = parts[LifelongOptions]
+    lifelong_fleet: LifelongFleetOptions = parts[LifelongFleetOptions]
+    if instance_options.agents < 1:
+        raise FleetOptionError("--agents must be >= 1")
+    if instance_options.max_steps < (0 if lifelong.lifelong else 1):
+        raise FleetOptionError("--max-steps must be >= 1 (>= 0 with --lifelong: 0 runs until stopped)")
+    if lifelong_fleet.stream is not None:
+        if not lifelong.lifelong:
+            raise FleetOptionError("--stream needs --lifelong")
+        check_writable(lifelong_fleet.stream, "--stream")
+    if lifelong.lifelong and config.part(RobotsOptions).world != "simulator":
+        raise FleetOptionError("--lifelong runs with --world simulator only")
     # before the instance, the weights or any process: a result that cannot be written, or that
     # would overwrite an input, is refused
     check_distinct({"--output": fleet.output, "--record": fleet.record, "--log-dir": fleet.log_dir},
@@ -165,8 +191,16 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
         instance = instance_options.make()
     except (ValueError, OSError) as exc:  # make_instance's user errors: bad map, scen, agents
         raise FleetOptionError(str(exc)) from None
+    if lifelong.lifelong:   # a bad --goals file is refused before any process starts
+        try:
+            lifelong.make(instance, instance_options.seed)
+        except (ValueError, OSError) as exc:
+            raise FleetOptionError(str(exc)) from None
     n = int(instance.num_agents)
     shards = sim_options.shards_for(n)
+    if fleet.lifecycle and shards:
+        raise FleetOptionError(f"--lifecycle manages per-agent nodes: give --shards 0 "
+                               f"({n} agents would run as {shards} shards)")
     try:
         namespace = fleet_namespace(fleet.namespace)
     except NamespaceError as exc:
@@ -201,12 +235,23 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     node_instance = dataclasses.replace(
         instance_options, map=instance_options.map_spec, agents=n,
         scen=str(Path(instance_options.scen).resolve()) if instance_options.scen else None)
-    ros_ns = [] if namespace == "/" else ["--ros-args", "-r", f"__ns:={namespace}"]
+    ros_ns = ros_arguments(namespace, fleet.use_sim_time)
+    node_lifelong = []
+    if lifelong.lifelong:
+        if lifelong.goals:
+            lifelong = dataclasses.replace(lifelong, goals=str(Path(lifelong.goals).resolve()))
+        if lifelong_fleet.stream:
+            lifelong_fleet = dataclasses.replace(lifelong_fleet,
+                                                 stream=str(Path(lifelong_fleet.stream).resolve()))
+        node_lifelong = argv_of(lifelong, lifelong_fleet)
     robots = config.part(RobotsOptions)
     sim_argv = [*world_argv(py, robots, config.part(ExecutionOptions), SIMULATOR_MODULE),
                 *argv_of(node_instance, dataclasses.replace(sim_options, shards=shards), shield),
+                *node_lifelong,
                 "--output", str(plan.result_json),
                 "--expect-recorder", "true" if fleet.record else "false",
+                "--publish-clock", "true" if fleet.use_sim_time else "false",
+                "--agent-topics", "true" if plan.agent_topics else "false",
                 "--vouch-file", str(plan.vouch_file), *ros_ns]
     plan.processes.append(ProcessSpec("simulator", sim_argv, "simulator"))
     if reload_options.weights_dir:
@@ -214,6 +259,8 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
             reload_options, weights_dir=str(Path(reload_options.weights_dir).expanduser().resolve()))
     common = argv_of(policy_options.replace(weights=weights), reload_options, skip=("preset",))
     common += ["--num-agents", str(n)]
+    if fleet.lifecycle:
+        common += ["--lifecycle", "true"]
     if shards == 0:
         for lo in range(0, n, per_process):
             ids = list(range(lo, min(n, lo + per_process)))

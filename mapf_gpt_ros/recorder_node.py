@@ -23,6 +23,7 @@ import numpy as np
 from rclpy.node import Node
 
 from mapf_gpt_core.config import option
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.fileio import OutputError
 from mapf_gpt_msgs.msg import EpisodeResult, FleetState
 from mapf_gpt_ros import conversions as conv
@@ -193,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = RecorderNode(flags)
-        except ParameterError as exc:
+        except OptionError as exc:
             print(f"recorder_node: {exc}", file=sys.stderr)
             return 2
         executor = SingleThreadedExecutor()

@@ -12,7 +12,10 @@ from __future__ import annotations
 import sys
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
+
+from mapf_gpt_core.config import add_options, option
 
 DESCRIPTION = __doc__
 SERVICE_TYPE = "mapf_gpt_msgs/srv/ReloadWeights"
@@ -21,24 +24,29 @@ EXPECT_DISCOVERY_S = 60.0  # --discovery with --expect N: it returns as soon as 
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--weights", required=True, help="checkpoint file to load (made absolute)")
-    parser.add_argument("--from-step", type=int, default=0,
-                        help="first simulator step that uses the new weights (0: each node's next step)")
-    parser.add_argument("--broadcast", action="store_true",
-                        help="use the /fleet/reload_weights topic instead of calling each node's service")
-    parser.add_argument("--expect", type=int, default=0,
-                        help="wait up to --discovery seconds until this many policy nodes are "
-                             "found, then reload them (0: whatever appears in --discovery s)")
-    parser.add_argument("--discovery", type=float, default=None,
-                        help=f"seconds to discover the fleet's policy nodes (default: "
-                             f"{DISCOVERY_S:g} s, or {EXPECT_DISCOVERY_S:g} s with --expect, "
-                             f"enough for a fleet that is still starting)")
-    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the answers")
-    parser.add_argument("--namespace", default=None,
-                        help="the fleet's --namespace (default: /): only its policy nodes reload")
-    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the fleet")
-    parser.add_argument("--allow-network", action="store_true",
-                        help="discover over real network interfaces (default: loopback only, like the fleet)")
+    add_options(parser, ReloadCommandOptions)
+
+
+@dataclass
+class ReloadCommandOptions:
+    """`mapf-gpt reload`'s options."""
+
+    weights: str = option(None, "checkpoint file to load (made absolute)", required=True)
+    from_step: int = option(0, "first simulator step that uses the new weights (0: each node's "
+                            "next step)")
+    broadcast: bool = option(False, "use the /fleet/reload_weights topic instead of calling each "
+                             "node's service")
+    expect: int = option(0, "wait up to --discovery seconds until this many policy nodes are "
+                         "found, then reload them (0: whatever appears in --discovery s)")
+    discovery: float | None = option(
+        None, f"seconds to discover the fleet's policy nodes (default: {DISCOVERY_S:g} s, or "
+        f"{EXPECT_DISCOVERY_S:g} s with --expect, enough for a fleet that is still starting)")
+    timeout: float = option(30.0, "seconds to wait for the answers")
+    namespace: str | None = option(None, "the fleet's --namespace (default: /): only its policy "
+                                   "nodes reload")
+    domain_id: int | None = option(None, "ROS_DOMAIN_ID of the fleet")
+    allow_network: bool = option(False, "discover over real network interfaces (default: loopback "
+                                 "only, like the fleet)")
 
 
 def _discover(node, executor, seconds: float, expect: int) -> list[str]:
@@ -113,44 +121,14 @@ def reload_fleet(node, executor, weights: str, from_step: int = 0, discovery: fl
     return results
 
 
-DDS_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
-            "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION", "ROS_STATIC_PEERS")
-
-
 def reload_in_namespace(weights: str, namespace: str, env: dict, **kwargs) -> list[dict]:
-    """reload_fleet from a short-lived node of its own rclpy context, with the fleet's DDS
-    settings (`env`: its domain and profile), so that a program that uses rclpy itself is
-    not disturbed; this process's environment is restored afterwards."""
-    import os
+    """reload_fleet from a short-lived node of its own rclpy context with the fleet's DDS
+    settings (graph_client.client_node), so that a program that uses rclpy itself is not
+    disturbed."""
+    from mapf_gpt_ros.graph_client import client_node
 
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    saved = {key: os.environ.get(key) for key in DDS_KEYS}
-    context = rclpy.Context()
-    try:
-        for key in DDS_KEYS:  # read when the participant is made
-            if key in env:
-                os.environ[key] = env[key]
-            else:
-                os.environ.pop(key, None)
-        rclpy.init(context=context, domain_id=int(env.get("ROS_DOMAIN_ID", "0")))
-        node = rclpy.create_node(f"mapf_gpt_reload_{uuid.uuid4().hex[:8]}", namespace=namespace,
-                                 context=context)
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
+    with client_node(namespace, env, "mapf_gpt_reload") as (node, executor):
         return reload_fleet(node, executor, str(weights), **kwargs)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 def main(args) -> int:

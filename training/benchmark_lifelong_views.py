@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapf_gpt_core.fileio import InputFileError
 Z95 = 1.959963984540054
 REFERENCE = "RHCR"
 PEERS_FIRST = ("RHCR", "Follower", "MATS-LP")
@@ -215,9 +216,8 @@ def write_views(rows: list[dict], out_dir, published: dict | None = None) -> lis
 
 def main(argv: list[str] | None = None) -> int:
     """Merge lifelong results files (e.g. one per algorithm run side by side) into one
-    results.csv under --out and write the views there."""
+    results.csv under --out (one row per episode key) and write the views there."""
     import argparse
-    import sys
 
     p = argparse.ArgumentParser(prog="python -m training.benchmark_lifelong_views",
                                 description=main.__doc__)
@@ -232,13 +232,19 @@ def main(argv: list[str] | None = None) -> int:
                 if header is None:
                     header = reader.fieldnames
                 elif reader.fieldnames != header:
-                    print(f"error: {path} has columns {reader.fieldnames}, expected {header}",
-                          file=sys.stderr)
-                    return 2
+                    raise InputFileError(f"{path} has columns {reader.fieldnames}, expected {header}")
                 rows += list(reader)
         except OSError as e:
-            print(f"error: cannot read {path}: {e.strerror}", file=sys.stderr)
-            return 2
+            raise InputFileError(f"cannot read {path}: {e.strerror}") from e
+    from training.benchmark import KEY_COLUMNS
+
+    seen, unique = set(), []
+    for r in rows:  # one row per episode: a key run twice keeps its first row
+        key = tuple(r[c] for c in KEY_COLUMNS)
+        if key not in seen:
+            seen.add(key)
+            unique.append(r)
+    rows = unique
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.csv", "w", newline="") as f:
@@ -251,4 +257,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from mapf_gpt_core.cli import run_main
+
+    raise SystemExit(run_main(main, None))

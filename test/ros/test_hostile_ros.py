@@ -82,7 +82,8 @@ class _Node:
 
 @pytest.fixture()
 def weights(tmp_path):
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     paths = [save_checkpoint(tmp_path / f"{name}.pt", random_model("tiny", seed=seed))
              for seed, name in enumerate(("start", "a", "b"))]
