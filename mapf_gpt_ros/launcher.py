@@ -96,7 +96,7 @@ def main(args) -> int:
         try:  # plan: every option, the instance, the weights and the outputs, before any process
             fleet = Fleet(FleetConfig.from_args(args), handle_signals=True)
         except OutputError:
-            raise   # mapf_gpt_core.cli prints it as one line, exit 2
+            raise  # mapf_gpt_core.cli prints it (`error: ...`, exit 2)
         except (FleetOptionError, CheckpointError, OSError) as exc:
             print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
             return 2
