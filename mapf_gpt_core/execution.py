@@ -46,12 +46,13 @@ import math
 import numpy as np
 from numba import njit
 
+from mapf_gpt_core.errors import MapfGptError
 from mapf_gpt_core.expert.grid import build_neighbors
 
 NONE = -1
 
 
-class ExecutionError(ValueError):
+class ExecutionError(MapfGptError, ValueError):
     """Starts or a plan that the executor cannot take (shape, cells off the map, duplicates)."""
 
 

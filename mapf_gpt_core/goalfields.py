@@ -16,8 +16,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from mapf_gpt_core.costtogo import (TOKEN_ABOVE, TOKEN_UNDEFINED, VALUE_LIMIT, WINDOW_RADIUS,
-                                   encode_value, greedy_bits)
+from mapf_gpt_core.costtogo_values import (TOKEN_ABOVE, TOKEN_UNDEFINED, VALUE_LIMIT, WINDOW_RADIUS,
+                                          encode_value, greedy_bits)
+from mapf_gpt_core.numba_cache import drop_stale
+
+drop_stale("goalfields")  # this module compiles costtogo_values.py's kernels into its own
 
 PARALLEL_MIN_FIELDS = 8  # fewer BFS than this run serially (waking threads costs more)
 FULL = np.int64(1) << 40  # radius of a field computed over the whole component

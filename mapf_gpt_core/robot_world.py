@@ -30,7 +30,7 @@ from mapf_gpt_core.config import ConfigError, option
 from mapf_gpt_core.execution import DependencyExecutor
 from mapf_gpt_core.expert.grid import build_neighbors
 from mapf_gpt_core.instances import Instance
-from mapf_gpt_core.shield import ShieldConfig, check_probabilities, make_shield, one_hot, shield_config
+from mapf_gpt_core.shield import check_probabilities, make_shield, one_hot, shield_config
 from mapf_gpt_core.simulator import soft_step
 from mapf_gpt_core.tokenizer import Tokenizer
 
@@ -91,6 +91,8 @@ class RobotWorld:
     (K, 2) target cells)`, `check_report(robot, row, col, stamp, now) -> None | reason`,
     `report(ids, cells (K, 2), stamps, now)`, `update(now)` (losses), `done`, `finished`,
     `result()`."""
+
+    lifelong = False  # one-shot MAPF: each robot has one goal (what the simulator node asks)
 
     def __init__(self, instance: Instance, max_steps: int = 256, shield=None,
                  options: ExecutionOptions | None = None, now: float = 0.0):

@@ -25,8 +25,9 @@ shards that resume after an interruption; fine-tuning resumes from OUT/iter_K/ru
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
-import os
 import signal
 import sys
 import time
@@ -34,9 +35,26 @@ from pathlib import Path
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.commands.outputs import check_outputs
+from mapf_gpt_core.config import from_args
 from mapf_gpt_core.constants import (DDG_ITERATION_SEEDS, DDG_MAX_INSTANCES, DDG_MAX_RUN_SEED, DDG_RUN_SEED_STRIDE,
                                      DDG_SEEDS)
+from mapf_gpt_core.errors import MapfGptError, OptionError
+from mapf_gpt_core.expert import PlanError, literature_costs, paths_to_actions, solve
+from mapf_gpt_core.fileio import atomic_write_json
+from mapf_gpt_core.rollout import rollout_many
+from mapf_gpt_core.shield import ShieldConfig
+from training.collection import Stopped, generate
+from training.data_settings import settings_from_args
+from training.ddg_config import MODES, DDGConfig
+from training.evaluate import evaluate_model_quick
+from training.expert_data import build_shard as expert_build_shard
+from training.expert_data import (expert_options, expert_pairs, finish_pairs, instance_for_seed,
+                                  replay_tokenizer, shard_job)
+from training.ray_backend import CollectionAhead, CollectionBackend, RaySession, RayShardPool
+from training.shards import NUM_ACTIONS
+from training.train import export_weights, train
+from training.train_config import TrainConfig
 
 DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc__.split("\n\n")[1].split())
 
@@ -44,53 +62,15 @@ DESCRIPTION = " ".join(__doc__.split("\n\n")[0].split()) + " " + " ".join(__doc_
 # BC data and the held-out evaluation set (mapf_gpt_core.constants)
 DDG_SEED_BASE = DDG_SEEDS.start
 ITERATION_SEEDS = DDG_ITERATION_SEEDS
-MODES = ("ddg", "dagger", "plain")
 STATE = "state.json"
 
 
-class RunStateError(ValueError):
+class RunStateError(MapfGptError, ValueError):
     """A DDG run folder that cannot go on as asked (other mode, corrupt state, nothing to learn)."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from training.generate import add_instance_arguments
-
-    g = p.add_argument_group("loop")
-    g.add_argument("--weights", default="weights/default.pt", help="policy to start from (MAPF-GPT checkpoint layout)")
-    g.add_argument("--data", default=None, help="the original training data mixed into fine-tuning (dataset folder, .arrow folder or file); required unless --collect-only")
-    g.add_argument("--out", default="runs/ddg", help="run folder: iter_K/{data,run,weights.pt}, state.json, weights.pt (latest), best.pt (best CSR on the selection draw, `evaluate --seed 1`)")
-    g.add_argument("--mode", choices=MODES, default="ddg", help="which new data to collect (see the description)")
-    g.add_argument("--iterations", type=int, default=2, help="collect + fine-tune rounds (a finished run extends when raised)")
-    g.add_argument("--instances", type=int, default=160, help="fresh instances played per iteration")
-    g.add_argument("--instances-per-shard", type=int, default=16, help="instances per data shard (rolled out as one batch)")
-    g.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)), help="collection worker processes (--backend ray: the CPUs of the local Ray it starts; the cluster's own with --ray-address)")
-    from training.ray_backend import CollectionBackend
-    CollectionBackend.add_arguments(g)
-    g.add_argument("--async-collect", action="store_true", help="with --backend ray: collect iteration K+1's data while iteration K fine-tunes, with the weights iteration K started from (the synchronous loop waits for K's weights): iterations 0 and 1 collect with --weights, iteration K >= 2 with iteration K-2's fine-tuned weights (OUT/iter_{K-2}/weights.pt); each iteration still fine-tunes from the latest weights")
-    g.add_argument("--seed", type=int, default=0, help="run seed: shifts every instance seed and the policy's sampling")
-    g.add_argument("--collect-only", action="store_true", help="collect the next iteration's data with the current weights and stop (no fine-tuning; a later run without this flag fine-tunes on it)")
-    g = p.add_argument_group("delta data")
-    g.add_argument("--stride", type=int, default=4, help="steps between the states the fast expert (ddg) or the accurate expert (dagger) solves from")
-    g.add_argument("--horizon", type=int, default=32, help="ddg: steps of the accurate expert's plan recorded from the worst state")
-    g.add_argument("--min-delta", type=float, default=1.0, help="ddg: smallest rise of the projected sum of costs that counts as a loss")
-    g.add_argument("--fast-algorithm", default="lacam", choices=["lacam", "pibt", "lacam*"], help="ddg: the fast expert")
-    g.add_argument("--fast-time-limit", type=float, default=0.2, help="ddg: fast expert time limit per state, seconds")
-    g.add_argument("--greedy", action="store_true", help="roll out with argmax actions (default: sampled, as the policy runs)")
-    g.add_argument("--lifelong", action="store_true", help="collect from lifelong episodes (POGEMA's on_target=restart, next goals from its seeded generator; training/ddg_lifelong.py): states are one-shot instances towards every agent's current goal, --mode ddg's windows measure the rise of the projected sum of costs towards them; plain mode is unchanged")
-    g.add_argument("--shield", default="none", help="play the collection episodes through this collision shield: none (default), naive or cs-pibt (mapf_gpt_core.shield); the observations keep the policy's own choices")
-    g = p.add_argument_group("instances and the accurate expert")
-    add_instance_arguments(g, defaults={"time_limit": 1.0})
-    g = p.add_argument_group("fine-tuning")
-    g.add_argument("--steps", type=int, default=1000, help="optimizer steps per iteration")
-    g.add_argument("--batch-size", type=int, default=128, help="batch size (of which --mix-fraction is new data)")
-    g.add_argument("--lr", type=float, default=3e-4, help="peak learning rate of each iteration's cosine schedule")
-    g.add_argument("--min-lr", type=float, default=3e-5, help="learning rate at the end of each iteration")
-    g.add_argument("--warmup-steps", type=int, default=50, help="warmup steps of each iteration")
-    g.add_argument("--mix-fraction", type=float, default=0.25, help="share of each batch from the new data (0.25 = the paper's 1:3)")
-    g.add_argument("--all-iterations", action="store_true", help="fine-tune on the new data of every iteration so far (default: the latest)")
-    g.add_argument("--threads", type=int, default=None, help="torch CPU threads for fine-tuning and evaluation")
-    g.add_argument("--eval-instances", type=int, default=8, help="held-out instances per map kind scored after each iteration (0: none)")
-    g.add_argument("--no-progress", action="store_true", help="no progress bars")
+    DDGConfig.add_arguments(p)
 
 
 # ----------------------------------------------------------------------------- settings
@@ -98,14 +78,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def collect_settings(args, weights: Path, iteration: int) -> dict:
     """Everything that decides one iteration's data (resume refuses other settings)."""
     from mapf_gpt_core.policy import Policy
-    from training.generate import settings_from_args
 
     if args.mode not in MODES:
-        raise ConfigError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
+        raise OptionError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
     if args.stride < 1 or args.horizon < 1 or args.instances < 1 or args.instances_per_shard < 1:
-        raise ConfigError("--stride, --horizon, --instances and --instances-per-shard must be >= 1")
+        raise OptionError("--stride, --horizon, --instances and --instances-per-shard must be >= 1")
     if not args.fast_time_limit > 0:
-        raise ConfigError(f"--fast-time-limit must be positive, got {args.fast_time_limit}")
+        raise OptionError(f"--fast-time-limit must be positive, got {args.fast_time_limit}")
     settings = settings_from_args(args)
     seeds = iteration_seeds(iteration, args.seed, args.instances, args.instances_per_shard)
     base = seeds.start
@@ -118,23 +97,25 @@ def collect_settings(args, weights: Path, iteration: int) -> dict:
                                                              "time_limit": args.fast_time_limit}}
     if getattr(args, "lifelong", False):  # absent otherwise: older runs still resume
         settings["ddg"]["lifelong"] = True
-    if args.shield != "none":  # absent otherwise, so runs from before shields still resume
-        from mapf_gpt_core.shield import shield_config
-        settings["ddg"]["shield"] = shield_config(args.shield).shield  # or ConfigError
+    shield = from_args(ShieldConfig, args)  # or OptionError
+    if shield != ShieldConfig():  # absent otherwise, so runs from before shields still resume
+        # the name alone where the rest is the default ranking, as runs before its options wrote
+        named = shield == ShieldConfig(shield=shield.shield)
+        settings["ddg"]["shield"] = shield.shield if named else dataclasses.asdict(shield)
     return settings
 
 
 def iteration_seeds(iteration: int, run_seed: int, instances: int, per_shard: int) -> range:
-    """The instance seeds of one iteration's train shards. ConfigError where a run seed or the
+    """The instance seeds of one iteration's train shards. OptionError where a run seed or the
     instance count would reach another run's or iteration's seeds."""
     if not 0 <= run_seed <= DDG_MAX_RUN_SEED:
-        raise ConfigError(f"--seed must be in 0..{DDG_MAX_RUN_SEED}, got {run_seed}")
+        raise OptionError(f"--seed must be in 0..{DDG_MAX_RUN_SEED}, got {run_seed}")
     if iteration < 0:
-        raise ConfigError(f"iteration must be >= 0, got {iteration}")
+        raise OptionError(f"iteration must be >= 0, got {iteration}")
     base = DDG_SEED_BASE + iteration * ITERATION_SEEDS + run_seed * DDG_RUN_SEED_STRIDE
     size = -(-instances // per_shard) * per_shard
     if size > DDG_MAX_INSTANCES:
-        raise ConfigError(f"--instances {instances} (in shards of {per_shard}) needs {size} seeds, "
+        raise OptionError(f"--instances {instances} (in shards of {per_shard}) needs {size} seeds, "
                           f"more than the {DDG_MAX_INSTANCES} of one run's iteration")
     return range(base, base + size)
 
@@ -145,8 +126,6 @@ def projected_costs(instance, trajectory: np.ndarray, stride: int, fast: dict, s
     """J_t at t = 0, stride, 2*stride, ..., T: the sum of costs (last arrival times) of the
     episode if the policy played its first t steps and the fast expert the rest. NaN where the
     fast expert found no plan."""
-    from mapf_gpt_core.expert import literature_costs, solve
-
     goals = instance.goals
     on_goal = (trajectory == goals[None]).all(-1)  # (T+1, N)
     last = len(trajectory) - 1
@@ -176,9 +155,6 @@ def worst_window(ts: np.ndarray, costs: np.ndarray) -> tuple[int, float]:
 
 def ddg_episode(instance, trajectory, actions, settings: dict, seed: int):
     """DDG pairs of one episode: (tokens, actions, info) or (None, None, info)."""
-    from mapf_gpt_core.expert import solve
-    from training.generate import expert_options, expert_pairs
-
     d = settings["ddg"]
     ts, costs = projected_costs(instance, trajectory, d["stride"], d["fast"], seed)
     t, rise = worst_window(ts, costs)
@@ -197,9 +173,6 @@ def ddg_episode(instance, trajectory, actions, settings: dict, seed: int):
 def dagger_episode(instance, trajectory, actions, settings: dict, seed: int):
     """DAgger pairs of one episode: every agent's observation at every --stride-th state the
     policy visited (agents not all on goal), labelled with the accurate expert's first action."""
-    from mapf_gpt_core.expert import paths_to_actions, solve
-    from training.generate import expert_options, replay_tokenizer
-
     d = settings["ddg"]
     goals = instance.goals
     tok, last = replay_tokenizer(instance)
@@ -246,17 +219,16 @@ def _policy(settings: dict):
     return _POLICY[key]
 
 
+def _shield(recorded):
+    """The collection shield of a manifest's settings: absent, a name, or ShieldConfig's fields."""
+    return ShieldConfig(**recorded) if isinstance(recorded, dict) else recorded
+
+
 def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """All pairs of one shard (deterministic for a greedy policy), plus its statistics."""
-    from mapf_gpt_core.expert import PlanError
-    from mapf_gpt_core.rollout import rollout_many
-    from training.shards import NUM_ACTIONS
-    from training.generate import build_shard as expert_shard
-    from training.generate import finish_pairs, instance_for_seed
-
     d = settings["ddg"]
     if d["mode"] == "plain":
-        return expert_shard(settings, split, index)
+        return expert_build_shard(settings, split, index)
     per = settings["seeds"]["instances_per_shard"]
     seed_start = settings["seeds"]["train_base" if split == "train" else "val_base"] + index * per
     t0 = time.time()
@@ -275,7 +247,7 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
     policy = _policy(settings)
     policy.reset(seed_start)
     results = rollout_many(instances, policy, settings["episode"]["max_steps"], keep_trajectory=True,
-                           reset_policy=False, shield=d.get("shield"))  # keep the per-shard sampling seed
+                           reset_policy=False, shield=_shield(d.get("shield")))  # keep the per-shard sampling seed
     episode_fn = ddg_episode if d["mode"] == "ddg" else dagger_episode
     toks, acts, infos = [], [], []
     for inst, seed, res in zip(instances, seeds, results):
@@ -315,8 +287,6 @@ def build_shard(settings: dict, split: str, index: int) -> tuple[np.ndarray, np.
 
 def _work(job):
     """Worker entry: build and write one DDG / DAgger / plain shard."""
-    from training.generate import shard_job
-
     return shard_job(job, build_shard)
 
 
@@ -324,8 +294,6 @@ def collect(root: Path, settings: dict, instances: int, workers: int = 1, progre
             pool=None) -> dict:
     """Collect (or resume collecting) one iteration's data; return its manifest. `pool`: run the
     shards there (training.ray_backend.RayShardPool(build_shard)) instead of `workers` processes."""
-    from training.generate import generate
-
     shards = -(-instances // settings["seeds"]["instances_per_shard"])
     return generate(Path(root), settings, shards, 0, workers, progress, work=_work, pool=pool)
 
@@ -342,8 +310,6 @@ def collection_weights(start: Path, done: list[dict], iteration: int, lag: int) 
 
 def _train_config(args, iteration: int, data_dirs: list[Path], init: Path, run: Path):
     """One iteration's fine-tuning: the original data mixed with the new, from `init`, resumable."""
-    from training.train_config import TrainConfig
-
     return TrainConfig(
         data=args.data, mix_data=",".join(map(str, data_dirs)), mix_fraction=args.mix_fraction,
         init_from=str(init), out=str(run), max_steps=args.steps, batch_size=args.batch_size,
@@ -365,13 +331,9 @@ def _load_state(out: Path) -> dict:
 def run(args) -> dict:
     """The DDG loop (resumable: finished iterations are kept, an unfinished one continues), its
     collection in worker processes or on Ray (training.ray_backend), ahead with --async-collect."""
-    import contextlib
-
-    from training.ray_backend import CollectionAhead, CollectionBackend, RaySession
-
     backend = CollectionBackend.from_args(args)
     if getattr(args, "async_collect", False) and not backend.uses_ray:
-        raise ConfigError("--async-collect collects on Ray: add --backend ray (or --ray-address)")
+        raise OptionError("--async-collect collects on Ray: add --backend ray (or --ray-address)")
     with RaySession(args.workers, backend.ray_address) if backend.uses_ray else contextlib.nullcontext():
         with CollectionAhead() as ahead:
             return _run(args, backend, ahead)
@@ -380,17 +342,12 @@ def run(args) -> dict:
 def _run(args, backend, ahead) -> dict:
     import torch
 
-    from training.ray_backend import RayShardPool
-
     from mapf_gpt_core.checkpoint import CheckpointError, load_checkpoint
-    from mapf_gpt_core.fileio import atomic_write_json
-    from training.evaluate import evaluate_model_quick
-    from training.train import export_weights
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if not args.collect_only and not args.data:
-        raise ConfigError("--data (the original training data to mix in) is required unless --collect-only")
+        raise OptionError("--data (the original training data to mix in) is required unless --collect-only")
     if not Path(args.weights).exists():
         raise CheckpointError(f"weights {args.weights} do not exist")
     state = _load_state(out)
@@ -446,8 +403,7 @@ def _run(args, backend, ahead) -> dict:
             ahead.start(it + 1, collect, out / f"iter_{it + 1:02d}" / "data",
                         collect_settings(args, collection_weights(Path(args.weights), done, it + 1, lag), it + 1),
                         args.instances, progress=False, pool=pool())
-        from training.train import train as train_run
-        summary = train_run(_train_config(args, it, data_dirs, weights, folder / "run"))
+        summary = train(_train_config(args, it, data_dirs, weights, folder / "run"))
         if summary["step"] < args.steps:  # stopped by a signal: the iteration is not done
             raise RunStateError(f"fine-tuning of iteration {it} stopped at step {summary['step']} of "
                              f"{args.steps}; run the same command again to resume it")
@@ -474,20 +430,9 @@ def _run(args, backend, ahead) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from mapf_gpt_core.checkpoint import CheckpointError
-    from mapf_gpt_core.commands.outputs import check_outputs
-    from mapf_gpt_core.fileio import OutputError
-
-    from training.generate import Stopped
-    from training.shards import DatasetError
-
-    if status := check_outputs(folders={"--out": args.out}):
-        return status
+    check_outputs(folders={"--out": args.out})
     try:
         run(args)
-    except (DatasetError, CheckpointError, ConfigError, RunStateError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     except Stopped:
         print(f"ddg: stopped by SIGTERM while collecting; the same command resumes {args.out}", file=sys.stderr)
         return 128 + signal.SIGTERM
@@ -495,7 +440,9 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
+    from mapf_gpt_core.cli import run_main
+
     _parser = argparse.ArgumentParser(prog="python -m training.ddg", description=DESCRIPTION,
                                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_arguments(_parser)
-    sys.exit(main(_parser.parse_args()))
+    sys.exit(run_main(main, _parser.parse_args()))

@@ -8,7 +8,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from mapf_gpt_core.config import ConfigError, add_options, from_args, option
+from mapf_gpt_core.config import add_options, from_args, option
+from mapf_gpt_core.errors import OptionError
 
 # --help groups, in their order
 _DATA = "data"
@@ -77,7 +78,7 @@ class TrainConfig:
     dtype: str = option(
         "auto", "compute dtype of the forward and backward (weights, optimizer state, LayerNorm and the residual "
         "stream stay float32): bfloat16 = bf16 autocast; auto = bfloat16 where bf16 matmuls are native (a CUDA "
-        "device that supports it, or a CPU with AMX or AVX512-BF16, where a 2M-preset step costs 1.7-1.8x less CPU time "
+        "device that supports it, or a CPU with AMX or AVX512-BF16, where a 2M-preset step costs less CPU time "
         "than float32 at the same loss curve: benchmarks/results/training_precision.md), else float32; "
         "float32 = no autocast", group=_OPTIM, choices=["auto", "float32", "bfloat16"])
     compile: bool = option(
@@ -122,11 +123,11 @@ class TrainConfig:
         for name, low in at_least.items():
             value = getattr(self, name)
             if value is not None and value < low:
-                raise ConfigError(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
+                raise OptionError(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
         if self.dtype not in DTYPES:
-            raise ConfigError(f"--dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+            raise OptionError(f"--dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
         if self.export is not None and len(self.export) != 2:
-            raise ConfigError(f"--export takes CKPT and WEIGHTS, got {self.export!r}")
+            raise OptionError(f"--export takes CKPT and WEIGHTS, got {self.export!r}")
 
     @classmethod
     def add_arguments(cls, parser) -> None:

@@ -13,15 +13,17 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from mapf_gpt_core.commands.options import DEFAULT_MAP, DEFAULT_WEIGHTS, add_instance_arguments, format_metrics
-from mapf_gpt_core.commands.outputs import check_outputs, report
-from mapf_gpt_core.fileio import OutputError, atomic_path, atomic_write_json
-from mapf_gpt_core.config import add_options, from_args
-from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.commands.outputs import check_outputs
+from mapf_gpt_core.config import add_options, from_args, option
+from mapf_gpt_core.errors import InstanceError, OptionError
+from mapf_gpt_core.fileio import atomic_path, atomic_write_json
 from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.planners import PlannerOptions
+from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 
 DESCRIPTION = __doc__
@@ -40,15 +42,22 @@ def add_arguments(parser) -> None:
     g = parser.add_argument_group("collision shield")
     add_options(g, ShieldConfig, skip=("shield_seed",))  # seeded by --seed too
     g = parser.add_argument_group("output")
-    g.add_argument("--output", default=None,
-                   help="write FILE.json: metrics, instance, policy and the trajectory "
-                        "(trajectory[step][agent] = [row, col], actions[step][agent]; with a "
-                        "shield the executed actions, and policy_actions the policy's own)")
-    g.add_argument("--record", default=None, help="write a headless Rerun recording FILE.rrd")
-    g.add_argument("--animation", default=None,
-                   help="write FILE.png (map, starts, goals and every path) or FILE.gif "
-                        "(the agents moving, one frame per step)")
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_options(g, RunOutputs)
+
+
+@dataclass
+class RunOutputs:
+    """What `mapf-gpt run` writes besides its summary."""
+
+    output: str | None = option(
+        None, "write FILE.json: metrics, instance, policy and the trajectory (trajectory[step]"
+        "[agent] = [row, col], actions[step][agent]; with a shield the executed actions, and "
+        "policy_actions the policy's own)")
+    record: str | None = option(None, "write a headless Rerun recording FILE.rrd")
+    animation: str | None = option(
+        None, "write FILE.png (map, starts, goals and every path) or FILE.gif (the agents "
+        "moving, one frame per step)")
+    quiet: bool = option(False, "no progress bar")
 
 
 # ------------------------------------------------------------------------------ pictures
@@ -161,69 +170,42 @@ def _build_policy(args):
 
 def main(args) -> int:
     from mapf_gpt_core.instances import make_instance
-    from mapf_gpt_core.model import CheckpointError
-    from mapf_gpt_core.rollout import rollout
 
     if args.max_steps < 1:
-        print("error: --max-steps must be at least 1", file=sys.stderr)
-        return 2
+        raise OptionError("--max-steps must be at least 1")
     if args.agents < 1:
-        print("error: --agents must be at least 1", file=sys.stderr)
-        return 2
+        raise OptionError("--agents must be at least 1")
     if args.animation and Path(args.animation).suffix.lower() not in PICTURE_SUFFIXES:
-        print(f"error: --animation must end in .png or .gif, got {args.animation!r}",
-              file=sys.stderr)
-        return 2
-    try:
-        shield = from_args(ShieldConfig, args, shield_seed=args.seed)
-        planner = from_args(PlannerOptions, args)
-        lifelong = from_args(LifelongOptions, args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        raise OptionError(f"--animation must end in .png or .gif, got {args.animation!r}")
+    shield = from_args(ShieldConfig, args, shield_seed=args.seed)
+    planner = from_args(PlannerOptions, args)
+    lifelong = from_args(LifelongOptions, args)
     if not planner.needs_policy and shield.shield != "none":
-        print(f"error: --shield applies to the policy planner, not {planner.planner}",
-              file=sys.stderr)
-        return 2
-    if status := check_outputs(files={"--output": args.output, "--record": args.record,
-                                      "--animation": args.animation},
-                               inputs={"--weights": args.weights or DEFAULT_WEIGHTS, "--map": args.map,
-                                       "--scen": args.scen}):
-        return status
+        raise OptionError(f"--shield applies to the policy planner, not {planner.planner}")
+    check_outputs(files={"--output": args.output, "--record": args.record,
+                         "--animation": args.animation},
+                  inputs={"--weights": args.weights or DEFAULT_WEIGHTS, "--map": args.map,
+                          "--scen": args.scen})
     map_spec = args.map
     if map_spec is None and args.scen is None:
         map_spec = DEFAULT_MAP
-    try:
-        inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen,
-                             max_distance=args.max_distance)
-    except (ValueError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    inst = make_instance(map_spec, args.agents, args.seed, scen=args.scen,
+                         max_distance=args.max_distance)
     try:
         episode_instance = lifelong.make(inst, args.seed) or inst
-    except (ValueError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except OSError as e:  # a --goals file it cannot read
+        raise InstanceError(str(e)) from e
     policy, weights = None, None
     if planner.needs_policy:
-        try:
-            policy, weights = _build_policy(args)
-        except (CheckpointError, OptionError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+        policy, weights = _build_policy(args)
 
     from mapf_gpt_core.planners import run_planner
 
-    from mapf_gpt_core.policy import PolicyOutputError
-
     t0 = time.perf_counter()
-    try:
-        result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
-                             shield=shield, seed=args.seed, keep_trajectory=True,
-                             progress=not args.quiet)
-    except PolicyOutputError as e:  # weights that overflow on this instance
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    # PolicyOutputError (weights that overflow on this instance) is a one-line error
+    result = run_planner(planner.planner, episode_instance, args.max_steps, policy=policy,
+                         shield=shield, seed=args.seed, keep_trajectory=True,
+                         progress=not args.quiet)
     wall = time.perf_counter() - t0
     metrics = result.metrics
     steps = metrics["ep_length"]
@@ -247,11 +229,8 @@ def main(args) -> int:
               f"us per agent-step, "
               f"{int((result.actions != result.policy_actions).sum())} actions changed")
     print(format_metrics(metrics))
-    try:
-        _write_outputs(args, episode_instance, policy, weights, result, wall, map_spec, shield,
-                       planner.planner)
-    except OutputError as e:
-        return report(e)
+    _write_outputs(args, episode_instance, policy, weights, result, wall, map_spec, shield,
+                   planner.planner)
     return 0
 
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from mapf_gpt_core.errors import MapfGptError
 from .grid import build_neighbors, goal_distance_table
 from .pibt import make_rng, pibt_config, rand_below
 
@@ -44,7 +45,7 @@ ACTIONS_OF_DIRECTION = np.array([1, 2, 3, 4], dtype=np.int64)  # nbr order up, d
 _BIG = np.int64(1) << np.int64(40)
 
 
-class SearchError(ValueError):
+class SearchError(MapfGptError, ValueError):
     """Settings or inputs a lifelong planner cannot use."""
 
 

@@ -1,4 +1,4 @@
-"""Hostile and careless input (issue #20, items 3, 6 and 8): limits checked before anything is
+"""Hostile and careless input: limits checked before anything is
 allocated, one-line errors with exit status 2, and results never lost on a bad or full disk.
 
 The read-only and full-disk cases run the real command in a private mount namespace (a small
@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from mapf_gpt_core import cli, fileio, maps
+from mapf_gpt_core.errors import InstanceError
 from mapf_gpt_core.instances import make_instance, read_scen
 from mapf_gpt_core.maps import MapSizeError, check_map_size, load_map
 
@@ -40,17 +41,26 @@ def _one_error_line(err: str) -> str:
 @pytest.mark.parametrize("spec", ["empty:100000x100000", "empty:20000x20000", "random:30000x30000:0.2",
                                   "maze:20000x20000", "perfect-maze:20000x20000", "warehouse:5000x5000"])
 def test_huge_map_specs_are_refused_before_allocation(spec):
-    t0 = time.perf_counter()
-    with pytest.raises(MapSizeError) as info:
-        load_map(spec)
-    assert time.perf_counter() - t0 < 1.0          # nothing of that size was built
+    """Refused before anything of that size is built: the refusal allocates almost nothing
+    (numpy's arrays are traced; the smallest of these maps is 25 million cells). How fast the
+    refusal is: benchmarks/bench_refusals.py."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(MapSizeError) as info:
+            load_map(spec)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20, f"{peak:,} bytes allocated to refuse {spec}"
     text = str(info.value)
     assert spec in text and "cells" in text and "bytes per cell" in text
     assert f"{maps.MAX_CELLS:,}" in text
 
 
 def test_the_limit_counts_cells_and_bytes_per_cell(monkeypatch):
-    monkeypatch.setattr(maps, "available_memory", lambda: 1 << 40)
+    monkeypatch.setattr(maps.limits, "available_memory", lambda: 1 << 40)
     side = int(maps.MAX_CELLS ** 0.5)
     check_map_size(side, side, "map")              # at the limit: accepted when memory allows
     with pytest.raises(MapSizeError, match=r"100,000,000,000 cells"):
@@ -60,7 +70,7 @@ def test_the_limit_counts_cells_and_bytes_per_cell(monkeypatch):
 
 
 def test_a_map_larger_than_the_free_memory_is_refused(monkeypatch):
-    monkeypatch.setattr(maps, "available_memory", lambda: 1 << 30)   # 1 GiB free
+    monkeypatch.setattr(maps.limits, "available_memory", lambda: 1 << 30)   # 1 GiB free
     with pytest.raises(MapSizeError, match=r"only 1\.1 GB of memory is available"):
         load_map("empty:8000x8000")                 # 64M cells x 40 bytes = 2.6 GB
     load_map("empty:1000x1000")                     # 40 MB: fine
@@ -100,11 +110,10 @@ def _scen(tmp_path, start_x: str, column: int = 4) -> Path:
                          + [(v, 8) for v in ("inf", "-inf", "nan")])   # column 8: the optimal length
 def test_scen_numbers_out_of_range_are_one_line(tmp_path, value, column):
     path = _scen(tmp_path, value, column)
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(InstanceError) as info:  # not an OverflowError escaping
         read_scen(path)
     text = str(info.value)
     assert f"{path}:2" in text and repr(value) in text
-    assert type(info.value) is ValueError            # not an OverflowError escaping
 
 
 def test_scen_inf_through_the_cli(tmp_path, capsys):
@@ -676,7 +685,7 @@ def test_check_distinct_sees_equal_and_aliased_paths(tmp_path):
 
 
 def test_commands_refuse_an_output_that_is_an_input(tmp_path, capsys):
-    from mapf_gpt_core.model import save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
     from mapf_gpt_core.instances import make_instance, write_scen
     from mapf_gpt_core.maps import write_movingai_map
 
@@ -713,7 +722,7 @@ def test_run_refuses_one_file_for_two_outputs(tmp_path, capsys):
 
 
 def test_train_export_may_not_replace_its_checkpoint_nor_look_like_one(tmp_path, capsys):
-    from mapf_gpt_core.model import save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
 
     ckpt = tmp_path / "ckpt.pt"
     save_checkpoint(ckpt, _tiny_model(), optimizer={"state": {}, "param_groups": []}, iter_num=3)
