@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from mapf_gpt_core.cli import run_main
 from training import benchmark as bm
 from training import benchmark_command
 from training import benchmark_lifelong as bl
@@ -103,7 +104,7 @@ def test_tiny_lifelong_run_writes_rows_views_and_resumes(tmp_path, monkeypatch):
     # other search settings: refused on the same folder
     other = ("--suite", "puzzles", "--agents", "3", "--algorithms", "pibt,search",
              "--search-iterations", "9", "--search-window", "5", "--out", str(out), "--quiet")
-    assert benchmark_command.main(_args(*other, "--instances", "3")) == 2
+    assert run_main(benchmark_command.main, _args(*other, "--instances", "3")) == 2
 
 
 def test_the_same_episode_gives_the_same_row():
@@ -122,7 +123,7 @@ def test_the_same_episode_gives_the_same_row():
     (("--suite", "puzzles", "--algorithms", "search", "--search-window", "0"), "window must be >= 1"),
 ])
 def test_bad_lifelong_requests_are_one_line_errors(tmp_path, capsys, argv, message):
-    assert benchmark_command.main(_args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
+    assert run_main(benchmark_command.main, _args(*argv, "--out", str(tmp_path / "o"), "--quiet")) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
 
