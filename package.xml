@@ -16,6 +16,9 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>mapf_gpt_msgs</exec_depend>
   <!-- Python libraries by their rosdep keys (rosdep/python.yaml of ros/rosdistro, 2026-08).
        rerun-sdk, pyarrow and ray have no key there; they, and pinned versions of the rest,
