@@ -66,6 +66,9 @@ class RobotWorldNode(sim.SimulatorNode):
             self.execution = to_options(ExecutionOptions, values)
         except ConfigError as exc:
             raise ParameterError(str(exc)) from None
+        if self.lifelong.lifelong:
+            raise ParameterError("the robots world runs one-shot episodes: --lifelong is for "
+                                 "the simulated world")
         if self.get_parameter("use_sim_time").value:
             raise ParameterError("the robots world runs on the robots' clock (their stamps are "
                                  "wall time): --use-sim-time is for the simulated world")
