@@ -83,7 +83,6 @@ class _Console(logging.Handler):
 
 
 def main(args) -> int:
-    from mapf_gpt_core.commands.outputs import report
     from mapf_gpt_core.fileio import OutputError
     from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_ros.fleet import Fleet, FleetError, log
@@ -96,8 +95,8 @@ def main(args) -> int:
     try:
         try:  # plan: every option, the instance, the weights and the outputs, before any process
             fleet = Fleet(FleetConfig.from_args(args), handle_signals=True)
-        except OutputError as exc:
-            return report(exc)
+        except OutputError:
+            raise  # mapf_gpt_core.cli prints it (`error: ...`, exit 2)
         except (FleetOptionError, CheckpointError, OSError) as exc:
             print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
             return 2

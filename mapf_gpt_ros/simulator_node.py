@@ -59,6 +59,9 @@ class SimulatorNodeOptions:
                                         "nodes run with use_sim_time")
     agent_topics: bool = option(True, "publish agent_<k>/pose, agent_<k>/path and agent_<k>/plan "
                                       "(fleet/poses always)")
+    vouch_file: str | None = option(None, "the launcher's list of restarted policy nodes (one "
+                                          "name a line): only these may replace a registered "
+                                          "action publisher that is gone")
 
 
 LIVE = ("step_period",)
