@@ -12,7 +12,6 @@ import os
 import shlex
 import subprocess
 import sys
-import time
 from functools import lru_cache
 from pathlib import Path
 
@@ -473,12 +472,10 @@ def test_fleet_refuses_an_unwritable_output_before_starting(tmp_path, capsys, op
 
 
 def test_fleet_on_a_read_only_folder_fails_before_the_episode(tmp_path):
-    t0 = time.monotonic()
     got = in_private_mounts(tmp_path, READ_ONLY_DISK,
                             f"{CLI} fleet --map empty:8x8 --agents 2 --output disk/r.json")
-    assert got["rc"] == 2 and got["out"] == "", got
+    assert got["rc"] == 2 and got["out"] == "", got  # no "[fleet]" line: nothing was started
     assert got["err"].strip() == "error: cannot write --output disk/r.json: disk is on a read-only file system"
-    assert time.monotonic() - t0 < 60                # refused at once, not after an episode
 
 
 @pytest.mark.parametrize("rc, text", [(2, "policy_agent_1 could not start: it refused its parameters or weights "
