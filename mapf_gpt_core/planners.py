@@ -5,7 +5,9 @@
   (none / naive / cs-pibt), mapf_gpt_core.rollout;
 - `pibt`: PIBT alone (Okumura et al.), the project's kernel with its goal-distance ranking and
   no model: the cs-pibt shield ranking by distance over waits. In lifelong episodes it gets
-  each new goal on arrival (its distance table row is recomputed).
+  each new goal on arrival (its distance table row is recomputed);
+- `search`: windowed PIBT + LNS (mapf_gpt_core.search over
+  mapf_gpt_core.expert.lifelong_search.WindowedSearch), registered when first listed.
 
 Other layers add planners with `register(name, run)`; a planner is
 `run(instance, max_steps, *, policy, shield, seed, keep_trajectory, progress) -> RolloutResult`.
