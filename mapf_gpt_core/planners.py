@@ -7,7 +7,7 @@
   no model: the cs-pibt shield ranking by distance over waits. In lifelong episodes it gets
   each new goal on arrival (its distance table row is recomputed);
 - `search`: windowed PIBT + LNS (mapf_gpt_core.search over
-  mapf_gpt_core.expert.lifelong_search.WindowedSearch), registered when first listed.
+  mapf_gpt_core.expert.lifelong_search.WindowedSearch).
 
 Other layers add planners with `register(name, run)`; a planner is
 `run(instance, max_steps, *, policy, shield, seed, keep_trajectory, progress) -> RolloutResult`.
@@ -69,16 +69,19 @@ def _pibt(instance, max_steps, *, policy=None, shield=None, seed=0, keep_traject
     return result
 
 
+def _search(instance, max_steps, **kwargs):
+    from mapf_gpt_core.search import search_episode
+
+    return search_episode(instance, max_steps, **kwargs)
+
+
 register("policy", _policy, needs_policy=True)
 register("pibt", _pibt)
+register("search", _search)
 
 
 def planner_names() -> list[str]:
-    """Every registered planner (importing the optional ones first)."""
-    try:
-        import mapf_gpt_core.search  # noqa: F401  (registers `search` where it exists)
-    except ImportError:
-        pass
+    """Every registered planner."""
     return sorted(PLANNERS)
 
 

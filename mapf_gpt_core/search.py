@@ -4,11 +4,10 @@ gives the method) driving an Episode, one-shot or lifelong, with its default set
 from __future__ import annotations
 
 from mapf_gpt_core.episode import Episode
-from mapf_gpt_core.planners import register
 
 
-def _search(instance, max_steps, *, policy=None, shield=None, seed=0, keep_trajectory=True,
-            progress=False):
+def search_episode(instance, max_steps, *, policy=None, shield=None, seed=0, keep_trajectory=True,
+                   progress=False):
     from mapf_gpt_core.expert.lifelong_search import SearchConfig, WindowedSearch
 
     episode = Episode(instance, max_steps, keep_trajectory)
@@ -29,5 +28,3 @@ def _search(instance, max_steps, *, policy=None, shield=None, seed=0, keep_traje
     result.policy_actions = None
     return result
 
-
-register("search", _search)

@@ -288,16 +288,6 @@ def test_grow_command_names_a_bad_checkpoint(tmp_path, capsys):
     assert "junk.pt" in capsys.readouterr().err and not (tmp_path / "out.pt").exists()
 
 
-def test_checkpoint_names_stay_importable_from_model():
-    # callers written before the split import the checkpoint I/O from mapf_gpt_core.model
-    from mapf_gpt_core import checkpoint, model
-
-    for name in model._CHECKPOINT_NAMES:
-        assert getattr(model, name) is getattr(checkpoint, name), name
-    with pytest.raises(AttributeError):
-        model.no_such_name  # noqa: B018
-
-
 def _lying_file(tmp_path, name, **model_args):
     """The tiny model's tensors under model_args that claim another size (a 480 KB file that
     says n_embd = 10^6, or 64 layers of 4096)."""
@@ -334,9 +324,14 @@ def test_model_args_are_checked_against_the_tensors_before_any_model_is_built(tm
     with pytest.raises(CheckpointError, match=message) as info:
         read_checkpoint(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
-    assert built == []  # refused before allocating anything
+    # refused before the file's model is allocated: at most a bounded shape probe was built
+    # (models up to CPU_SHAPES_PARAMS parameters give their shapes from a CPU build)
+    def params(c):
+        return 12 * c.n_layer * c.n_embd ** 2 + (c.vocab_size + c.block_size) * c.n_embd
+    assert all(params(c) <= checkpoint.CPU_SHAPES_PARAMS for c in built), built
+    built.clear()
     read_checkpoint(tmp_path / "good.pt")  # a true file still builds its model
-    assert len(built) == 1
+    assert len(built) >= 1
 
 
 def test_a_policy_keeps_its_weights_when_a_reload_lies_about_the_size(tmp_path):

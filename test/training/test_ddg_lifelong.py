@@ -8,7 +8,7 @@ import torch
 
 from mapf_gpt_core.instances import Instance
 from training import ddg, ddg_lifelong, shards
-from training import generate as gen
+from training import expert_data as gen
 
 SMALL = ["--agents", "4", "--sizes", "8", "--maze-ratio", "0.5", "--time-limit", "0.2",
          "--max-steps", "24", "--dedupe", "none", "--max-wait-fraction", "1"]
