@@ -43,7 +43,8 @@ def main(argv=None) -> int:
     p.add_argument("--stream", action="store_true", help="also stream every step to a file")
     p.add_argument("--out", default=None, help="append the table to this Markdown file")
     args = p.parse_args(argv)
-    from mapf_gpt_core.model import random_model, save_checkpoint
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
 
     load0 = "/".join(f"{v:.1f}" for v in os.getloadavg())
     with tempfile.TemporaryDirectory() as tmp:

@@ -62,7 +62,7 @@ class ManagedAgentPolicyNode(LifecycleNode):
 
     # ------------------------------------------------------------------ transitions
     def on_configure(self, state) -> TransitionCallbackReturn:
-        from mapf_gpt_core.model import CheckpointError
+        from mapf_gpt_core.checkpoint import CheckpointError
 
         before = self._entities()
         try:
