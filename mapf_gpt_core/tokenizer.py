@@ -248,8 +248,12 @@ class Tokenizer:
             i = int(np.flatnonzero(blocked)[0])
             raise ValueError(f"{name}[{i}] = {tuple(cells[i])} is on an obstacle")
 
-    def reset(self, positions, goals) -> None:
-        """Start an episode: history set to 'no action' for every agent."""
+    def reset(self, positions, goals, history=None) -> None:
+        """Start an episode: history set to 'no action' for every agent.
+
+        history: (N, k) action codes (-1..4, oldest first) already passed to update() in an
+        episode being resumed; the tokenizer then continues as if it had made those updates
+        (only the last HISTORY matter), without tokenizing the states they came from."""
         positions = _as_cells("positions", positions, None)
         goals = _as_cells("goals", goals, positions.shape[0])
         self._check_cells("positions", positions)
@@ -258,6 +262,16 @@ class Tokenizer:
             raise ValueError(f"at most {MAX_AGENTS} agents are supported")
         self.num_agents = positions.shape[0]
         self._history = np.full((self.num_agents, HISTORY), TOKEN_NO_ACTION, dtype=np.uint8)
+        if history is not None:
+            history = np.asarray(history)
+            if history.ndim != 2 or history.shape[0] != self.num_agents:
+                raise ValueError(f"history must have shape ({self.num_agents}, k), got {history.shape}")
+            if history.size and (not np.issubdtype(history.dtype, np.integer)
+                                 or history.min() < -1 or history.max() > 4):
+                raise ValueError("history must hold action codes -1..4")
+            recent = history[:, history.shape[1] - min(HISTORY, history.shape[1]):]
+            if recent.shape[1]:
+                self._history[:, -recent.shape[1]:] = (recent + (TOKEN_NO_ACTION + 1)).astype(np.uint8)
         self._goals = goals
         self._bits = np.zeros(self.num_agents, dtype=np.uint8)
         self._costtogo.reset(self.num_agents)

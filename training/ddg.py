@@ -175,19 +175,18 @@ def dagger_episode(instance, trajectory, actions, settings: dict, seed: int):
     policy visited (agents not all on goal), labelled with the accurate expert's first action."""
     d = settings["ddg"]
     goals = instance.goals
-    tok, last = replay_tokenizer(instance)
+    tok = None
     toks, acts = [], []
     info = {"states": 0, "expert_s": 0.0}
-    for t in range(len(actions)):
-        obs = tok.update(trajectory[t], goals, last)
-        last = np.asarray(actions[t], np.int64)
-        if t % d["stride"] or (trajectory[t] == goals).all():
+    for t in range(0, len(actions), d["stride"]):
+        if (trajectory[t] == goals).all():
             continue
         sol = solve(instance.grid, trajectory[t], goals, seed=seed + t, **expert_options(settings))
         info["expert_s"] += float(sol.runtime)
         if sol.status != "solved" or len(sol.paths) < 2:
             continue
-        toks.append(obs.copy())
+        tok, last = replay_tokenizer(instance, (trajectory[:t + 1], actions[:t]), tok)
+        toks.append(tok.update(trajectory[t], goals, last))
         acts.append(np.asarray(paths_to_actions(np.asarray(sol.paths)[:2])[0], np.uint8))
         info["states"] += 1
     if not toks:

@@ -20,11 +20,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from mapf_gpt_core.expert import literature_costs, paths_to_actions, solve
+from mapf_gpt_core.instances import Instance
+from mapf_gpt_core.lifelong import GoalGenerator, lifelong_instance
+from training.expert_data import expert_options, expert_pairs, replay_tokenizer
+
 
 def lifelong_of(instance, seed: int):
     """The lifelong collection instance of a one-shot instance and its seed."""
-    from mapf_gpt_core.lifelong import GoalGenerator, lifelong_instance
-
     return lifelong_instance(instance, GoalGenerator(int(seed)))
 
 
@@ -43,8 +46,6 @@ def _distinct(goals: np.ndarray) -> bool:
 
 def _plan_arrivals(grid, starts, goals, fast: dict, seed: int):
     """(N,) arrival times in the fast expert's plan, or None when it finds none."""
-    from mapf_gpt_core.expert import literature_costs, solve
-
     sol = solve(grid, starts, goals, time_limit=fast["time_limit"], seed=seed,
                 algorithm=fast["algorithm"])
     if sol.status != "solved":
@@ -83,10 +84,6 @@ def window_rises(instance, trajectory, goals, stride: int, fast: dict, seed: int
 
 def ddg_pairs(instance, trajectory, actions, goals, settings: dict, seed: int):
     """DDG pairs of one lifelong episode: (tokens, actions, info) or (None, None, info)."""
-    from mapf_gpt_core.expert import solve
-    from mapf_gpt_core.instances import Instance
-    from training.expert_data import expert_options, expert_pairs
-
     d = settings["ddg"]
     ts, rises = window_rises(instance, trajectory, goals, d["stride"], d["fast"], seed)
     info = {"rise": float("nan"), "t": -1, "expert_s": 0.0,
@@ -112,21 +109,11 @@ def dagger_pairs(instance, trajectory, actions, goals, settings: dict, seed: int
     """DAgger pairs of one lifelong episode: the policy's observation at every --stride-th
     state (with the episode's goals and history), labelled with the accurate expert's first
     action towards the current goals."""
-    from mapf_gpt_core.expert import paths_to_actions, solve
-    from mapf_gpt_core.tokenizer import Tokenizer
-    from training.expert_data import expert_options
-
     d = settings["ddg"]
-    tok = Tokenizer(instance.grid)
-    tok.reset(instance.starts, instance.goals)
-    last = np.full(instance.num_agents, -1, np.int64)
+    tok = None
     toks, acts = [], []
     info = {"states": 0, "states_skipped": 0, "expert_s": 0.0}
-    for t in range(len(actions)):
-        obs = tok.update(trajectory[t], goals[t], last)
-        last = np.asarray(actions[t], np.int64)
-        if t % d["stride"]:
-            continue
+    for t in range(0, len(actions), d["stride"]):
         if not _distinct(goals[t]):
             info["states_skipped"] += 1
             continue
@@ -134,7 +121,8 @@ def dagger_pairs(instance, trajectory, actions, goals, settings: dict, seed: int
         info["expert_s"] += float(sol.runtime)
         if sol.status != "solved" or len(sol.paths) < 2:
             continue
-        toks.append(obs.copy())
+        tok, last = replay_tokenizer(instance, (trajectory[:t + 1], actions[:t]), tok)
+        toks.append(tok.update(trajectory[t], goals[t], last))
         acts.append(np.asarray(paths_to_actions(np.asarray(sol.paths)[:2])[0], np.uint8))
         info["states"] += 1
     if not toks:

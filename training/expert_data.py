@@ -71,21 +71,26 @@ def expert_pairs(instance, paths: np.ndarray, max_steps: int, prefix=None) -> tu
     return tokens, actions[:steps].reshape(-1).astype(np.uint8)
 
 
-def replay_tokenizer(instance, prefix=None):
-    """A Tokenizer reset for `instance` that has seen the episode `prefix` (positions (t+1, N, 2),
-    intended actions (t, N)) up to, not including, its last state; returns it and the actions
-    to pass with the next update (the history the next observation records)."""
-    tok = Tokenizer(instance.grid)
-    tok.reset(instance.starts, instance.goals)
-    last = np.full(instance.num_agents, -1, np.int64)
+def replay_tokenizer(instance, prefix=None, tok=None):
+    """A Tokenizer reset for `instance` as if it had seen the episode `prefix` (positions
+    (t+1, N, 2), intended actions (t, N)) up to, not including, its last state; returns it and
+    the actions to pass with the next update (the history the next observation records).
+    `tok`: a Tokenizer of this grid to reuse instead of a new one.
+
+    Only the action history carries over from one observation to the next, so the tokenizer
+    is seeded with it instead of re-tokenizing states the rollout already tokenized."""
+    n = instance.num_agents
+    acts = np.empty((0, n), np.int64)
     if prefix is not None:
         positions, acts = prefix
         if len(positions) != len(acts) + 1:
             raise ValueError(f"prefix: {len(positions)} positions for {len(acts)} actions (want one more)")
-        for t in range(len(acts)):
-            tok.update(positions[t], instance.goals, last)
-            last = np.asarray(acts[t], np.int64)
-    return tok, last
+        acts = np.asarray(acts, np.int64).reshape(len(acts), n)
+    # what each update so far was given: -1 with the first state, then the actions in turn
+    given = np.concatenate([np.full((n, 1), -1, np.int64), acts.T], axis=1)
+    tok = tok if tok is not None else Tokenizer(instance.grid)
+    tok.reset(instance.starts, instance.goals, history=given[:, :-1])
+    return tok, given[:, -1].copy()
 
 
 def expert_options(settings: dict) -> dict:

@@ -280,6 +280,34 @@ def test_history_and_decode_roundtrip():
         decode(tokens[0][:10])
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reset_with_history_resumes_an_episode_bit_for_bit(seed):
+    # a resumed tokenizer (reset with the actions already given) sees what one that made every
+    # update sees, at any step, with any memory budget: DDG and DAgger rely on this
+    rng = np.random.default_rng(seed)
+    grid = _walled_grid(rng, 14, 17, 0.2)
+    episode = list(_random_walk_episode(grid, 9, 12, rng))
+    full = Tokenizer(grid)
+    full.reset(episode[0][0], episode[0][1])
+    resumed = Tokenizer(grid, memory_budget_bytes=1 << 16)
+    given = []
+    for t, (pos, goals, actions) in enumerate(episode):
+        expected = full.update(pos, goals, actions)
+        resumed.reset(episode[0][0], episode[0][1],
+                      history=np.array(given, np.int64).T.reshape(len(pos), t))
+        np.testing.assert_array_equal(resumed.update(pos, goals, actions), expected, err_msg=f"step {t}")
+        given.append(actions)
+
+
+def test_reset_history_bad_input_names_the_problem():
+    tok = _small()
+    pos, goals = np.array([[0, 0], [5, 6]]), np.array([[5, 6], [0, 0]])
+    with pytest.raises(ValueError, match="history must have shape"):
+        tok.reset(pos, goals, history=np.zeros((3, 2), int))
+    with pytest.raises(ValueError, match="action codes"):
+        tok.reset(pos, goals, history=np.full((2, 2), 7))
+
+
 def test_parallel_kernels_match_serial_kernels(monkeypatch):
     # many agents take the parallel (prange) kernels; the same episode forced serial must agree
     rng = np.random.default_rng(11)

@@ -79,7 +79,7 @@ def test_worst_window_picks_the_largest_rise_and_skips_unknowns():
 
 def test_ddg_pairs_carry_the_policy_history_and_replay_the_expert(tmp_path):
     from mapf_gpt_core.expert import paths_to_actions, solve
-    from mapf_gpt_core.tokenizer import TOKEN_NO_ACTION
+    from mapf_gpt_core.tokenizer import TOKEN_NO_ACTION, Tokenizer
 
     inst = _corridor_instance()
     traj, acts = _waiting_trajectory(inst, moves_first=1, waits=11)
@@ -93,9 +93,13 @@ def test_ddg_pairs_carry_the_policy_history_and_replay_the_expert(tmp_path):
     sol = solve(inst.grid, traj[t], inst.goals, time_limit=0.2, seed=0, algorithm="lacam")
     plan = paths_to_actions(np.asarray(sol.paths))[:3]
     np.testing.assert_array_equal(actions, plan.reshape(-1))
-    # the first observation is what the tokenizer sees after replaying the policy's episode
-    tok, last = expert_data.replay_tokenizer(inst, (traj[:t + 1], acts[:t]))
-    np.testing.assert_array_equal(tokens[:2], tok.update(traj[t], inst.goals, last))
+    # the first observation is what a tokenizer sees that followed the policy's episode
+    tok, last = Tokenizer(inst.grid), np.full(2, -1)
+    tok.reset(inst.starts, inst.goals)
+    for k in range(t + 1):
+        seen = tok.update(traj[k], inst.goals, last)
+        last = acts[k]
+    np.testing.assert_array_equal(tokens[:2], seen)
     if t > 0:  # ... so its history is the policy's actions, not "no action"
         fresh, _ = expert_data.replay_tokenizer(inst)
         assert not np.array_equal(tokens[:2], fresh.update(traj[t], inst.goals, np.full(2, -1)))
@@ -128,6 +132,7 @@ def _collect(tmp_path, weights, mode, **over):
 def test_dagger_labels_visited_states_with_the_expert_first_action(tmp_path, weights):
     from mapf_gpt_core.expert import paths_to_actions, solve
     from mapf_gpt_core.rollout import rollout_many
+    from mapf_gpt_core.tokenizer import Tokenizer
 
     settings, manifest = _collect(tmp_path, weights, "dagger", algorithm="lacam")
     shard = manifest["splits"]["train"]["shards"][0]
@@ -138,12 +143,17 @@ def test_dagger_labels_visited_states_with_the_expert_first_action(tmp_path, wei
     res = rollout_many(insts, pol, settings["episode"]["max_steps"], keep_trajectory=True, reset_policy=False)
     rows = 0
     for inst, r, seed in zip(insts, res, range(shard["seed_start"], shard["seed_stop"])):
-        for t in range(0, len(r.actions), 4):
-            if (r.trajectory[t] == inst.goals).all():
+        tok, last = Tokenizer(inst.grid), np.full(inst.num_agents, -1)
+        tok.reset(inst.starts, inst.goals)
+        for t in range(len(r.actions)):
+            seen, last = tok.update(r.trajectory[t], inst.goals, last), r.actions[t]
+            if t % 4 or (r.trajectory[t] == inst.goals).all():
                 continue
             sol = solve(inst.grid, r.trajectory[t], inst.goals, time_limit=0.2, seed=seed + t, algorithm="lacam")
             want = paths_to_actions(np.asarray(sol.paths)[:2])[0]
             np.testing.assert_array_equal(actions[rows:rows + inst.num_agents], want)
+            # the observation is the one the policy had there (shards keep pair order)
+            np.testing.assert_array_equal(tokens[rows:rows + inst.num_agents], seen)
             rows += inst.num_agents
     assert rows == len(actions) > 0
 
