@@ -20,7 +20,6 @@ import typing
 
 from mapf_gpt_core.errors import OptionError
 
-ConfigError = OptionError  # an older name of OptionError, still importable
 
 # The attribute of an argparse action made by `add_options`: (config class, field name).
 CONFIG_FIELD = "config_field"

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.config import option
 
 
 @dataclass
@@ -41,12 +42,12 @@ class FakeRobotOptions:
         for name in ("delay_prob", "drop_prob", "repeat_prob", "stop_prob"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
-                raise ConfigError(f"{name} must be a probability in [0, 1], got {v!r}")
+                raise OptionError(f"{name} must be a probability in [0, 1], got {v!r}")
         for name in ("delay_min", "delay_max", "move_time", "stop_seconds", "heartbeat"):
             if not getattr(self, name) >= 0:
-                raise ConfigError(f"{name} must be >= 0 seconds, got {getattr(self, name)!r}")
+                raise OptionError(f"{name} must be >= 0 seconds, got {getattr(self, name)!r}")
         if self.delay_max < self.delay_min:
-            raise ConfigError(f"delay_max ({self.delay_max}) must be >= delay_min ({self.delay_min})")
+            raise OptionError(f"delay_max ({self.delay_max}) must be >= delay_min ({self.delay_min})")
 
 
 class FakeRobots:

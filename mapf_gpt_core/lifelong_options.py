@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mapf_gpt_core.config import ConfigError, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.config import option
 
 
 @dataclass(frozen=True)
@@ -27,7 +28,7 @@ class LifelongOptions:
 
     def __post_init__(self):
         if self.goals is not None and not self.lifelong:
-            raise ConfigError("--goals needs --lifelong")
+            raise OptionError("--goals needs --lifelong")
 
     def make(self, instance, seed: int):
         """The LifelongInstance of a one-shot Instance (its starts; its goals as the first

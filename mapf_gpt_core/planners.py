@@ -19,7 +19,8 @@ from typing import Callable
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.config import option
 from mapf_gpt_core.episode import Episode, RolloutResult
 from mapf_gpt_core.shield import ShieldConfig
 
@@ -108,7 +109,7 @@ class PlannerOptions:
     def __post_init__(self):
         names = planner_names()
         if self.planner not in names:
-            raise ConfigError(f"unknown planner {self.planner!r}; choose one of {', '.join(names)}")
+            raise OptionError(f"unknown planner {self.planner!r}; choose one of {', '.join(names)}")
 
     @property
     def needs_policy(self) -> bool:

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.config import option
 from mapf_gpt_core.execution import DependencyExecutor
 from mapf_gpt_core.expert.grid import build_neighbors
 from mapf_gpt_core.instances import Instance
@@ -56,9 +57,9 @@ class ExecutionOptions:
     def __post_init__(self):
         for name in ("robot_timeout", "report_wait", "max_report_age", "drain_timeout"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0 seconds, got {getattr(self, name)!r}")
+                raise OptionError(f"{name} must be > 0 seconds, got {getattr(self, name)!r}")
         if not self.max_clock_skew >= 0:
-            raise ConfigError(f"max_clock_skew must be >= 0 seconds, got {self.max_clock_skew!r}")
+            raise OptionError(f"max_clock_skew must be >= 0 seconds, got {self.max_clock_skew!r}")
 
 
 # why a report is refused (counted per reason)

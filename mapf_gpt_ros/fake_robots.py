@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapf_gpt_core.config import ConfigError, add_options, from_args, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.config import add_options, from_args, option
 from mapf_gpt_core.fake_robots import FakeRobotOptions
 
 DESCRIPTION = __doc__
@@ -46,12 +47,12 @@ class FakeRobotServing:
 
     def __post_init__(self):
         if self.agents < 1:
-            raise ConfigError(f"--agents must be >= 1, got {self.agents}")
+            raise OptionError(f"--agents must be >= 1, got {self.agents}")
         if self.processes < 1:
-            raise ConfigError(f"--processes must be >= 1, got {self.processes}")
+            raise OptionError(f"--processes must be >= 1, got {self.processes}")
         last = self.agents - 1 if self.last_id is None else self.last_id
         if not 0 <= self.first_id <= last < self.agents:
-            raise ConfigError(f"robot ids {self.first_id}..{last} are not within 0..{self.agents - 1}")
+            raise OptionError(f"robot ids {self.first_id}..{last} are not within 0..{self.agents - 1}")
 
 
 def add_arguments(parser) -> None:
@@ -141,7 +142,7 @@ def main(args) -> int:
     try:
         serving = from_args(FakeRobotServing, args)
         behaviour = from_args(FakeRobotOptions, args)
-    except ConfigError as exc:
+    except OptionError as exc:
         print(f"mapf-gpt fake-robots: {exc}", file=sys.stderr)
         return 2
     if serving.processes == 1:

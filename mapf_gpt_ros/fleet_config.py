@@ -10,21 +10,21 @@ the policy (PolicyOptions; its sampler seed is the instance `seed`), weights rel
 (LifelongOptions, LifelongFleetOptions) and what only the launcher does (FleetOptions). The fields are not copied: FleetConfig is made from those
 classes, so a default or a help text lives in exactly one place, and `mapf-gpt fleet`'s flags
 are these fields with dashes (`max_steps` is `--max-steps`). `config.part(SimulatorOptions)`
-gives one part back; a value out of range raises FleetOptionError when the config is made.
+gives one part back; a value out of range raises OptionError when the config is made.
 """
 from __future__ import annotations
 
 import dataclasses
 import typing
 
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.commands.options import InstanceOptions
 from mapf_gpt_core.lifelong_options import LifelongOptions
-from mapf_gpt_core.config import ConfigError
-from mapf_gpt_core.policy_options import OptionError, PolicyOptions
+from mapf_gpt_core.policy_options import PolicyOptions
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fake_robots import FakeRobotOptions
 from mapf_gpt_core.robot_world import ExecutionOptions
-from mapf_gpt_ros.fleet_options import FleetOptionError, FleetOptions, ReloadOptions, SimulatorOptions
+from mapf_gpt_ros.fleet_options import FleetOptions, ReloadOptions, SimulatorOptions
 from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 from mapf_gpt_ros.robots_options import RobotsOptions
 
@@ -68,8 +68,8 @@ class _FleetConfigMethods:
             values["seed"] = self.seed
         try:
             return cls(**values)
-        except (OptionError, FleetOptionError, ConfigError) as exc:
-            raise FleetOptionError(str(exc)) from None
+        except (OptionError, OptionError, OptionError) as exc:
+            raise OptionError(str(exc)) from None
 
     def parts(self) -> dict:
         return {cls: self.part(cls) for cls, _ in PARTS}

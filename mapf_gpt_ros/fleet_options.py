@@ -17,7 +17,6 @@ from mapf_gpt_core.errors import OptionError
 from mapf_gpt_ros.geometry import parse_origin
 
 
-FleetOptionError = OptionError  # an older name of OptionError, still importable
 
 
 def default_shards(num_agents: int) -> int:
@@ -94,7 +93,7 @@ def agent_topics_on(setting: str, num_agents: int) -> bool:
     """Whether the shard nodes publish agent_<k>/action: `on`, `off`, or `auto` (on up to
     AGENT_TOPICS_LIMIT agents)."""
     if setting not in ("auto", "on", "off"):
-        raise FleetOptionError(f"agent_topics must be auto, on or off, got {setting!r}")
+        raise OptionError(f"agent_topics must be auto, on or off, got {setting!r}")
     return setting == "on" or (setting == "auto" and num_agents <= AGENT_TOPICS_LIMIT)
 
 

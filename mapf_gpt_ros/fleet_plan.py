@@ -3,7 +3,7 @@
 `plan_fleet(config)` checks the outputs, makes the instance, resolves the weights (a random
 initialisation when there are none, with a warning), picks the mode (per-agent or K shards,
 agent topics on or off), the DDS environment and every process's command line. It starts
-nothing and raises precisely: FleetOptionError for a bad option, map or namespace,
+nothing and raises precisely: OptionError for a bad option, map or namespace,
 CheckpointError for bad weights, OutputError for an output that cannot be written. No ROS
 imports beyond name validation.
 """
@@ -19,6 +19,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS, InstanceOptions
 from mapf_gpt_core.fileio import check_distinct, check_writable, check_writable_folder
 from mapf_gpt_core.lifelong_options import LifelongOptions
@@ -28,8 +29,8 @@ from mapf_gpt_core.fake_robots import FakeRobotOptions
 from mapf_gpt_core.robot_world import ExecutionOptions
 from mapf_gpt_ros.fleet_config import FleetConfig
 from mapf_gpt_ros.robots_options import RobotsOptions, fake_robots_argv, world_argv
-from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, FleetOptionError, FleetOptions,
-                                        ReloadOptions, SimulatorOptions, agent_topics_on)
+from mapf_gpt_ros.fleet_options import (AGENT_TOPICS_LIMIT, FleetOptions, ReloadOptions, SimulatorOptions,
+                                        agent_topics_on)
 from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 
 POLICY_MODULE = "mapf_gpt_ros.policy_node"
@@ -168,15 +169,15 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     lifelong: LifelongOptions = parts[LifelongOptions]
     lifelong_fleet: LifelongFleetOptions = parts[LifelongFleetOptions]
     if instance_options.agents < 1:
-        raise FleetOptionError("--agents must be >= 1")
+        raise OptionError("--agents must be >= 1")
     if instance_options.max_steps < (0 if lifelong.lifelong else 1):
-        raise FleetOptionError("--max-steps must be >= 1 (>= 0 with --lifelong: 0 runs until stopped)")
+        raise OptionError("--max-steps must be >= 1 (>= 0 with --lifelong: 0 runs until stopped)")
     if lifelong_fleet.stream is not None:
         if not lifelong.lifelong:
-            raise FleetOptionError("--stream needs --lifelong")
+            raise OptionError("--stream needs --lifelong")
         check_writable(lifelong_fleet.stream, "--stream")
     if lifelong.lifelong and config.part(RobotsOptions).world != "simulator":
-        raise FleetOptionError("--lifelong runs with --world simulator only")
+        raise OptionError("--lifelong runs with --world simulator only")
     # before the instance, the weights or any process: a result that cannot be written, or that
     # would overwrite an input, is refused
     check_distinct({"--output": fleet.output, "--record": fleet.record, "--log-dir": fleet.log_dir},
@@ -190,21 +191,21 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
     try:
         instance = instance_options.make()
     except (ValueError, OSError) as exc:  # make_instance's user errors: bad map, scen, agents
-        raise FleetOptionError(str(exc)) from None
+        raise OptionError(str(exc)) from None
     if lifelong.lifelong:   # a bad --goals file is refused before any process starts
         try:
             lifelong.make(instance, instance_options.seed)
         except (ValueError, OSError) as exc:
-            raise FleetOptionError(str(exc)) from None
+            raise OptionError(str(exc)) from None
     n = int(instance.num_agents)
     shards = sim_options.shards_for(n)
     if fleet.lifecycle and shards:
-        raise FleetOptionError(f"--lifecycle manages per-agent nodes: give --shards 0 "
+        raise OptionError(f"--lifecycle manages per-agent nodes: give --shards 0 "
                                f"({n} agents would run as {shards} shards)")
     try:
         namespace = fleet_namespace(fleet.namespace)
     except NamespaceError as exc:
-        raise FleetOptionError(str(exc)) from None
+        raise OptionError(str(exc)) from None
     per_process = fleet.agents_per_process or default_agents_per_process(n)
     workdir = Path(tempfile.mkdtemp(prefix="mapf_gpt_fleet_"))
     try:
@@ -215,13 +216,13 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
             try:
                 text = interface_profile(fleet.interface, fleet.peers)
             except ValueError as exc:  # ipaddress: not an IPv4 address
-                raise FleetOptionError(f"--interface/--peers: {exc}") from None
+                raise OptionError(f"--interface/--peers: {exc}") from None
             profile = workdir / "fastdds_interface.xml"
             profile.write_text(text)
         try:
             env = fleet_environment(fleet.domain_id, fleet.allow_network, interface_profile_file=profile)
         except ValueError as exc:  # the domain id's range
-            raise FleetOptionError(str(exc)) from None
+            raise OptionError(str(exc)) from None
         weights, weights_text = resolve_weights(policy_options, workdir)
     except BaseException:
         shutil.rmtree(workdir, ignore_errors=True)

@@ -83,23 +83,16 @@ class _Console(logging.Handler):
 
 
 def main(args) -> int:
-    from mapf_gpt_core.fileio import OutputError
-    from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_ros.fleet import Fleet, FleetError, log
     from mapf_gpt_ros.fleet_config import FleetConfig
-    from mapf_gpt_ros.fleet_options import FleetOptionError
 
     console = _Console()
     log.addHandler(console)
     log.setLevel(logging.INFO)
     try:
-        try:  # plan: every option, the instance, the weights and the outputs, before any process
-            fleet = Fleet(FleetConfig.from_args(args), handle_signals=True)
-        except OutputError:
-            raise  # mapf_gpt_core.cli prints it (`error: ...`, exit 2)
-        except (FleetOptionError, CheckpointError, OSError) as exc:
-            print(f"mapf-gpt fleet: {exc}", file=sys.stderr)
-            return 2
+        # plan: every option, the instance, the weights and the outputs, before any process; a
+        # bad one raises a MapfGptError that mapf_gpt_core.cli prints (`error: ...`, exit 2)
+        fleet = Fleet(FleetConfig.from_args(args), handle_signals=True)
         with fleet:  # supervise
             try:
                 result = fleet.run()

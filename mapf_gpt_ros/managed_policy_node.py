@@ -35,7 +35,7 @@ from mapf_gpt_ros.weights_reloader import WeightsReloader
 
 
 class ManagedAgentPolicyNode(LifecycleNode):
-    """`ManagedAgentPolicyNode(agent, flags)`: ParameterError when the parameters cannot
+    """`ManagedAgentPolicyNode(agent, flags)`: OptionError when the parameters cannot
     serve (at creation); a bad weights file fails `configure`."""
 
     def __init__(self, agent: int, flags: dict, **node_kwargs):

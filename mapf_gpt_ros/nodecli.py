@@ -22,7 +22,6 @@ UNSET_INT = -1  # an optional integer left unset, on the ROS side
 UNSET_STR = ""
 
 
-ParameterError = OptionError  # an older name of OptionError, still importable
 
 
 @dataclass

@@ -28,7 +28,7 @@ from mapf_gpt_core.fileio import OutputError
 from mapf_gpt_msgs.msg import EpisodeResult, FleetState
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
-from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_ros.nodecli import NodeCommand, params_of, to_options
 from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
 from nav_msgs.msg import OccupancyGrid
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mapf_gpt_core.config import ConfigError, option
+from mapf_gpt_core.errors import OptionError
+from mapf_gpt_core.config import option
 
 WORLD_MODULE = "mapf_gpt_ros.world_node"
 FAKE_ROBOTS_MODULE = "mapf_gpt_ros.fake_robots"
@@ -29,11 +30,11 @@ class RobotsOptions:
 
     def __post_init__(self):
         if self.world not in ("simulator", "robots"):
-            raise ConfigError(f"--world must be simulator or robots, got {self.world!r}")
+            raise OptionError(f"--world must be simulator or robots, got {self.world!r}")
         if self.fake_robots and self.world != "robots":
-            raise ConfigError("--fake-robots needs --world robots")
+            raise OptionError("--fake-robots needs --world robots")
         if self.fake_robot_processes < 1:
-            raise ConfigError(f"--fake-robot-processes must be >= 1, got {self.fake_robot_processes}")
+            raise OptionError(f"--fake-robot-processes must be >= 1, got {self.fake_robot_processes}")
 
 
 def fake_robots_argv(python: str, options: RobotsOptions, behaviour, agents: int, seed: int,

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from mapf_gpt_core.commands.options import InstanceOptions
 from mapf_gpt_core.lifelong_options import LifelongOptions
 from mapf_gpt_core.config import option
-from mapf_gpt_core.errors import MapfGptError
+from mapf_gpt_core.errors import MapfGptError, OptionError
 from mapf_gpt_core.shield import ShieldConfig
 from mapf_gpt_core.fileio import OutputError, atomic_write_json, check_writable
 from mapf_gpt_msgs.msg import (ActionArray, AgentAction, AgentGoals, AgentObservation,
@@ -37,13 +37,13 @@ from mapf_gpt_msgs.msg import (ActionArray, AgentAction, AgentGoals, AgentObserv
 from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.action_inbox import ActionInbox
-from mapf_gpt_ros.fleet_options import FleetOptionError, SimulatorOptions
+from mapf_gpt_ros.fleet_options import SimulatorOptions
 from mapf_gpt_ros import lifelong_fleet
 from mapf_gpt_ros.lifelong_fleet import LifelongFleetOptions
 from mapf_gpt_ros.geometry import GeometryPublisher, parse_origin
 from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError, check_not_taken, refuse_taken_name
 from mapf_gpt_ros.naming import agent_topic, shard_bounds, shard_topic
-from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_ros.nodecli import NodeCommand, params_of, to_options
 from mapf_gpt_ros.publisher_registry import MatchCounter, PublisherRegistry
 from nav_msgs.msg import OccupancyGrid
 
@@ -97,7 +97,7 @@ STATUS_NAMES = {FleetState.STATUS_RUNNING: "running", FleetState.STATUS_SUCCESS:
 
 class SimulatorNode(Node):
     """`SimulatorNode(flags)`: `flags` are the process's flag values (they beat --ros-args).
-    ParameterError / InstanceError when the parameters make no episode, NameTakenError when
+    OptionError / InstanceError when the parameters make no episode, NameTakenError when
     another simulator runs in this namespace."""
 
     node_name = NODE_NAME   # the robots world node (world_node.py) is a SimulatorNode too
@@ -111,21 +111,21 @@ class SimulatorNode(Node):
         try:
             self.instance_options = to_options(InstanceOptions, values)
             self.options = to_options(SimulatorOptions, values)
-        except FleetOptionError as exc:
-            raise ParameterError(str(exc)) from None
+        except OptionError as exc:
+            raise OptionError(str(exc)) from None
         self.node_options = to_options(SimulatorNodeOptions, values)
         try:
             self.shield = to_options(ShieldConfig, values)
         except ValueError as exc:  # ShieldConfig's verdict on a name, ranking or weight
-            raise ParameterError(str(exc)) from None
+            raise OptionError(str(exc)) from None
         try:
             self.lifelong = to_options(LifelongOptions, values)
         except ValueError as exc:  # --goals without --lifelong
-            raise ParameterError(str(exc)) from None
+            raise OptionError(str(exc)) from None
         self.lifelong_fleet = to_options(LifelongFleetOptions, values)
         floor = 0 if self.lifelong.lifelong else 1   # lifelong: 0 = until stopped
         if self.instance_options.max_steps < floor:
-            raise ParameterError(f"max_steps must be >= {floor}, got {self.instance_options.max_steps}")
+            raise OptionError(f"max_steps must be >= {floor}, got {self.instance_options.max_steps}")
         self.one_shot = make_instance_from(self.instance_options)
         self.instance = self.one_shot
         self.goal_queue = None
@@ -135,8 +135,8 @@ class SimulatorNode(Node):
         n = self.num_agents = int(self.instance.num_agents)
         try:
             self.num_shards = self.options.shards_for(n)
-        except FleetOptionError as exc:
-            raise ParameterError(str(exc)) from None
+        except OptionError as exc:
+            raise OptionError(str(exc)) from None
         self.get_logger().info(
             f"instance: map {self.instance_options.map_spec or self.instance_options.scen!r} "
             f"{self.grid.shape[0]}x{self.grid.shape[1]}, {n} agents, seed "
@@ -223,7 +223,7 @@ class SimulatorNode(Node):
             self.get_logger().warning(f"rejected goal message: {why}")
 
     def _check_names(self, n: int) -> None:
-        """ParameterError when remapping makes two of the simulator's topics one (say
+        """OptionError when remapping makes two of the simulator's topics one (say
         `-r fleet/actions:=fleet/state`): two types or two meanings on one name."""
         names = [qos.MAP_TOPIC, qos.FLEET_STATE_TOPIC, qos.RESULT_TOPIC, qos.FLEET_ACTIONS_TOPIC,
                  qos.FLEET_POSES_TOPIC]
@@ -238,7 +238,7 @@ class SimulatorNode(Node):
         for name in names:
             resolved = self.resolve_topic_name(name)
             if resolved in seen:
-                raise ParameterError(f"remapping makes {seen[resolved]} and {name} the same topic "
+                raise OptionError(f"remapping makes {seen[resolved]} and {name} the same topic "
                                      f"{resolved}: every topic of the fleet needs its own name")
             seen[resolved] = name
 
@@ -655,7 +655,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = SimulatorNode(flags)
-        except (ParameterError, InstanceError) as exc:
+        except (OptionError, InstanceError) as exc:
             print(f"simulator_node: {exc}", file=sys.stderr)
             return 2
         except NameTakenError as exc:

@@ -33,14 +33,14 @@ import time
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 
-from mapf_gpt_core.config import ConfigError
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.episode import RolloutResult
 from mapf_gpt_core.robot_world import ExecutionOptions, RobotWorld, check_report
 from mapf_gpt_msgs.msg import FleetState
 from mapf_gpt_ros import simulator_node as sim
 from mapf_gpt_ros.naming import agent_topic
 from mapf_gpt_ros.geometry import parse_origin
-from mapf_gpt_ros.nodecli import NodeCommand, ParameterError, params_of, to_options
+from mapf_gpt_ros.nodecli import NodeCommand, params_of, to_options
 from mapf_gpt_ros.publisher_registry import MatchCounter, PublisherRegistry
 from mapf_gpt_ros.robot_interface import (FRAME_ID, REPORT_QOS, REPORT_TOPIC, TARGET_QOS,
                                           TARGET_TOPIC, CellGeometry, stamp_seconds)
@@ -64,13 +64,13 @@ class RobotWorldNode(sim.SimulatorNode):
         values = {p.name: p.to_python(self.get_parameter(p.name).value) for p in EXECUTION_PARAMS}
         try:
             self.execution = to_options(ExecutionOptions, values)
-        except ConfigError as exc:
-            raise ParameterError(str(exc)) from None
+        except OptionError as exc:
+            raise OptionError(str(exc)) from None
         if self.lifelong.lifelong:
-            raise ParameterError("the robots world runs one-shot episodes: --lifelong is for "
+            raise OptionError("the robots world runs one-shot episodes: --lifelong is for "
                                  "the simulated world")
         if self.get_parameter("use_sim_time").value:
-            raise ParameterError("the robots world runs on the robots' clock (their stamps are "
+            raise OptionError("the robots world runs on the robots' clock (their stamps are "
                                  "wall time): --use-sim-time is for the simulated world")
         n = self.num_agents
         origin = parse_origin(self.options.origin)  # SimulatorOptions.origin: "x,y" metres
@@ -314,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = RobotWorldNode(flags)
-        except (ParameterError, sim.InstanceError) as exc:
+        except (OptionError, sim.InstanceError) as exc:
             print(f"world_node: {exc}", file=sys.stderr)
             return 2
         except NameTakenError as exc:

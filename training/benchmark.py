@@ -374,6 +374,9 @@ class BenchmarkOptions:
     policy_seed: int = option(0, "policy: seed of the action sampler (reset every episode)")
     workers: int = option(1, "parallel worker processes")
     threads: int = option(1, "torch CPU threads per worker")
+    policy_batch: int = option(1, "--lifelong policy: episodes of one suite, agent count and "
+                               "algorithm played side by side through batched forward passes "
+                               "(a sampling policy's draws then depend on the batch)")
     search_window: int = option(8, "--lifelong search: steps planned ahead every step")
     search_iterations: int = option(48, "--lifelong search: LNS rounds per step")
     search_neighbourhood: int = option(8, "--lifelong search: agents replanned together per LNS "

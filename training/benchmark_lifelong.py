@@ -232,11 +232,13 @@ class LifelongSettings:
     search_window: int = 8
     search_iterations: int = 48
     search_neighbourhood: int = 8
+    policy_batch: int = 1
 
     def recorded(self) -> dict:
+        extra = {"policy_batch": self.policy_batch} if self.policy_batch > 1 else {}
         return {"lifelong": True, "greedy": self.greedy, "policy_seed": self.policy_seed,
                 "search_window": self.search_window, "search_iterations": self.search_iterations,
-                "search_neighbourhood": self.search_neighbourhood}
+                "search_neighbourhood": self.search_neighbourhood, **extra}
 
     def search_config(self):
         from mapf_gpt_core.expert.lifelong_search import SearchConfig
@@ -297,31 +299,55 @@ class LifelongRunner:
                                   seed=self.settings.policy_seed)
         return self._policy
 
-    def _episode(self, algorithm: str, instance, max_steps: int) -> dict:
+    def _episodes(self, algorithm: str, instances: list, max_steps: int) -> list[dict]:
         if algorithm.startswith("policy"):
-            from mapf_gpt_core.rollout import rollout
+            from mapf_gpt_core.rollout import rollout, rollout_many
 
             shield = algorithm.partition("+")[2] or None
-            return rollout(instance, self.policy(), max_steps=max_steps, keep_trajectory=False,
-                           shield=shield).metrics
-        return planner_episode(instance, make_planner(algorithm, instance.grid, self.settings),
-                               max_steps)
+            if len(instances) == 1:
+                return [rollout(instances[0], self.policy(), max_steps=max_steps, keep_trajectory=False,
+                                shield=shield).metrics]
+            return [r.metrics for r in rollout_many(instances, self.policy(), max_steps,
+                                                    keep_trajectory=False, shield=shield)]
+        return [planner_episode(inst, make_planner(algorithm, inst.grid, self.settings), max_steps)
+                for inst in instances]
 
-    def run(self, task: LifelongTask) -> dict:
-        scenario = load_suite(task.suite).scenarios[task.index]
-        instance = build_instance(task.suite, scenario, task.agents)
-        if task.algorithm not in self._warm:
-            self._episode(task.algorithm, instance, min(task.max_steps, 4))
-            self._warm.add(task.algorithm)
+    def run(self, tasks: list[LifelongTask]) -> list[dict]:
+        """The rows of tasks of one algorithm played side by side (a policy's episodes share
+        its batched forward passes; each row's runtime is the group's wall time / its size)."""
+        first = tasks[0]
+        instances = [build_instance(t.suite, load_suite(t.suite).scenarios[t.index], t.agents)
+                     for t in tasks]
+        if first.algorithm not in self._warm:
+            self._episodes(first.algorithm, instances[:1], min(first.max_steps, 4))
+            self._warm.add(first.algorithm)
         t0 = time.perf_counter()
-        m = self._episode(task.algorithm, instance, task.max_steps)
-        runtime = time.perf_counter() - t0
-        weights = self.settings.weights_id if task.algorithm.startswith("policy") else ""
-        return {"suite": task.suite, "map": task.map, "agents": task.agents, "seed": task.seed,
-                "algorithm": task.algorithm, "weights": weights, "CSR": float(m["CSR"]),
-                "ISR": round(float(m["ISR"]), 6), "SoC": int(m["SoC"]),
-                "makespan": int(m["makespan"]), "runtime": round(runtime, 4),
-                "throughput": round(float(m["avg_throughput"]), 6)}
+        metrics = self._episodes(first.algorithm, instances, first.max_steps)
+        runtime = (time.perf_counter() - t0) / len(tasks)
+        weights = self.settings.weights_id if first.algorithm.startswith("policy") else ""
+        return [{"suite": t.suite, "map": t.map, "agents": t.agents, "seed": t.seed,
+                 "algorithm": t.algorithm, "weights": weights, "CSR": float(m["CSR"]),
+                 "ISR": round(float(m["ISR"]), 6), "SoC": int(m["SoC"]),
+                 "makespan": int(m["makespan"]), "runtime": round(runtime, 4),
+                 "throughput": round(float(m["avg_throughput"]), 6)}
+                for t, m in zip(tasks, metrics)]
+
+
+def group_tasks(tasks: list[LifelongTask], policy_batch: int) -> list[list[LifelongTask]]:
+    """Policy tasks of one suite, agent count and algorithm in groups of up to `policy_batch`
+    (played side by side), in the order of their first task; every other task alone."""
+    groups: list[list[LifelongTask]] = []
+    open_group: dict[tuple, list[LifelongTask]] = {}
+    for t in tasks:
+        key = (t.suite, t.agents, t.algorithm)
+        group = open_group.get(key)
+        if t.algorithm.startswith("policy") and group is not None and len(group) < policy_batch:
+            group.append(t)
+            continue
+        groups.append([t])
+        if t.algorithm.startswith("policy"):
+            open_group[key] = groups[-1]
+    return groups
 
 
 _WORKER: LifelongRunner | None = None
@@ -332,8 +358,8 @@ def _init_worker(settings: LifelongSettings) -> None:
     _WORKER = LifelongRunner(settings)
 
 
-def _run_in_worker(task: LifelongTask) -> dict:
-    return _WORKER.run(task)
+def _run_in_worker(group: list[LifelongTask]) -> list[dict]:
+    return _WORKER.run(group)
 
 
 def plan_tasks(suites: list[str], agents: list[int] | None, instances: int | None,
@@ -372,24 +398,28 @@ def run_tasks(tasks, settings: LifelongSettings, writer, workers: int, progress:
     from tqdm import tqdm
 
     done = 0
+    groups = group_tasks(tasks, settings.policy_batch)
     with tqdm(total=len(tasks), unit="episode", disable=not progress, file=sys.stderr,
               dynamic_ncols=True, smoothing=0.05,
               mininterval=0.5 if sys.stderr.isatty() else 30.0) as bar:
         if workers <= 1:
             runner = LifelongRunner(settings)
-            for task in tasks:
-                writer.write(runner.run(task))
-                done += 1
-                bar.update(1)
-            return done
-        import multiprocessing
+            rows_of = map(runner.run, groups)
+        else:
+            import multiprocessing
 
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(settings,)) as pool:
-            for row in pool.imap_unordered(_run_in_worker, tasks, chunksize=1):
-                writer.write(row)
-                done += 1
-                bar.update(1)
+            pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker,
+                                                             initargs=(settings,))
+            rows_of = pool.imap_unordered(_run_in_worker, groups, chunksize=1)
+        try:
+            for rows in rows_of:
+                for row in rows:
+                    writer.write(row)
+                done += len(rows)
+                bar.update(len(rows))
+        finally:
+            if workers > 1:
+                pool.terminate()
     return done
 
 
@@ -406,12 +436,13 @@ def main(args) -> int:
     algorithms = parse_algorithms(args.algorithms or DEFAULT_ALGORITHMS)
     if args.instances is not None and args.instances < 1:
         raise LifelongBenchmarkError("--instances must be >= 1")
-    if args.workers < 1 or args.threads < 1:
-        raise LifelongBenchmarkError("--workers and --threads must be >= 1")
+    if args.workers < 1 or args.threads < 1 or args.policy_batch < 1:
+        raise LifelongBenchmarkError("--workers, --threads and --policy-batch must be >= 1")
     weights, weights_id = weights_and_id(args.weights, any(a.startswith("policy") for a in algorithms))
     settings = LifelongSettings(weights, weights_id, bool(args.greedy), int(args.policy_seed),
                                 int(args.threads), int(args.search_window),
-                                int(args.search_iterations), int(args.search_neighbourhood))
+                                int(args.search_iterations), int(args.search_neighbourhood),
+                                int(args.policy_batch))
     settings.search_config()  # SearchError on bad settings
     out = Path(args.out or DEFAULT_OUT)
     out.mkdir(parents=True, exist_ok=True)

@@ -46,14 +46,17 @@ def test_every_error_class_descends_from_the_root():
 
 
 def test_the_option_errors_are_one_class():
-    from mapf_gpt_core.config import ConfigError
     from mapf_gpt_core.policy_options import PolicyOptions
     from mapf_gpt_core.shield import ShieldConfig
-    from mapf_gpt_ros.fleet_options import FleetOptionError
-    from mapf_gpt_ros.nodecli import ParameterError
 
-    assert ConfigError is OptionError and FleetOptionError is OptionError
-    assert ParameterError is OptionError
+    import mapf_gpt_core.config as config
+    import mapf_gpt_ros.fleet_options as fleet_options
+    import mapf_gpt_ros.nodecli as nodecli
+
+    # one name too: the modules that once had their own name for it re-export it as itself
+    for module in (config, fleet_options, nodecli):
+        aliases = [k for k, v in vars(module).items() if v is OptionError and k != "OptionError"]
+        assert not aliases, f"{module.__name__} names OptionError also {aliases}"
     assert issubclass(OptionError, MapfGptError) and issubclass(OptionError, ValueError)
     with pytest.raises(OptionError):
         PolicyOptions(batch_size=0)

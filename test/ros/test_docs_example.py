@@ -6,7 +6,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
+import threading
 from pathlib import Path
 
 import pytest
@@ -42,10 +42,14 @@ def test_the_docs_show_the_example_file():
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_follower_keeps_the_first_batch_and_stops_cleanly(ros, helpers, tmp_path, sig):
     weights = helpers["biased_checkpoint"](tmp_path / "right.pt", action=4)
+    errors = open(tmp_path / "follower.err", "w+")
     follower = subprocess.Popen([sys.executable, str(EXAMPLE), "--agents", "3", "--agent", "2",
                                  "--namespace", "docs", "--domain-id", str(ros["domain"])],
-                                env=dict(ros["env"], PYTHONFAULTHANDLER="1"),
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                env=dict(ros["env"], PYTHONFAULTHANDLER="1", PYTHONUNBUFFERED="1"),
+                                stdout=subprocess.PIPE, stderr=errors, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(follower.stdout.readline, "")), daemon=True)
+    reader.start()
     try:
         _wait_subscribed(helpers, "agent_2/action", 60)  # the follower, before the fleet starts
         rc, out, result = helpers["run_fleet"](
@@ -53,18 +57,24 @@ def test_follower_keeps_the_first_batch_and_stops_cleanly(ros, helpers, tmp_path
              "--greedy", "--shards", "0", "--namespace", "docs", "--domain-id", str(ros["domain"])],
             ros["env"], tmp_path / "out.json")
         assert rc == 0, out
-        time.sleep(1.0)
+        steps = len(result["actions"])
+        helpers["wait_for"](lambda: len(lines) >= steps, 30, f"the follower to print {steps} steps")
         follower.send_signal(sig)
         try:
-            stdout, stderr = follower.communicate(timeout=30)
+            follower.wait(timeout=30)
         except subprocess.TimeoutExpired:  # where it hangs: faulthandler prints every thread
             follower.send_signal(signal.SIGABRT)
-            stdout, stderr = follower.communicate(timeout=30)
-            pytest.fail(f"the follower did not stop within 30 s of {sig.name}:\n{stderr}")
+            follower.wait(timeout=30)
+            errors.seek(0)
+            pytest.fail(f"the follower did not stop within 30 s of {sig.name}:\n{errors.read()}")
     finally:
         if follower.poll() is None:
             follower.kill()
+    reader.join(timeout=10)
+    errors.seek(0)
+    stderr = errors.read()
+    errors.close()
     assert follower.returncode == 0 and "Traceback" not in stderr, stderr
-    lines = stdout.splitlines()
+    lines = [line.rstrip("\n") for line in lines]
     assert lines[0].startswith("step 0: agent 2 -> action 4")
-    assert [int(line.split()[1].rstrip(":")) for line in lines] == list(range(len(result["actions"])))
+    assert [int(line.split()[1].rstrip(":")) for line in lines] == list(range(steps))

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_ros import Fleet, FleetConfig, FleetError, FleetResult
-from mapf_gpt_ros.fleet_options import FleetOptionError
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "docs" / "examples" / "fleet_api.py"
@@ -52,14 +52,14 @@ def test_fleet_config_fields_are_the_fleet_commands_options():
     # the defaults are the parts' defaults: declared once
     from mapf_gpt_ros.fleet_options import SimulatorOptions
     assert FleetConfig().action_timeout == SimulatorOptions().action_timeout
-    with pytest.raises(FleetOptionError, match="action_timeout"):
+    with pytest.raises(OptionError, match="action_timeout"):
         FleetConfig(action_timeout=0)
 
 
 def test_bad_config_raises_before_any_process(tmp_path):
-    with pytest.raises(FleetOptionError, match="agents"):
+    with pytest.raises(OptionError, match="agents"):
         Fleet(FleetConfig(agents=0))
-    with pytest.raises(FleetOptionError, match="namespace"):
+    with pytest.raises(OptionError, match="namespace"):
         Fleet(FleetConfig(map="empty:6x6", agents=2, namespace="two words"))
 
 

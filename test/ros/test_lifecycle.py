@@ -8,14 +8,14 @@ import time
 import numpy as np
 import pytest
 
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_ros import Fleet, FleetConfig
-from mapf_gpt_ros.fleet_options import FleetOptionError
 
 pytestmark = pytest.mark.ros
 
 
 def test_lifecycle_needs_per_agent_mode():
-    with pytest.raises(FleetOptionError, match="--lifecycle manages per-agent nodes"):
+    with pytest.raises(OptionError, match="--lifecycle manages per-agent nodes"):
         Fleet(FleetConfig(map="empty:6x6", agents=4, shards=1, lifecycle=True))
 
 

@@ -94,7 +94,7 @@ def test_tiny_lifelong_run_writes_rows_views_and_resumes(tmp_path, monkeypatch):
     (out / "results.csv").write_text(first + "puzzles,puzzle-02,3,0,pibt,,0.0")  # a cut row
     ran = []
     real = bl.LifelongRunner.run
-    monkeypatch.setattr(bl.LifelongRunner, "run", lambda self, t: ran.append(t) or real(self, t))
+    monkeypatch.setattr(bl.LifelongRunner, "run", lambda self, group: ran.extend(group) or real(self, group))
     assert benchmark_command.main(_args(*common, "--instances", "3", "--no-views")) == 0
     assert [(t.map, t.algorithm) for t in ran] == [("puzzle-02", "pibt"), ("puzzle-02", "search")]
     assert (out / "results.csv").read_text().startswith(first)
@@ -110,9 +110,28 @@ def test_tiny_lifelong_run_writes_rows_views_and_resumes(tmp_path, monkeypatch):
 def test_the_same_episode_gives_the_same_row():
     settings = bl.LifelongSettings(None, "", False, 0, 1, 5, 8, 4)
     task = bl.plan_tasks(["puzzles"], [4], 1, ["search"])[0]
-    a = bl.LifelongRunner(settings).run(task)
-    b = bl.LifelongRunner(settings).run(task)
+    [a] = bl.LifelongRunner(settings).run([task])
+    [b] = bl.LifelongRunner(settings).run([task])
     assert a["throughput"] == b["throughput"] and a["SoC"] == b["SoC"]
+
+
+def test_policy_episodes_grouped_side_by_side_score_as_alone():
+    from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+
+    tasks = bl.plan_tasks(["puzzles"], [3], 3, ["pibt", "policy+cs-pibt"])
+    groups = bl.group_tasks(tasks, 2)
+    # the policy's three episodes in groups of two, each planner episode alone, nothing lost
+    assert [[(t.index, t.algorithm) for t in g] for g in groups] == [
+        [(0, "pibt")], [(0, "policy+cs-pibt"), (1, "policy+cs-pibt")], [(1, "pibt")], [(2, "pibt")],
+        [(2, "policy+cs-pibt")]]
+    weights, weights_id = str(DEFAULT_WEIGHTS), "w"
+    policy = [t for t in tasks if t.algorithm != "pibt"]
+    alone = bl.LifelongSettings(weights, weights_id, True, 0, 1)
+    together = bl.LifelongSettings(weights, weights_id, True, 0, 1, policy_batch=3)
+    rows_alone = [bl.LifelongRunner(alone).run([t])[0] for t in policy]
+    rows_together = bl.LifelongRunner(together).run(policy)
+    assert [(r["map"], r["throughput"], r["SoC"]) for r in rows_together] == \
+        [(r["map"], r["throughput"], r["SoC"]) for r in rows_alone]  # greedy: the same episodes
 
 
 @pytest.mark.parametrize("argv,message", [

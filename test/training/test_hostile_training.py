@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core import fileio
-from mapf_gpt_core.config import ConfigError
 from training import shards
 from training import train as tr
 from training.loader import open_sources
@@ -159,9 +159,9 @@ def test_options_a_resumed_run_would_ignore_are_refused(tmp_path):
               "--eval-interval", "0", "--out", str(tmp_path / "run")]
     tr.train(_config(*common, *TINY, "--steps-this-run", "1"))
     ckpt = str(tmp_path / "run" / tr.CHECKPOINT_NAME)
-    with pytest.raises(ConfigError, match="--init-from .* conflicts with resuming"):
+    with pytest.raises(OptionError, match="--init-from .* conflicts with resuming"):
         tr.train(_config(*common, *TINY, "--resume", "auto", "--init-from", str(init)))
-    with pytest.raises(ConfigError, match="n_layer 3 vs 1"):
+    with pytest.raises(OptionError, match="n_layer 3 vs 1"):
         tr.train(_config(*common, "--preset", "2M", "--n-layer", "3", "--resume", ckpt))
     # the same options as the run started with, or none about the model, resume as before
     summary = tr.train(_config(*common, *TINY, "--resume", ckpt, "--steps-this-run", "1"))
