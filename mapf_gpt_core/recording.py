@@ -23,6 +23,7 @@ episode runs), renamed into place by `close`.
 from __future__ import annotations
 
 import os
+from collections import deque
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -165,10 +166,16 @@ class EpisodeRecorder:
     recorder node uses this). Call `close(metrics)` at the end to add the agents' line
     strips and the summary and rename the file into place; until then the old file at `path`
     is untouched and the episode streams into the temporary `self.partial` beside it. A failed
-    write raises OutputError from `log_step` or `close` and removes the temporary."""
+    write raises OutputError from `log_step` or `close` and removes the temporary.
+
+    Memory stays flat however long the episode (a lifelong fleet runs for hours): every step
+    goes to the file as it comes, and only the last `trail_steps` positions are kept, for the
+    agents' line strips drawn at close (the timeline itself has every step)."""
 
     def __init__(self, path: str | os.PathLike, grid, goals, app_id: str = "mapf_gpt",
-                 recording_id: str | None = None, max_labels: int = 64):
+                 recording_id: str | None = None, max_labels: int = 64, trail_steps: int = 1000):
+        if trail_steps < 1:
+            raise ValueError(f"trail_steps must be >= 1, got {trail_steps}")
         self._rr = rr = _rerun()
         grid, _, goals = _check(grid, None, goals)
         self.path, self.partial = temp_for(check_writable(path))
@@ -176,7 +183,7 @@ class EpisodeRecorder:
         self.goals = np.array(goals)
         self.colors = agent_colors(len(goals))
         self._labels = _labels(len(goals), max_labels)
-        self._positions: list[np.ndarray] = []
+        self._positions: deque[np.ndarray] = deque(maxlen=trail_steps)
         self._closed = False
         self._rec = rr.RecordingStream(app_id, recording_id=recording_id)
         with self._writing():

@@ -79,6 +79,22 @@ def test_streaming_recorder_logs_extra_per_step_counters(tmp_path):
     assert per_step(cols, "/stats/missed_actions", "Scalars:scalars") == [[0.0], [2.0], [4.0]]
 
 
+def test_a_long_episode_keeps_every_step_but_only_the_last_trail_in_memory(tmp_path):
+    # a lifelong fleet records for hours: the timeline has every step, the line strips drawn
+    # at close the last trail_steps, and nothing more stays in memory
+    with EpisodeRecorder(tmp_path / "long.rrd", GRID, GOALS, trail_steps=2) as rec:
+        for t, positions in enumerate(TRAJ):
+            rec.log_step(t, positions)
+        assert len(rec._positions) == 2
+    _, cols = read_back(tmp_path / "long.rrd")
+    assert per_step(cols, "/world/agents", "Points2D:positions") == [cell_centres(s) for s in TRAJ.tolist()]
+    (strips,) = cols[("/world/trajectories", "LineStrips2D:strips")]
+    assert strips == [cell_centres(TRAJ[1:, i].tolist()) for i in range(3)]
+    assert per_step(cols, "/stats/moved", "Scalars:scalars") == [[0.0], [2.0], [3.0]]
+    with pytest.raises(ValueError, match="trail_steps"):
+        EpisodeRecorder(tmp_path / "bad.rrd", GRID, GOALS, trail_steps=0)
+
+
 def test_bad_inputs_are_refused(tmp_path):
     with pytest.raises(ValueError, match="trajectory must have shape"):
         write_recording(tmp_path / "x.rrd", GRID, TRAJ[:, :2], GOALS)
