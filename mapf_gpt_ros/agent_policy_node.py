@@ -74,37 +74,52 @@ class AgentPolicyNode(Node):
         return self.reloader.policy
 
     def _on_observation(self, msg) -> None:
-        why = self.sender.refusal()
-        if why is not None:  # before its step is used for anything
-            self.get_logger().warning(f"ignored observation: {why}", throttle_duration_sec=5.0)
+        tokens = observation_tokens(self, msg)
+        if tokens is None:
             return
-        if msg.agent_id != self.agent:
-            self.get_logger().warning(f"ignored observation for agent {msg.agent_id} on agent "
-                                      f"{self.agent}'s topic")
-            return
-        try:
-            tokens = conv.read_observation(msg)
-        except conv.MessageError as exc:
-            self.get_logger().warning(f"ignored observation: {exc}")
-            return
-        self.reloader.apply(msg.step)
         if self.reloader.last_step < 0:
             self.get_logger().info(f"first observation (step {msg.step})")
         self.reloader.served(msg.step)
         if self.batcher is not None:  # decided together with this process's other agents
             self.batcher.add(self, int(msg.step), tokens)
             return
-        t0 = time.perf_counter()
-        try:
-            actions, probabilities = self.policy.decide(tokens[None, :])
-        except PolicyOutputError as exc:  # the agent waits; the simulator counts it missed
-            self.get_logger().error(f"step {msg.step}: no action: {exc}", throttle_duration_sec=5.0)
-            return
-        self.publish_action(int(msg.step), int(actions[0]), (time.perf_counter() - t0) * 1e3,
-                            probabilities[0])
+        decide_alone(self, int(msg.step), tokens)
 
     def publish_action(self, step: int, action: int, decision_ms: float, probabilities) -> None:
         """The action with the distribution it was drawn from (a shield ranks by it)."""
         self.act_pub.publish(conv.make_action(self.agent, step, action, self.policy.checkpoint_id,
                                               decision_ms, probabilities,
                                               stamp=self.get_clock().now().to_msg()))
+
+
+def observation_tokens(node, msg):
+    """The tokens of an observation a per-agent node (plain or managed) answers, with its
+    reload applied from this step on; None (and a warning) when the sender is not the
+    simulator, the agent is another, or the message is malformed."""
+    why = node.sender.refusal()
+    if why is not None:  # before its step is used for anything
+        node.get_logger().warning(f"ignored observation: {why}", throttle_duration_sec=5.0)
+        return None
+    if msg.agent_id != node.agent:
+        node.get_logger().warning(f"ignored observation for agent {msg.agent_id} on agent "
+                                  f"{node.agent}'s topic")
+        return None
+    try:
+        tokens = conv.read_observation(msg)
+    except conv.MessageError as exc:
+        node.get_logger().warning(f"ignored observation: {exc}")
+        return None
+    node.reloader.apply(msg.step)
+    return tokens
+
+
+def decide_alone(node, step: int, tokens) -> None:
+    """One agent's decision and its action; a model that gives no usable action makes the
+    agent wait (the simulator counts the action missed)."""
+    t0 = time.perf_counter()
+    try:
+        actions, probabilities = node.policy.decide(tokens[None, :])
+    except PolicyOutputError as exc:
+        node.get_logger().error(f"step {step}: no action: {exc}", throttle_duration_sec=5.0)
+        return
+    node.publish_action(step, int(actions[0]), (time.perf_counter() - t0) * 1e3, probabilities[0])

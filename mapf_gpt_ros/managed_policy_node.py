@@ -26,11 +26,12 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from mapf_gpt_msgs.msg import AgentAction, AgentObservation
 
-from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.clock_watch import ClockWatch
 from mapf_gpt_ros.naming import agent_name
+from mapf_gpt_ros.agent_policy_node import AgentPolicyNode, decide_alone, observation_tokens
 from mapf_gpt_ros.policy_params import COMMAND, read_config
+from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
 from mapf_gpt_ros.weights_reloader import WeightsReloader
 
 
@@ -83,9 +84,13 @@ class ManagedAgentPolicyNode(LifecycleNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         if self.obs_sub is None:  # made here, so the simulator starts step 0 once all are active
+            matches, timers = MatchCounter(), list(self.timers)
             self.obs_sub = self.create_subscription(AgentObservation, "~/observation",
-                                                    self._on_observation, qos.STEP_QOS)
+                                                    self._on_observation, qos.STEP_QOS,
+                                                    event_callbacks=matches.callbacks(0))
+            self.sender = SenderGate(self, self.obs_sub, matches=matches)  # only the simulator's count
             self._owned.setdefault("subscriptions", []).append(self.obs_sub)
+            self._owned.setdefault("timers", []).extend(t for t in self.timers if t not in timers)
         self.deciding = True
         self.get_logger().info("active: deciding")
         return super().on_activate(state)
@@ -131,20 +136,10 @@ class ManagedAgentPolicyNode(LifecycleNode):
     def _on_observation(self, msg) -> None:
         if not self.deciding or self.reloader is None:
             return
-        if msg.agent_id != self.agent:
-            self.get_logger().warning(f"ignored observation for agent {msg.agent_id} on agent "
-                                      f"{self.agent}'s topic")
+        tokens = observation_tokens(self, msg)
+        if tokens is None:
             return
-        try:
-            tokens = conv.read_observation(msg)
-        except conv.MessageError as exc:
-            self.get_logger().warning(f"ignored observation: {exc}")
-            return
-        self.reloader.apply(msg.step)
         self.reloader.served(msg.step)
-        t0 = time.perf_counter()
-        actions, probabilities = self.policy.decide(tokens[None, :])
-        self.act_pub.publish(conv.make_action(self.agent, int(msg.step), int(actions[0]),
-                                              self.policy.checkpoint_id,
-                                              (time.perf_counter() - t0) * 1e3, probabilities[0],
-                                              stamp=self.get_clock().now().to_msg()))
+        decide_alone(self, int(msg.step), tokens)
+
+    publish_action = AgentPolicyNode.publish_action

@@ -644,28 +644,32 @@ def write_json(path: str, summary: dict) -> None:
     atomic_write_json(path, summary, indent=None)
 
 
-def main(argv: list[str] | None = None) -> int:
-    flags, ros_args = COMMAND.parse(argv)
+def serve(name: str, command, node_class, argv, episode_line) -> int:
+    """The main of a node that owns the world (this simulator node, the robots world node):
+    parse, make the node (bad options: one line, exit 2), refuse an unwritable summary,
+    wait for the peers, play the episode, publish and write its summary, log
+    `episode_line(summary)`. Exit 0 on success or truncation, 1 otherwise."""
+    flags, ros_args = command.parse(argv)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=["simulator_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=[name, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
-            node = SimulatorNode(flags)
+            node = node_class(flags)
         except (OptionError, InstanceError) as exc:
-            print(f"simulator_node: {exc}", file=sys.stderr)
+            print(f"{name}: {exc}", file=sys.stderr)
             return 2
         except NameTakenError as exc:
-            print(f"simulator_node: {exc}", file=sys.stderr)
+            print(f"{name}: {exc}", file=sys.stderr)
             return NAME_TAKEN
         try:  # before the episode: a summary that cannot be written is refused now
             if node.node_options.output:
                 check_writable(node.node_options.output, "output")
         except OutputError as exc:
-            print(f"simulator_node: {exc}", file=sys.stderr)
+            print(f"{name}: {exc}", file=sys.stderr)
             return 2
 
         def stop(signum, _frame):
@@ -678,7 +682,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             node.wait_for_peers(executor)
         except NameTakenError as exc:  # nothing published yet: the other fleet saw nothing
-            print(f"simulator_node: {exc}", file=sys.stderr)
+            print(f"{name}: {exc}", file=sys.stderr)
             return NAME_TAKEN
         node.publish_map()
         summary = node.run_episode(executor)
@@ -687,13 +691,9 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 write_json(node.node_options.output, summary)
             except OutputError as exc:
-                print(f"simulator_node: {exc}", file=sys.stderr)
+                print(f"{name}: {exc}", file=sys.stderr)
                 return 2
-        m = summary["metrics"]
-        node.get_logger().info(
-            f"episode {summary['status']}: ISR {m.get('ISR', 0):.3f} CSR {m.get('CSR', 0):.0f} "
-            f"SoC {m.get('SoC')} makespan {m.get('makespan')} missed {m['missed_actions']} "
-            f"mean step {m['mean_step_latency_ms']:.2f} ms")
+        node.get_logger().info(episode_line(summary))
         node.flush()
         return 0 if summary["status"] in ("success", "truncated") else 1
     finally:
@@ -701,6 +701,17 @@ def main(argv: list[str] | None = None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+
+
+def _episode_line(summary: dict) -> str:
+    m = summary["metrics"]
+    return (f"episode {summary['status']}: ISR {m.get('ISR', 0):.3f} CSR {m.get('CSR', 0):.0f} "
+            f"SoC {m.get('SoC')} makespan {m.get('makespan')} missed {m['missed_actions']} "
+            f"mean step {m['mean_step_latency_ms']:.2f} ms")
+
+
+def main(argv: list[str] | None = None) -> int:
+    return serve("simulator_node", COMMAND, SimulatorNode, argv, _episode_line)
 
 
 if __name__ == "__main__":

@@ -297,68 +297,16 @@ class RobotWorldNode(sim.SimulatorNode):
         return record
 
 
-def main(argv: list[str] | None = None) -> int:
-    """As simulator_node.main, with the robots world node."""
-    flags, ros_args = COMMAND.parse(argv)
-    import signal
-
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    from mapf_gpt_core.fileio import OutputError, check_writable
-    from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError
-
-    rclpy.init(args=["world_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        try:
-            node = RobotWorldNode(flags)
-        except (OptionError, sim.InstanceError) as exc:
-            print(f"world_node: {exc}", file=sys.stderr)
-            return 2
-        except NameTakenError as exc:
-            print(f"world_node: {exc}", file=sys.stderr)
-            return NAME_TAKEN
-        try:
-            if node.node_options.output:
-                check_writable(node.node_options.output, "output")
-        except OutputError as exc:
-            print(f"world_node: {exc}", file=sys.stderr)
-            return 2
-
-        def stop(signum, _frame):
-            node.stop_requested = True
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            node.wait_for_peers(executor)
-        except NameTakenError as exc:
-            print(f"world_node: {exc}", file=sys.stderr)
-            return NAME_TAKEN
-        node.publish_map()
-        summary = node.run_episode(executor)
-        node.publish_result(summary)
-        if node.node_options.output:
-            try:
-                sim.write_json(node.node_options.output, summary)
-            except OutputError as exc:
-                print(f"world_node: {exc}", file=sys.stderr)
-                return 2
-        m = summary["metrics"]
-        node.get_logger().info(
-            f"episode {summary['status']}: ISR {m['ISR']:.3f} makespan {m['makespan']} steps "
+def _episode_line(summary: dict) -> str:
+    m = summary["metrics"]
+    return (f"episode {summary['status']}: ISR {m['ISR']:.3f} makespan {m['makespan']} steps "
             f"({m['makespan_s']:.1f} s), late arrivals {m['late_arrivals']}, lost robots "
             f"{m['lost_robots']}, refused reports {m['refused_reports']}")
-        node.flush()
-        return 0 if summary["status"] in ("success", "truncated") else 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """As simulator_node.main, with the robots world node."""
+    return sim.serve("world_node", COMMAND, RobotWorldNode, argv, _episode_line)
 
 
 if __name__ == "__main__":

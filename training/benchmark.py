@@ -172,6 +172,17 @@ def policy_episode(instance, policy, max_steps: int, shield: str | None = None) 
     return result.metrics, time.perf_counter() - t0
 
 
+def load_policy(settings):
+    """The benchmarked policy on the CPU, as `settings` (weights, greedy, policy_seed,
+    threads: the one-shot and the lifelong runners' settings alike) say."""
+    import torch
+
+    from mapf_gpt_core.policy import Policy
+
+    torch.set_num_threads(settings.threads)
+    return Policy(settings.weights, device="cpu", greedy=settings.greedy, seed=settings.policy_seed)
+
+
 class EpisodeRunner:
     """Runs tasks in one process: the policy is loaded once, each kernel warmed up once (on a
     throwaway copy of the first episode) so no runtime includes compilation."""
@@ -183,13 +194,7 @@ class EpisodeRunner:
 
     def policy(self):
         if self._policy is None:
-            import torch
-
-            from mapf_gpt_core.policy import Policy
-
-            torch.set_num_threads(self.settings.threads)
-            self._policy = Policy(self.settings.weights, device="cpu", greedy=self.settings.greedy,
-                                  seed=self.settings.policy_seed)
+            self._policy = load_policy(self.settings)
         return self._policy
 
     def _episode(self, task: Task, instance, max_steps: int, time_limit: float) -> tuple[dict, float]:

@@ -290,13 +290,9 @@ class LifelongRunner:
 
     def policy(self):
         if self._policy is None:
-            import torch
+            from training.benchmark import load_policy
 
-            from mapf_gpt_core.policy import Policy
-
-            torch.set_num_threads(self.settings.threads)
-            self._policy = Policy(self.settings.weights, device="cpu", greedy=self.settings.greedy,
-                                  seed=self.settings.policy_seed)
+            self._policy = load_policy(self.settings)
         return self._policy
 
     def _episodes(self, algorithm: str, instances: list, max_steps: int) -> list[dict]:
