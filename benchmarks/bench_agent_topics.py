@@ -8,14 +8,12 @@ listening, and with a reader on every topic (another node of the same process).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+from machine import header, load_average
 
 
 def main() -> int:
@@ -23,9 +21,6 @@ def main() -> int:
     parser.add_argument("--agents", type=int, nargs="+", default=[64, 256, 1024])
     parser.add_argument("--steps", type=int, default=20)
     args = parser.parse_args()
-    sys.path.insert(0, str(REPO))
-    from bench_startup import load, machine  # the same header as the start-up benchmark
-
     from mapf_gpt_ros.environment import apply_fleet_environment
 
     apply_fleet_environment(domain_id=78)
@@ -36,7 +31,7 @@ def main() -> int:
     from mapf_gpt_ros import qos
     from mapf_gpt_ros.naming import agent_topic
 
-    print(f"machine: {machine()}; load average before: {load()}", flush=True)
+    print(header(), flush=True)
     rclpy.init()
     rows = []
     for n in args.agents:
@@ -63,7 +58,7 @@ def main() -> int:
                     pub.publish(conv.make_action(k, step, int(actions[k]), "0123456789abcdef", 1.0, p[k],
                                                  stamp=stamp))
                 times.append(time.perf_counter() - t0)
-            rows.append((n, readers, made, float(np.median(times)), load()))
+            rows.append((n, readers, made, float(np.median(times)), load_average()))
             if reader is not None:
                 reader.destroy_node()
             node.destroy_node()

@@ -16,19 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import header, load_average
+
 from mapf_gpt_core.fileio import file_digest
 
-
-def cpu_flags() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            text = f.read()
-    except OSError:
-        return "?"
-    name = next((ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.startswith("model name")), "?")
-    flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), [])
-    wide = sorted(f for f in flags if f.startswith(("avx512", "amx")) or f in ("avx2", "sha_ni"))
-    return f"{name}; flags: {' '.join(wide) or 'none of avx2/avx512/amx/sha_ni'}"
+# besides AVX512 / AMX, the flags the hashing rate depends on
+HASH_FLAGS = ("avx2", "sha_ni")
 
 
 def drop_cache() -> bool:
@@ -47,8 +40,7 @@ def main() -> None:
     p.add_argument("--cold", action="store_true",
                    help="also time after dropping the page cache (root; slows everyone else's reads)")
     args = p.parse_args()
-    print(f"machine: {cpu_flags()}, {os.cpu_count()} cores; load average before: "
-          + "/".join(f"{v:.1f}" for v in os.getloadavg()))
+    print(header(HASH_FLAGS))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "shard.tokens.npy"
         block = os.urandom(1 << 20)
@@ -70,7 +62,7 @@ def main() -> None:
     print("| --- | --- | --- |")
     for label, lo, hi in rows:
         print(f"| {label} | {lo:,.0f}-{hi:,.0f} | {256 / hi:.2f}-{256 / lo:.2f} |")
-    print("\nload average after: " + "/".join(f"{v:.1f}" for v in os.getloadavg()))
+    print(f"\nload average after: {load_average()}")
 
 
 if __name__ == "__main__":

@@ -42,16 +42,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from machine import header, load_average
 
+REPO = Path(__file__).resolve().parents[1]
 WEIGHTS = REPO / "weights" / "default.pt"
 SCALE_MAP = "empty:2048x2048"
 GOAL_DISTANCE = 64
@@ -77,27 +76,12 @@ PRESET_2M = [
 ]
 
 
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def machine() -> str:
+def torch_setup() -> str:
+    """The GPU (if any), torch's version and its intra-op threads: what the machine header of
+    machine.py leaves out and the policy's speed depends on."""
     import torch
-    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     gpu = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
-    return (f"{cpu_name()}, {os.cpu_count()} cores, {mem:.0f} GB, {gpu}, torch "
-            f"{torch.__version__}, {torch.get_num_threads()} intra-op threads")
-
-
-def load_average() -> str:
-    return "/".join(f"{v:.1f}" for v in os.getloadavg())
+    return f"{gpu}, torch {torch.__version__}, {torch.get_num_threads()} intra-op threads"
 
 
 def matmul_gflops() -> float:
@@ -416,9 +400,8 @@ def main(argv=None) -> int:
         print(json.dumps(child_profile(args.ab_agents, args.rows)))
         return 0
 
-    started = load_average()
     report = ["# Decision speed (`benchmarks/bench_decision.py`)", "",
-              f"Machine: {machine()}. Load average (1/5/15 min) {started} at the start."]
+              f"{header()} (1/5/15 min, at the start); {torch_setup()}."]
     suites = []
     if not args.skip_end_to_end:
         suites.append(("end-to-end", END_TO_END, end_to_end_table))

@@ -11,18 +11,17 @@ optimum itself is usually above 1. Every solved plan is checked with validate_pl
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from machine import description
 
-from mapf_gpt_core.expert import solve, validate_plan  # noqa: E402
-from mapf_gpt_core.instances import generate_instance, make_instance  # noqa: E402
-from mapf_gpt_core.maps import maze_grid  # noqa: E402
+from mapf_gpt_core.expert import solve, validate_plan
+from mapf_gpt_core.instances import generate_instance, make_instance
+from mapf_gpt_core.maps import maze_grid
 
 ROWS = [
     ("random 20x20 d=0.2", "random:20x20:0.2", 32),
@@ -128,8 +127,8 @@ def main(argv=None) -> int:
     results = run(seeds, limits, args.algorithm, rows)
     wall = time.perf_counter() - t0
     if args.output:
-        machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores "
-                   f"(shared with other jobs while measured), Python {platform.python_version()}")
+        machine = (f"{description()} (shared with other jobs while measured), "
+                   f"Python {platform.python_version()}")
         with open(args.output, "w") as f:
             f.write(f"# Expert benchmark ({args.algorithm})\n\n")
             f.write(f"`{' '.join(['benchmarks/bench_expert.py'] + (argv if argv is not None else sys.argv[1:]))}`"

@@ -13,17 +13,14 @@ import argparse
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from mapf_gpt_core.expert import solve
 
-from mapf_gpt_core.expert import solve  # noqa: E402
+from training import expert_data
 
-from training import expert_data  # noqa: E402
-
-from training import generate as gen  # noqa: E402
+from training import generate as gen
 
 
 def main() -> int:

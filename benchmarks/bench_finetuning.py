@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from machine import header
 
-from training import ddg  # noqa: E402
+from training import ddg
 
 
 def main() -> int:
@@ -60,7 +58,7 @@ def main() -> int:
                      **score(it["weights"])})
         print(json.dumps(rows[-1]), flush=True)
 
-    print(f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
+    print(f"\n{header()}; "
           f"{a.instances} instances and {a.steps} steps of batch 256 per mode, held-out "
           f"{a.eval_instances} instances per row, sampled actions\n")
     print("| mode | new pairs | collect + fine-tune s | CSR maze 32 | ISR maze 32 | CSR random 16 | ISR random 16 |")

@@ -12,27 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from machine import header, load_average
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def cpu() -> str:
-    name, flags = platform.machine(), set()
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-            elif line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-    simd = [f for f in ("avx2", "avx512f", "amx_tile") if f in flags]
-    return f"{name}, {os.cpu_count()} cores, flags {' '.join(simd) or 'none'}"
 
 
 def main(argv=None) -> int:
@@ -46,7 +34,7 @@ def main(argv=None) -> int:
     from mapf_gpt_core.checkpoint import save_checkpoint
     from mapf_gpt_core.model import random_model
 
-    load0 = "/".join(f"{v:.1f}" for v in os.getloadavg())
+    before = header()
     with tempfile.TemporaryDirectory() as tmp:
         weights = save_checkpoint(Path(tmp) / "w.pt", random_model("tiny", seed=1), note="bench")
         out = Path(tmp) / "out.json"
@@ -64,8 +52,7 @@ def main(argv=None) -> int:
         record = json.loads(out.read_text())
     m, life = record["metrics"], record["lifelong"]
     rss = life["resident_mb"]
-    load1 = "/".join(f"{v:.1f}" for v in os.getloadavg())
-    lines = [f"machine: {cpu()}; load average before {load0}, after {load1}",
+    lines = [f"{before}; load average after: {load_average()}",
              "", "| steps | agents | map | stream | RSS @100 | RSS @1,000 | RSS @10,000 | throughput | "
              "mean step ms | wall s |", "|---|---|---|---|---|---|---|---|---|---|",
              f"| {m['ep_length']} | {args.agents} | {args.map} | {'yes' if args.stream else 'no'} | "

@@ -11,28 +11,16 @@ shield none and cs-pibt, and PIBT alone.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from machine import header, load_average
+
 REPO = Path(__file__).resolve().parents[1]
 SEED_BASE = 910000
-
-
-def cpu() -> str:
-    name, flags = platform.machine(), set()
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-            elif line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-    simd = [f for f in ("avx2", "avx512f", "amx_tile") if f in flags]
-    return f"{name}, {os.cpu_count()} cores, flags {' '.join(simd) or 'none'}"
 
 
 def instances(count: int, agents: int, side: int):
@@ -59,7 +47,7 @@ def main(argv=None) -> int:
     from mapf_gpt_core.planners import run_planner
     from mapf_gpt_core.policy import Policy
 
-    load0 = "/".join(f"{v:.1f}" for v in os.getloadavg())
+    before = header()
     draw = instances(args.instances, args.agents, args.side)
     policy = Policy(args.weights, device="cpu")
     rows = []
@@ -76,8 +64,7 @@ def main(argv=None) -> int:
         rows.append((name, np.mean(thr["random"]), np.mean(thr["maze"]),
                      np.mean(thr["random"] + thr["maze"]), 1e3 * np.mean(per_step)))
         print(rows[-1], flush=True)
-    load1 = "/".join(f"{v:.1f}" for v in os.getloadavg())
-    lines = [f"machine: {cpu()}; load average before {load0}, after {load1}; weights "
+    lines = [f"{before}; load average after: {load_average()}; weights "
              f"{Path(args.weights).name} ({policy.checkpoint_id}); {args.instances} instances "
              f"(seeds {SEED_BASE}..{SEED_BASE + args.instances - 1}), {args.agents} agents, "
              f"{args.side}x{args.side}, {args.steps} steps", "",

@@ -15,25 +15,11 @@ model, its AVX-512 / AMX flags and the load average, since the timings depend on
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy as np
 
-
-def machine() -> str:
-    model, flags = "?", set()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name") and model == "?":
-                model = line.split(":", 1)[1].strip()
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    wide = sorted(f for f in flags if f.startswith("avx512") or f.startswith("amx")) or ["none"]
-    return (f"{model}, {os.cpu_count()} CPUs, AVX-512/AMX: {' '.join(wide[:6])}, "
-            f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+from machine import header, load_average
 
 
 def make(planner: str, grid):
@@ -72,7 +58,7 @@ def main() -> None:
                                         "random:64x64@256")
     ap.add_argument("--planners", default="pibt,search:10/64/8,search:8/48/8,search:5/32/8")
     args = ap.parse_args()
-    print(f"machine: {machine()}")
+    print(header())
     print(f"{args.seeds} instances a row (seeds 100..), {args.steps} steps")
     print("| map | agents | planner | throughput | ms/step |")
     print("| --- | ---: | --- | ---: | ---: |")
@@ -83,7 +69,7 @@ def main() -> None:
             res = [episode(planner, spec, int(n), 100 + s, args.steps) for s in range(args.seeds)]
             print(f"| {spec} | {n} | {planner} | {np.mean([r[0] for r in res]):.3f} | "
                   f"{np.mean([r[1] for r in res]):.1f} |", flush=True)
-    print(f"done; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"done; load average after: {load_average()}")
 
 
 if __name__ == "__main__":

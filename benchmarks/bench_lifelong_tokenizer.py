@@ -22,12 +22,12 @@ Scenarios:
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
 
 import numpy as np
+
+from machine import header, load_average
 
 SCENARIOS = {
     "64x64, 256 agents": dict(side=64, agents=256, steps=256, max_distance=None, repeats=15),
@@ -38,22 +38,6 @@ QUICK = {
     "512x512, 2048 agents": dict(side=512, agents=2048, steps=16, max_distance=64),
 }
 SEED = 20261222
-
-
-def cpu() -> str:
-    name, flags = platform.processor() or platform.machine(), set()
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-            elif line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-    simd = [f for f in ("avx2", "avx512f", "amx_tile") if f in flags]
-    return f"{name}, {os.cpu_count()} cores, flags {' '.join(simd) or 'none of avx2/avx512f/amx'}"
-
-
-def load() -> str:
-    return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
 def episode(spec):
@@ -166,16 +150,15 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="also write the table to this Markdown file")
     args = p.parse_args(argv)
     import numba
-    header = (f"machine: {cpu()}; numba threads {numba.get_num_threads()}; "
-              f"load average before {load()}")
-    print(header, flush=True)
+    first = f"{header()}; numba threads {numba.get_num_threads()}"
+    print(first, flush=True)
     rows = []
     for name, spec in (QUICK if args.quick else SCENARIOS).items():
         if args.only and args.only not in name:
             continue
         rows.append(run(name, spec, args.repeats))
         print(table(rows[-1:]), flush=True)
-    text = (f"{header}; load average after {load()}\n\n{table(rows)}\n\n"
+    text = (f"{first}; load average after: {load_average()}\n\n{table(rows)}\n\n"
             "A: goals change on arrival (lifelong); B: the same positions, goals frozen. "
             "overhead = (A - B) / B over steps 1..T-1 (per-step minimum of the repeats).\n")
     print(text)

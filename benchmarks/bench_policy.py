@@ -17,8 +17,6 @@ and the mean total-variation distance between the two action distributions, on
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -28,31 +26,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from machine import header
+
+from mapf_gpt_core.baseline import ShortestPathPolicy
+from mapf_gpt_core.instances import make_instance
+from mapf_gpt_core.checkpoint import load_checkpoint, save_checkpoint
+from mapf_gpt_core.model import GPT, preset, random_model
+from mapf_gpt_core.policy import Policy, native_bf16
+from mapf_gpt_core.simulator import Simulator
+from mapf_gpt_core.tokenizer import Tokenizer
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from mapf_gpt_core.baseline import ShortestPathPolicy  # noqa: E402
-from mapf_gpt_core.instances import make_instance  # noqa: E402
-from mapf_gpt_core.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
-from mapf_gpt_core.model import GPT, preset, random_model  # noqa: E402
-from mapf_gpt_core.policy import Policy, native_bf16  # noqa: E402
-from mapf_gpt_core.simulator import Simulator  # noqa: E402
-from mapf_gpt_core.tokenizer import Tokenizer  # noqa: E402
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",) * 3
-    return (f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}, "
-            f"{torch.get_num_threads()} threads, native bf16: {native_bf16(torch.device('cpu'))}, "
-            f"load average {load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f}")
+def torch_setup() -> str:
+    """torch's version, threads and native bf16: what the machine header leaves out."""
+    return (f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+            f"native bf16: {native_bf16(torch.device('cpu'))}")
 
 
 # ------------------------------------------------------------------------------ data
@@ -160,8 +150,8 @@ def speed_table(model, batch_sizes, repeats, device, with_compile, unit, scale, 
             model, device=device, greedy=True, precision="bfloat16-full", compile=True)
     naive_model = policies["optimised fp32"].model
     rng = np.random.default_rng(0)
-    header = ["batch", "naive fp32 (full forward)"] + list(policies)
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    columns = ["batch", "naive fp32 (full forward)"] + list(policies)
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for bs in batch_sizes:
         for p in policies.values():
             p.batch_size = bs
@@ -228,7 +218,7 @@ def main(argv=None) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     report = [f"# Policy inference ({args.preset} preset)", "",
-              f"Machine: {machine()}.", ""]
+              f"{header()}; {torch_setup()}.", ""]
     model = random_model(args.preset, seed=0)
     cpu = torch.device("cpu")
     if not args.skip_speed:

@@ -22,12 +22,12 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from machine import header, load_average
 
-from training import ddg  # noqa: E402
-from training import collection  # noqa: E402
-from training import generate as gen  # noqa: E402
-from training.ray_backend import RaySession  # noqa: E402
+from training import ddg
+from training import collection
+from training import generate as gen
+from training.ray_backend import RaySession
 
 REPO = Path(__file__).resolve().parents[1]
 INSTANCE_OPTIONS = ["--agents", "16,24", "--sizes", "17,19,21", "--max-steps", "96"]
@@ -71,9 +71,9 @@ def main() -> int:
     a = ap.parse_args()
     if a.iterations < 2:
         ap.error("--iterations must be at least 2 (iteration 0 has nothing to overlap)")
-    print(f"{os.cpu_count()} CPUs; local Ray of {a.workers} CPUs; {a.iterations} iterations of {a.instances} "
-          f"instances ({a.instances_per_shard} a shard), {a.steps} fine-tuning steps; load average before: "
-          + " ".join(f"{x:.1f}" for x in os.getloadavg()), flush=True)
+    print(header())
+    print(f"local Ray of {a.workers} CPUs; {a.iterations} iterations of {a.instances} "
+          f"instances ({a.instances_per_shard} a shard), {a.steps} fine-tuning steps", flush=True)
     results: dict[str, list] = {"synchronous": [], "asynchronous": []}
     with tempfile.TemporaryDirectory() as tmp, RaySession(a.workers):
         data = Path(tmp) / "bc"
@@ -101,7 +101,7 @@ def main() -> int:
         total = statistics.median(t for _, t in runs)
         print(f"| {name} | {first:.0f} | {later:.0f} | {total:.0f} |")
     print()
-    print("load average after: " + " ".join(f"{x:.1f}" for x in os.getloadavg()))
+    print(f"load average after: {load_average()}")
     return 0
 
 

@@ -35,41 +35,25 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from machine import description, header, load_average
 
-from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS  # noqa: E402
-from mapf_gpt_core.constants import EVALUATE_SEEDS  # noqa: E402
-from mapf_gpt_core.fake_robots import FakeRobotOptions, FakeRobots  # noqa: E402
-from mapf_gpt_core.instances import make_instance  # noqa: E402
-from mapf_gpt_core.policy import Policy  # noqa: E402
-from mapf_gpt_core.robot_rollout import robot_rollout  # noqa: E402
-from mapf_gpt_core.robot_world import ExecutionOptions  # noqa: E402
+from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+from mapf_gpt_core.constants import EVALUATE_SEEDS
+from mapf_gpt_core.fake_robots import FakeRobotOptions, FakeRobots
+from mapf_gpt_core.instances import make_instance
+from mapf_gpt_core.policy import Policy
+from mapf_gpt_core.robot_rollout import robot_rollout
+from mapf_gpt_core.robot_world import ExecutionOptions
 
 SEED_OFFSET = 7_310_000  # inside EVALUATE_SEEDS, past what `evaluate --seed 0..99` draws
 MAP = "random:16x16:0.15"
 MODES = {"dependency graph": None, "lockstep": 1e9}
-
-
-def machine() -> str:
-    model, flags = platform.processor() or "?", set()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name") and model in ("?", ""):
-                model = line.split(":", 1)[1].strip()
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    simd = [f for f in ("avx2", "avx512f", "amx_tile") if f in flags]
-    return (f"{model}, {os.cpu_count()} CPUs, SIMD {', '.join(simd) or 'none'}; load average "
-            + " / ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 
 def commit() -> str:
@@ -113,7 +97,7 @@ def main(argv=None) -> int:
         plot(rows, probs, out / "robots.png")
         print(summarize(rows, probs))
         return 0
-    print(f"machine: {machine()}", flush=True)
+    print(header(), flush=True)
     if args.ros:
         return run_ros(args, probs, out)
     started = time.time()
@@ -149,16 +133,17 @@ def main(argv=None) -> int:
         w.writeheader()
         w.writerows(rows)
     table = summarize(rows, probs)
-    header = (f"# Robots in the loop: throughput and makespan against delay probability\n\n"
-              f"`benchmarks/bench_robots.py --instances {args.instances} --agents {args.agents} "
-              f"--delay-probs {args.delay_probs}` ({time.strftime('%Y-%m-%d')}, commit "
-              f"{commit()}): {MAP}, "
-              f"{args.agents} robots, the shipped weights (greedy) with the CS-PIBT shield; a move "
-              f"takes {args.move_time:g} s, a late one starts {args.delay_min:g}-{args.delay_max:g} s "
-              f"later; report wait {args.report_wait:g} s; at most {args.max_steps} decisions. "
-              f"Simulated robot seconds (decisions take none). Machine: {machine()} "
-              f"(measured in {time.time() - started:.0f} s of wall time).\n\n")
-    (out / "summary.md").write_text(header + table + "\n" + NOTES)
+    summary = (f"# Robots in the loop: throughput and makespan against delay probability\n\n"
+               f"`benchmarks/bench_robots.py --instances {args.instances} --agents {args.agents} "
+               f"--delay-probs {args.delay_probs}` ({time.strftime('%Y-%m-%d')}, commit "
+               f"{commit()}): {MAP}, "
+               f"{args.agents} robots, the shipped weights (greedy) with the CS-PIBT shield; a move "
+               f"takes {args.move_time:g} s, a late one starts {args.delay_min:g}-{args.delay_max:g} s "
+               f"later; report wait {args.report_wait:g} s; at most {args.max_steps} decisions. "
+               f"Simulated robot seconds (decisions take none). Machine: {description()}; load "
+               f"average {load_average()} (measured in {time.time() - started:.0f} s of wall "
+               f"time).\n\n")
+    (out / "summary.md").write_text(summary + table + "\n" + NOTES)
     print(table)
     plot(rows, probs, out / "robots.png")
     return 0
@@ -240,7 +225,7 @@ def run_ros(args, probs, out: Path) -> int:
         f"{args.agents} fake robots in their own process, the shipped weights (greedy) with the "
         f"CS-PIBT shield, policy processes per core; a move takes {args.move_time:g} s, a late one "
         f"starts {args.delay_min:g}-{args.delay_max:g} s later. Wall-clock seconds from step 0. "
-        f"Machine: {machine()} (load average at the end; measured in "
+        f"Machine: {description()}; load average {load_average()} (at the end; measured in "
         f"{time.time() - started:.0f} s).\n\n" + table + "\n")
     print(table)
     plot(rows, probs, out / "ros.png")

@@ -11,20 +11,17 @@ choices without touching the reported held-out set. Prints a markdown table.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from machine import header
 
-from mapf_gpt_core import tokenizer  # noqa: E402
-from mapf_gpt_core.policy import Policy  # noqa: E402
-from mapf_gpt_core.rollout import rollout_many  # noqa: E402
-from training.evaluate import SELECTION_SEED, held_out_instances  # noqa: E402
+from mapf_gpt_core import tokenizer
+from mapf_gpt_core.policy import Policy
+from mapf_gpt_core.rollout import rollout_many
+from training.evaluate import SELECTION_SEED, held_out_instances
 
 # The observer's own agent block comes first, after the cost-to-go window: [dr, dc, goal_dr,
 # goal_dc, ...], offsets stored as value + GOAL_LIMIT.
@@ -94,7 +91,7 @@ def main() -> int:
     if not a.no_greedy:
         rows.append(("greedy", Policy(a.weights, device="cpu", greedy=True)))
 
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; weights "
+    print(f"{header()}; weights "
           f"{a.weights} (id {base.checkpoint_id}); {a.map}, {a.agents} agents, {len(insts)} instances, "
           f"draw --seed {a.seed}\n")
     print("| actions | " + " | ".join(f"CSR / ISR at {T}" for T in limits) + " | seconds |")

@@ -29,11 +29,10 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_decision import GOAL_DISTANCE, SCALE_MAP, matmul_gflops, torch_setup
+from machine import description, load_average
 
-from bench_decision import GOAL_DISTANCE, SCALE_MAP, load_average, machine, matmul_gflops  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 SMALLEST = 8_192
 LARGEST = 1_048_576
@@ -102,7 +101,8 @@ def run_size(args) -> dict:
         "peak_gpu_mb": gpu_mb, "isr_every_log_step": isr_curve,
         "weights_id": policy.checkpoint_id, "precision": args.precision,
         "batch_size": policy.batch_size, "device": str(policy.device), "seed": args.seed,
-        "max_steps": args.max_steps, "machine": machine(), "matmul_gflops": gflops,
+        "max_steps": args.max_steps, "machine": f"{description()}; {torch_setup()}",
+        "matmul_gflops": gflops,
         "load_start": load_start, "load_end": load_average(),
         "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
     }

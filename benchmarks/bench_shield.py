@@ -31,21 +31,17 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from machine import header
 
-from mapf_gpt_core.constants import (DDG_SEEDS, EVALUATE_SEEDS, GENERATE_TRAIN_SEEDS,  # noqa: E402
+from mapf_gpt_core.constants import (DDG_SEEDS, EVALUATE_SEEDS, GENERATE_TRAIN_SEEDS,
                                      GENERATE_VAL_SEEDS)
-from mapf_gpt_core.shield import DEFAULT_ORDER, DEFAULT_WEIGHT, ShieldConfig  # noqa: E402
+from mapf_gpt_core.shield import DEFAULT_ORDER, DEFAULT_WEIGHT, ShieldConfig
 
 # our own draw for choosing the ranking: past every range the project's jobs use
 SELECTION_SEEDS = range(2**62, 2**62 + 1_000_000)
 for _taken in (GENERATE_TRAIN_SEEDS, GENERATE_VAL_SEEDS, EVALUATE_SEEDS, DDG_SEEDS):
     assert SELECTION_SEEDS.start >= _taken.stop or SELECTION_SEEDS.stop <= _taken.start
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "default.pt"
-
-
-def machine() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
 
 
 def load_log(path: Path | None) -> dict:
@@ -160,9 +156,10 @@ def run_select(args) -> list[dict]:
     log = Path(args.log) if args.log else None
     done = load_log(log)
     rows = []
-    print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}); "
-          f"maze:21x21, 32 agents, instances {args.skip}..{args.skip + args.instances - 1} of "
-          f"the selection draw (seeds {SELECTION_SEEDS.start}+), {args.max_steps} steps")
+    print(f"{header()}; Python {platform.python_version()}; weights {args.weights} "
+          f"(id {policy.checkpoint_id}); maze:21x21, 32 agents, instances "
+          f"{args.skip}..{args.skip + args.instances - 1} of the selection draw (seeds "
+          f"{SELECTION_SEEDS.start}+), {args.max_steps} steps")
     print("| ranking | CSR | ISR | SoC | seconds |\n| --- | --- | --- | --- | --- |", flush=True)
     for name, config in selection_candidates(weights, sampled):
         if args.only and name not in args.only.split(";"):
@@ -265,10 +262,10 @@ def run_scaling(args) -> list[dict]:
     log = Path(args.log) if args.log else None
     done = load_log(log)
     wanted = args.shields.split(",") if args.shields else [name for name, _ in configs]
-    print(f"machine: {machine()}; policy {args.weights} decide() on 1,024 agents: "
-          f"{decision * 1e3:.1f} ms (best of {args.repeats}); shield step = best of "
-          f"{args.repeats} runs of {args.steps} steps; random maps, density 0.2, one agent "
-          f"per 8 cells")
+    print(f"{header()}; Python {platform.python_version()}; policy {args.weights} "
+          f"decide() on 1,024 agents: {decision * 1e3:.1f} ms (best of {args.repeats}); "
+          f"shield step = best of {args.repeats} runs of {args.steps} steps; random maps, "
+          f"density 0.2, one agent per 8 cells")
     print("| agents | map | shield | step (ms) | per agent (us) | vs policy at 1,024 | "
           "set-up (ms) |\n| ---: | --- | --- | ---: | ---: | ---: | ---: |", flush=True)
     rows = []
@@ -325,9 +322,10 @@ def run_table(args) -> list[dict]:
     done = load_log(log)
     policy = make_policy(args.weights)
     algorithms = table_algorithms(args.weight, args.order)
-    print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}), sampled "
-          f"actions (seeded once per row); POGEMA benchmark maps, first {args.instances} "
-          f"instances of each suite, 128 steps; LaCAM* {args.time_limit:g} s")
+    print(f"{header()}; Python {platform.python_version()}; weights {args.weights} "
+          f"(id {policy.checkpoint_id}), sampled actions (seeded once per row); POGEMA "
+          f"benchmark maps, first {args.instances} instances of each suite, 128 steps; "
+          f"LaCAM* {args.time_limit:g} s")
     print("| suite | agents | algorithm | CSR (95 % CI) | ISR | SoC | SoC / LaCAM* (both "
           "solved) | seconds |\n| --- | ---: | --- | --- | ---: | ---: | --- | ---: |",
           flush=True)
@@ -383,9 +381,9 @@ def run_lacam(args) -> list[dict]:
     policy = make_policy(args.weights)
     ranking = ShieldConfig("cs-pibt", "blend", args.weight, args.order)
     solve_with_policy(benchmark_instances("mazes", 8, 1)[0], policy, time_limit=30)  # compile
-    print(f"machine: {machine()}; weights {args.weights} (id {policy.checkpoint_id}); first "
-          f"{args.instances} instances of each suite; time limit {args.time_limit:g} s; "
-          f"lacam-policy ranks by {ranking.describe()}")
+    print(f"{header()}; Python {platform.python_version()}; weights {args.weights} "
+          f"(id {policy.checkpoint_id}); first {args.instances} instances of each suite; "
+          f"time limit {args.time_limit:g} s; lacam-policy ranks by {ranking.describe()}")
     print("| suite | agents | planner | solved | first solution mean / max (s) | SoC / LB "
           "(all solved) | SoC / LaCAM* SoC |\n| --- | ---: | --- | ---: | --- | ---: | ---: |",
           flush=True)

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import subprocess
 import sys
 import time
 import tracemalloc
+
+from machine import header
 
 CASES = {
     "empty2048-1k": ("empty:2048x2048", 1_000),
@@ -91,9 +91,8 @@ def main() -> int:
         return 0
     names = list(CASES) if args.cases == "all" else (
         [c for c in CASES if not c.endswith("1M")] if args.cases == "quick" else args.cases.split(","))
-    print(f"# simulator benchmark: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"{args.steps} timed steps per case, keep_history=False")
-    print(f"# load average at start: {os.getloadavg()[0]:.2f} (other jobs share this machine)")
+    print(f"# simulator benchmark: {args.steps} timed steps per case, keep_history=False")
+    print(f"# {header()} (at the start; other jobs share this machine)")
     print("| case | actions | agents | µs / agent-step, wall median | wall mean | CPU median | ms / step | moved | sim peak (tracemalloc) MB | process peak RSS MB |")
     print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name in names:

@@ -12,35 +12,12 @@ the slowest process took from its start to serving. Budgets: 64 agents within 10
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from machine import header, load_average
+
 BUDGET_S = {64: 10.0, 256: 30.0}
-
-
-def machine() -> str:
-    model, flags = platform.processor() or "?", set()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name") and model in ("?", ""):
-                model = line.split(":", 1)[1].strip()
-            elif line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-                break
-    except OSError:
-        pass
-    simd = [f for f in ("avx2", "avx512f", "amx_tile") if f in flags]
-    return f"{model}, {os.cpu_count()} CPUs, {'/'.join(simd) or 'no AVX2'}"
-
-
-def load() -> str:
-    return "/".join(f"{x:.1f}" for x in os.getloadavg())
 
 
 def run(n: int, weights: str | None, domain: int, seed: int) -> dict:
@@ -50,14 +27,14 @@ def run(n: int, weights: str | None, domain: int, seed: int) -> dict:
     config = FleetConfig(map=f"random:{side}x{side}:0.1", agents=n, seed=seed, max_steps=1,
                          weights=weights, greedy=True, shards=0, domain_id=domain,
                          action_timeout=60.0, startup_timeout=600.0)
-    before = load()
+    before = load_average()
     t0 = time.monotonic()
     with Fleet(config) as fleet:
         processes = sum(c.role == "policy" for c in fleet.children)
         result = fleet.run()
     return {"agents": n, "processes": processes, "startup_s": result.startup_seconds,
             "wall_s": time.monotonic() - t0, "missed": result.missed_actions,
-            "load_before": before, "load_after": load(), "ok": result.ok}
+            "load_before": before, "load_after": load_average(), "ok": result.ok}
 
 
 def main() -> int:
@@ -67,8 +44,7 @@ def main() -> int:
     parser.add_argument("--domain-id", type=int, default=77)
     parser.add_argument("--seed", type=int, default=11)
     args = parser.parse_args()
-    sys.path.insert(0, str(REPO))  # run from a checkout without installing
-    print(f"machine: {machine()}; load average before: {load()}", flush=True)
+    print(header(), flush=True)
     rows = [run(n, args.weights, args.domain_id, args.seed) for n in args.agents]
     print("\n| agents | policy processes | launch -> step 0 | budget | within | missed | load before -> after |")
     print("|---:|---:|---:|---:|---|---:|---|")

@@ -25,6 +25,8 @@ import time
 import numba
 import numpy as np
 
+from machine import header, load_average
+
 SCENARIOS = {
     "empty-1k": dict(map="empty", side=2048, agents=1_024, steps=32, goal_radius=64),
     "empty-16k": dict(map="empty", side=2048, agents=16_384, steps=32, goal_radius=64),
@@ -142,7 +144,7 @@ def main() -> int:
     if args.child:
         print(json.dumps(run_one(args.child, scenarios[args.child])))
         return 0
-    before = (os.getloadavg()[0], calibration_ns())
+    before = (header(), calibration_ns())
     rows = []
     env = dict(os.environ)
     # On a CPU shared with other jobs, spinning OpenMP workers make every parallel launch
@@ -153,10 +155,10 @@ def main() -> int:
         out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
         print(f"done {name}", file=sys.stderr, flush=True)
-    header = ("| scenario | map | agents | steps | first step µs/agent "
-              "| later steps µs/agent-step | amortised µs/agent-step | amortised CPU µs/agent-step (all threads) "
-              "| patches computed | peak RSS MB (before tokenizer) |")
-    lines = [header, "|" + " --- |" * 10]
+    columns = ("| scenario | map | agents | steps | first step µs/agent "
+               "| later steps µs/agent-step | amortised µs/agent-step | amortised CPU µs/agent-step (all threads) "
+               "| patches computed | peak RSS MB (before tokenizer) |")
+    lines = [columns, "|" + " --- |" * 10]
     for r in rows:
         lines.append(f"| {r['scenario']} | {r['map']} | {r['agents']:,} | {r['steps']} | "
                      f"{r['first_us']:.3f} | {r['later_us']:.3f} | {r['amortised_us']:.3f} | "
@@ -164,10 +166,9 @@ def main() -> int:
                      f"{r['patches']:,} | {r['peak_rss_mb']:.0f} "
                      f"({r['rss_before_tokenizer_mb']:.0f}) |")
     table = "\n".join(lines)
-    machine = (f"numba threads: {numba.config.NUMBA_NUM_THREADS}, cpus: {os.cpu_count()}, "
-               f"OMP_WAIT_POLICY={env['OMP_WAIT_POLICY']}; load average before "
-               f"{before[0]:.1f}, after {os.getloadavg()[0]:.1f}; trivial compiled loop "
-               f"{before[1]} ns/element before, {calibration_ns()} after "
+    machine = (f"{before[0]}; load average after: {load_average()}; numba threads: "
+               f"{numba.config.NUMBA_NUM_THREADS}, OMP_WAIT_POLICY={env['OMP_WAIT_POLICY']}; "
+               f"trivial compiled loop {before[1]} ns/element before, {calibration_ns()} after "
                "(an idle modern core: ~0.3-0.5 both)")
     print(machine)
     print(table)

@@ -21,14 +21,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from mapf_gpt_core import fileio
+from mapf_gpt_core.model import GPT, preset
 
-from mapf_gpt_core import fileio  # noqa: E402
-from mapf_gpt_core.model import GPT, preset  # noqa: E402
-
-from training import shards  # noqa: E402
-from training import train as tr  # noqa: E402
-from training.train_config import TrainConfig  # noqa: E402
+from training import shards
+from training import train as tr
+from training.train_config import TrainConfig
 
 
 def bare(preset_name: str, batch: int, steps: int) -> float:

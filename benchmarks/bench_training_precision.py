@@ -29,18 +29,17 @@ import os
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from machine import header, load_average
 
-from mapf_gpt_core import attention as attention_module  # noqa: E402
-from mapf_gpt_core import model as model_module  # noqa: E402
-from mapf_gpt_core.allocator import keep_freed_memory  # noqa: E402
-from mapf_gpt_core.model import GPT, preset  # noqa: E402
-from mapf_gpt_core.policy import native_bf16  # noqa: E402
+from mapf_gpt_core import attention as attention_module
+from mapf_gpt_core import model as model_module
+from mapf_gpt_core.allocator import keep_freed_memory
+from mapf_gpt_core.model import GPT, preset
+from mapf_gpt_core.policy import native_bf16
 
 MODES = ("float32", "autocast", "kernel", "default")
 
@@ -131,9 +130,9 @@ def main() -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     keep_freed_memory()  # as training.train does
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, native bf16: "
-          f"{native_bf16(torch.device('cpu'))}; load average before: "
-          + " ".join(f"{x:.1f}" for x in os.getloadavg()), flush=True)
+    print(header())
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, native bf16: "
+          f"{native_bf16(torch.device('cpu'))}", flush=True)
     print(f"medians of {a.reps} interleaved steps per mode")
     print()
     print("| preset | batch | float32 samples/s | autocast samples/s | kernel samples/s | default samples/s "
@@ -149,7 +148,7 @@ def main() -> int:
                   f"| {cpu['kernel']:.2f} | {cpu['default']:.2f} | {cpu['float32'] / cpu['default']:.2f}x |",
                   flush=True)
     print()
-    print("load average after: " + " ".join(f"{x:.1f}" for x in os.getloadavg()))
+    print(f"load average after: {load_average()}")
     return 0
 
 

@@ -13,20 +13,17 @@ without touching the reported held-out set. Prints markdown tables.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from machine import description
 
-from mapf_gpt_core.commands.run import PICTURE_SUFFIXES, save_picture  # noqa: E402
-from mapf_gpt_core.distances import bfs_distances  # noqa: E402
-from mapf_gpt_core.policy import Policy  # noqa: E402
-from mapf_gpt_core.rollout import rollout_many  # noqa: E402
-from training.evaluate import SELECTION_SEED, held_out_instances  # noqa: E402
+from mapf_gpt_core.commands.run import PICTURE_SUFFIXES, save_picture
+from mapf_gpt_core.distances import bfs_distances
+from mapf_gpt_core.policy import Policy
+from mapf_gpt_core.rollout import rollout_many
+from training.evaluate import SELECTION_SEED, held_out_instances
 
 
 def episode_failures(instance, trajectory: np.ndarray, window: int) -> dict | None:
@@ -74,8 +71,7 @@ def main(argv=None) -> int:
             failed.append(summary)
             first = first or (inst, res)
     print(f"# Failed episodes: {args.weights} (id {policy.checkpoint_id}), {args.map}, {args.agents} agents, "
-          f"seed {args.seed}, {args.steps} steps; {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} CPUs\n")
+          f"seed {args.seed}, {args.steps} steps; {description()}\n")
     print(f"{len(failed)} of {len(insts)} episodes end with agents off their goals.\n")
     if not failed:
         return 0
