@@ -3,7 +3,8 @@
 # scenarios, in rounds of growing instance counts (each round resumes the last), as processes
 # side by side: `search` on random, mazes and puzzles; `search` on the warehouse; `search` on
 # cities tiles; `pibt`; the policy with the cs-pibt shield, then the plain policy, on random, mazes
-# and puzzles and, in a process of its own, on the warehouse and cities.
+# and puzzles and, in a process of its own, on the warehouse and cities (a point's policy episodes
+# side by side through batched forward passes, --policy-batch).
 # Results land in runs/lifelong/{search,pibt,policy,policy-plain}/results.csv (the search
 # processes share one file: disjoint suites, one append per row); the committed views are
 # written from them with
@@ -48,15 +49,15 @@ if [ "$part" = all ] || [ "$part" = pibt ]; then
 fi
 if [ "$part" = all ] || [ "$part" = policy-a ]; then
   (
-    for n in 1 2 4 8 16 32; do run policy policy+cs-pibt $n --suite random,mazes,puzzles; done
-    for n in 1 2 4 8; do run policy-plain policy $n --suite random,mazes,puzzles; done
+    for n in 8 32; do run policy policy+cs-pibt $n --policy-batch 32 --suite random,mazes,puzzles; done
+    for n in 8 32; do run policy-plain policy $n --policy-batch 32 --suite random,mazes,puzzles; done
     echo "policy-a done $(date -u +%H:%M:%S)"
   ) > "$OUT/policy-a.log" 2>&1 &
 fi
 if [ "$part" = all ] || [ "$part" = policy-b ]; then
   (
-    for n in 1 2 4 8 16 32; do run policy policy+cs-pibt $n --suite warehouse,cities; done
-    for n in 1 2 4 8; do run policy-plain policy $n --suite warehouse,cities; done
+    for n in 8 16 32; do run policy policy+cs-pibt $n --policy-batch 16 --suite warehouse,cities; done
+    for n in 8 16 32; do run policy-plain policy $n --policy-batch 16 --suite warehouse,cities; done
     echo "policy-b done $(date -u +%H:%M:%S)"
   ) > "$OUT/policy-b.log" 2>&1 &
 fi
