@@ -202,6 +202,30 @@ def summary_markdown(comp: dict) -> str:
     return "\n".join(lines)
 
 
+def targets_markdown(comp: dict, peers=PEERS_FIRST) -> str:
+    """One table over every suite and agent count: each of our algorithms' mean throughput as
+    a ratio to each of `peers` on the instances both have (>= 1: at or above that peer)."""
+    ours: list[str] = []
+    for points in comp.values():
+        for p in points.values():
+            ours += [a for a in p["ours"] if a not in ours]
+    head = ["suite", "agents"] + [f"{a} x {peer}" for a in ours for peer in peers]
+    lines = ["## Ratios to the published peers", "",
+             "Each of ours divided by a peer's mean throughput on the instances both have "
+             "(how many in brackets where fewer than the point's).", "",
+             "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for suite, points in comp.items():
+        for n, p in points.items():
+            k = len(p["instances"])
+            cells = [_TITLES.get(suite, suite), str(n)]
+            for a in ours:
+                for peer in peers:
+                    r, c = ratio_to_reference(p["ours"].get(a, {}), p["peers"].get(peer, {}))
+                    cells.append(_f(r) + (f" ({c})" if 0 < c < k else ""))
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_views(rows: list[dict], out_dir, published: dict | None = None) -> list[Path]:
     out_dir = Path(out_dir)
     if not rows:
@@ -209,7 +233,7 @@ def write_views(rows: list[dict], out_dir, published: dict | None = None) -> lis
     comp = compare(rows, published)
     written = [plot_throughput(comp, out_dir / "throughput.png")]
     path = out_dir / "summary.md"
-    path.write_text(summary_markdown(comp))
+    path.write_text(summary_markdown(comp) + "\n" + targets_markdown(comp))
     written.append(path)
     return written
 

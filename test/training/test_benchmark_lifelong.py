@@ -70,6 +70,8 @@ def test_ratio_and_peers_use_only_the_instances_we_ran():
     assert p["step_ms"]["search"] == pytest.approx(10.0)
     text = views.summary_markdown(comp)
     assert "| 2 | 2 | 0.400 | 2.000 | 10.0 | 0.200 | 0.100 (1) |" in text
+    # the targets table: search against RHCR (both instances), Follower (one), MATS-LP (none)
+    assert "| Puzzles | 2 | 2.000 | 5.000 (1) | - |" in views.targets_markdown(comp)
     assert math.isnan(views.ratio_to_reference({}, p["peers"]["RHCR"])[0])
 
 
