@@ -131,7 +131,7 @@ sys.path.insert(0, {test_dir!r})
 import test_decision_speed_paths as t
 from mapf_gpt_core.model import random_model
 from mapf_gpt_core.policy import Policy
-policy = Policy(random_model("tiny", seed=3), precision="bfloat16-full", batch_size=512)
+policy = Policy(random_model("tiny", seed=3), batch_size=512)  # the CPU's own default path
 tokens = np.random.default_rng(0).integers(0, 67, size=(1024, 256), dtype=np.uint8)
 print(t._faults_per_row(policy, tokens))
 """
@@ -139,10 +139,11 @@ print(t._faults_per_row(policy, tokens))
 
 @pytest.mark.skipif(not GLIBC, reason="the allocator setting exists only for glibc")
 def test_repeated_calls_fault_in_no_fresh_memory_and_the_old_allocator_did():
-    """Each row of a tiny-model batch allocates ~0.8 MB of activations: with glibc's default
-    (the opt-out) they are faulted in again every call (77-84 faults a row measured here, 42.7
-    in CI, depending on the threads' arenas), with the fix the heap is reused. The old path's bound
-    is 5x the new path's: it checks the measurement can tell the two apart."""
+    """Each row of a tiny-model batch allocates about a megabyte of activations: with glibc's
+    default (the opt-out) they are faulted in again every call (77-84 faults a row measured in
+    bf16 on an AMX machine, 42.7 in CI, depending on the threads' arenas), with the fix the heap
+    is reused. The old path's bound is 5x the new path's: it checks the measurement can tell the
+    two apart. The CPU's default precision: emulated bf16 would take minutes on AVX2 alone."""
     code = _FAULTS_CHILD.format(repo=str(REPO), test_dir=str(Path(__file__).parent))
     faults = {}
     for setting in ("1", "0"):
