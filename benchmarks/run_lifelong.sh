@@ -3,9 +3,10 @@
 # scenarios, in rounds of growing instance counts (each round resumes the last), as processes
 # side by side: `search` on random, mazes and puzzles; `search` on the warehouse; `search` on
 # cities tiles; `pibt`; the policy with the cs-pibt shield, then the plain policy, on random, mazes
-# and puzzles and, in a process of its own, on the warehouse and cities (a point's policy episodes
-# side by side through batched forward passes, --policy-batch).
-# Results land in runs/lifelong/{search,pibt,policy,policy-plain}/results.csv (the search
+# and puzzles and, in a process of its own, on the warehouse and cities (the puzzles' 2-4-agent
+# episodes side by side through batched forward passes, --policy-batch; larger fleets gain
+# nothing from it on a CPU).
+# Results land in runs/lifelong/<part>/results.csv (the search
 # processes share one file: disjoint suites, one append per row); the committed views are
 # written from them with
 #   python -m training.benchmark_lifelong_views runs/lifelong/*/results.csv --out benchmarks/results/lifelong
@@ -49,15 +50,17 @@ if [ "$part" = all ] || [ "$part" = pibt ]; then
 fi
 if [ "$part" = all ] || [ "$part" = policy-a ]; then
   (
-    for n in 8 32; do run policy policy+cs-pibt $n --policy-batch 32 --suite random,mazes,puzzles; done
-    for n in 8 32; do run policy-plain policy $n --policy-batch 32 --suite random,mazes,puzzles; done
+    run policy-puzzles policy+cs-pibt 32 --policy-batch 32 --suite puzzles
+    run policy policy+cs-pibt 32 --suite random,mazes
+    run plain-puzzles policy 32 --policy-batch 32 --suite puzzles
+    for n in 8 16 32; do run plain policy $n --suite random,mazes; done
     echo "policy-a done $(date -u +%H:%M:%S)"
   ) > "$OUT/policy-a.log" 2>&1 &
 fi
 if [ "$part" = all ] || [ "$part" = policy-b ]; then
   (
-    for n in 8 16 32; do run policy policy+cs-pibt $n --policy-batch 16 --suite warehouse,cities; done
-    for n in 8 16 32; do run policy-plain policy $n --policy-batch 16 --suite warehouse,cities; done
+    for n in 8 16 32; do run policy-wc policy+cs-pibt $n --suite warehouse,cities; done
+    for n in 8 16 32; do run plain-wc policy $n --suite warehouse,cities; done
     echo "policy-b done $(date -u +%H:%M:%S)"
   ) > "$OUT/policy-b.log" 2>&1 &
 fi
