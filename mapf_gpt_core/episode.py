@@ -198,3 +198,24 @@ def warm_up(instance: Instance, shield: str | ShieldConfig | None = None) -> Non
     n = instance.num_agents
     episode.step(np.zeros(n, dtype=np.int64), np.full((n, 5), 0.2, dtype=np.float32))
     episode.observe()
+
+
+def drive(episode: "Episode", advance, max_steps, progress: bool = False, desc: str = "steps"):
+    """Play `episode` to its end with `advance()` making each step (a planner's loop, where no
+    policy is asked), with a progress bar when asked; the result, whose policy_actions are None."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=max_steps, unit="step", desc=desc, leave=False)
+    try:
+        while not episode.done:
+            advance()
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    result = episode.result()
+    result.policy_actions = None
+    return result
+

@@ -21,7 +21,7 @@ import numpy as np
 
 from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.config import option
-from mapf_gpt_core.episode import Episode, RolloutResult
+from mapf_gpt_core.episode import Episode, RolloutResult, drive
 from mapf_gpt_core.shield import ShieldConfig
 
 PLANNERS: dict[str, Callable[..., RolloutResult]] = {}
@@ -51,23 +51,12 @@ def _pibt(instance, max_steps, *, policy=None, shield=None, seed=0, keep_traject
     episode = Episode(instance, max_steps, keep_trajectory, shield=pibt_config(seed))
     waits = np.zeros(episode.num_agents, dtype=np.int64)
     window = episode.shield.distances == "window"   # ranks by the observation's windows
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=max_steps, unit="step", desc="pibt", leave=False)
-    try:
-        while not episode.done:
-            if window:
-                episode.observe()
-            episode.step(waits)
-            if bar is not None:
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-    result = episode.result()
-    result.policy_actions = None
-    return result
+
+    def advance():
+        if window:
+            episode.observe()
+        episode.step(waits)
+    return drive(episode, advance, max_steps, progress, "pibt")
 
 
 def _search(instance, max_steps, **kwargs):

@@ -456,16 +456,7 @@ class SimulatorNode(Node):
             if self.stop_requested:
                 status = FleetState.STATUS_ABORTED
                 break
-            self.poses.publish_plans(episode.positions, inbox.actions, stamp)
-            missing = inbox.close()
-            if missing:
-                self.get_logger().warning(
-                    f"step {step}: no action from {missing} agents "
-                    f"(e.g. {np.flatnonzero(~inbox.received)[:8].tolist()}); they wait")
-            if episode.shield is None:  # missing actions stay 0 = wait
-                executed = episode.step(inbox.actions.copy())
-            else:  # the shield ranks by what the policies sent (one-hot where they sent none)
-                executed = episode.step(inbox.actions.copy(), inbox.joint_probabilities())
+            executed, missing = self._execute(episode, step, stamp)
             t4 = time.perf_counter()
             latency = (t4 - t0) * 1e3
             for key, value in (("tokenize_ms", t1 - t0), ("publish_ms", t2 - t1),
@@ -504,6 +495,13 @@ class SimulatorNode(Node):
         self._collect_actions(executor)
         if self.stop_requested:
             return None
+        executed, missing = self._execute(episode, step, stamp)
+        return executed, stamp, missing, (time.perf_counter() - t0) * 1e3
+
+    def _execute(self, episode, step: int, stamp):
+        """The step's joint move from the actions received (the late ones wait), plans
+        published first: (the executed actions, how many agents sent none)."""
+        inbox = self.inbox
         self.poses.publish_plans(episode.positions, inbox.actions, stamp)
         missing = inbox.close()
         if missing:
@@ -511,10 +509,9 @@ class SimulatorNode(Node):
                 f"step {step}: no action from {missing} agents "
                 f"(e.g. {np.flatnonzero(~inbox.received)[:8].tolist()}); they wait")
         if episode.shield is None:  # missing actions stay 0 = wait
-            executed = episode.step(inbox.actions.copy())
-        else:
-            executed = episode.step(inbox.actions.copy(), inbox.joint_probabilities())
-        return executed, stamp, missing, (time.perf_counter() - t0) * 1e3
+            return episode.step(inbox.actions.copy()), missing
+        # the shield ranks by what the policies sent (one-hot where they sent none)
+        return episode.step(inbox.actions.copy(), inbox.joint_probabilities()), missing
 
     def run_lifelong(self, executor) -> dict:
         """A lifelong episode in flat memory: no trajectory or per-step log is kept (the
