@@ -366,9 +366,11 @@ def _run(args, backend, ahead) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
     done = state["iterations"]
+    lifelong = bool(getattr(args, "lifelong", False))
     weights = Path(done[-1]["weights"]) if done else Path(args.weights)
     if not done and args.eval_instances and "start" not in state:
-        base = evaluate_model_quick(load_checkpoint(str(weights)), "cpu", args.eval_instances)
+        base = evaluate_model_quick(load_checkpoint(str(weights)), "cpu", args.eval_instances,
+                                    lifelong=lifelong)
         state["start"] = {"weights": str(weights), **base}
         print(f"ddg: start {weights}: " + "  ".join(f"{k} {v:.3f}" for k, v in base.items()), flush=True)
         atomic_write_json(out / STATE, state)
@@ -411,21 +413,32 @@ def _run(args, backend, ahead) -> dict:
         record.update(weights=str(new_weights), train_steps=summary["step"],
                       best_val_loss=summary["best_val_loss"], seconds=time.time() - t0)
         if args.eval_instances:
-            record.update(evaluate_model_quick(load_checkpoint(str(new_weights)), "cpu", args.eval_instances))
+            record.update(evaluate_model_quick(load_checkpoint(str(new_weights)), "cpu", args.eval_instances,
+                                               lifelong=lifelong))
         done.append(record)
         atomic_write_json(out / STATE, state)
         weights = new_weights
         export_weights(new_weights, out / "weights.pt")
         print(f"ddg: iteration {it} done in {record['seconds']:.0f} s: " +
-              "  ".join(f"{k} {record[k]:.3f}" for k in record if k.startswith(("CSR", "ISR"))), flush=True)
+              "  ".join(f"{k} {record[k]:.3f}" for k in record if k.startswith(("CSR", "ISR", "throughput"))),
+              flush=True)
     atomic_write_json(out / STATE, state)
     scored = [r for r in done if "CSR_maze32" in r]
     if scored:
-        best = max(scored, key=lambda r: (r["CSR_maze32"] + r["CSR_random16"], r["ISR_maze32"] + r["ISR_random16"]))
+        best = max(scored, key=lambda r: selection_key(r, lifelong))
         export_weights(Path(best["weights"]), out / "best.pt")
         state["best"] = best["iteration"]
         atomic_write_json(out / STATE, state)
     return state
+
+
+def selection_key(record: dict, lifelong: bool) -> tuple:
+    """How best.pt is chosen among the iterations: CSR on the selection draw (ties: ISR); a
+    lifelong run ranks by the same draw's lifelong throughput first."""
+    one_shot = (record["CSR_maze32"] + record["CSR_random16"], record["ISR_maze32"] + record["ISR_random16"])
+    if lifelong and "throughput_maze32" in record:
+        return (record["throughput_maze32"] + record["throughput_random16"],) + one_shot
+    return one_shot
 
 
 def main(args: argparse.Namespace) -> int:

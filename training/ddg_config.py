@@ -40,7 +40,8 @@ class DDGConfig:
                               "folder, .arrow folder or file); required unless --collect-only",
                               group=_LOOP)
     out: str = option("runs/ddg", "run folder: iter_K/{data,run,weights.pt}, state.json, weights.pt "
-                      "(latest), best.pt (best CSR on the selection draw, `evaluate --seed 1`)",
+                      "(latest), best.pt (best CSR on the selection draw, `evaluate --seed 1`; with "
+                      "--lifelong the best lifelong throughput on that draw)",
                       group=_LOOP)
     mode: str = option("ddg", "which new data to collect (see the description)",
                        choices=list(MODES), group=_LOOP)

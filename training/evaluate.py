@@ -1,9 +1,13 @@
-"""`mapf-gpt evaluate`: CSR, ISR and SoC of weights on a fixed, seeded held-out instance set.
+"""`mapf-gpt evaluate`: CSR, ISR and SoC of weights on a fixed, seeded held-out instance set (throughput with --lifelong).
 
 The held-out set is maze and random-map instances whose seeds come from a range that dataset
 generation never uses, so scores are comparable across runs and never measured on training
 instances. Episodes are batched with `mapf_gpt_core.rollout.rollout_many` (one model call per
 step for all episodes); `--expert` also solves the same instances with LaCAM* for reference.
+With `--lifelong` the same instances run lifelong (mapf_gpt_core.lifelong, POGEMA's
+on_target="restart"): the instance's goals come first, the next ones from POGEMA's seeded
+generator seeded by the instance's seed, and the score is the throughput (goals reached per
+step) over exactly --max-steps steps.
 """
 from __future__ import annotations
 
@@ -30,12 +34,12 @@ DEFAULT_MAPS = "maze:21x21,random:20x20:0.2"  # POGEMA-toolbox mazes, as in MAPF
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, EvaluateOptions, skip=("expert", "expert_algorithm", "expert_time_limit",
-                                          "device", "threads", "json"))
+                                          "device", "threads", "json", "lifelong"))
     add_options(p, ShieldConfig, skip=("shield_seed",),
                 help={"shield": "collision shield over the policy's choices: none (the paper's "
                                 "setting), naive or cs-pibt (mapf_gpt_core.shield)"})
     add_options(p, EvaluateOptions, only=("expert", "expert_algorithm", "expert_time_limit",
-                                          "device", "threads", "json"))
+                                          "device", "threads", "json", "lifelong"))
 
 
 @dataclass
@@ -60,6 +64,9 @@ class EvaluateOptions:
     device: str | None = option(None, "torch device for the policy (default: the policy's choice)")
     threads: int | None = option(None, "torch intra-op CPU threads")
     json: str | None = option(None, "also write the results as JSON to this file")
+    lifelong: bool = option(False, "lifelong episodes (next goals from POGEMA's seeded generator, "
+                            "seeded by each instance's seed): report throughput, goals reached per "
+                            "step, instead of CSR / ISR / SoC")
 
 
 def held_out_seeds(map_spec: str, num_agents: int, count: int, seed: int = 0) -> range:
@@ -79,8 +86,9 @@ def held_out_seeds(map_spec: str, num_agents: int, count: int, seed: int = 0) ->
     return seeds
 
 
-def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0) -> list:
-    """The fixed held-out instances of one (map spec, agent count): seeded maps and agents."""
+def held_out_draw(map_spec: str, num_agents: int, count: int, seed: int = 0) -> list[tuple]:
+    """The fixed held-out (instance, instance seed) pairs of one (map spec, agent count):
+    seeded maps and agents."""
     from mapf_gpt_core.instances import generate_instance
     from mapf_gpt_core.maps import load_map
 
@@ -92,10 +100,24 @@ def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0
             raise OptionError(f"cannot place {num_agents} agents on {map_spec}: too few free cells")
         try:
             md = load_map(map_spec, seed=s)
-            out.append(generate_instance(md, num_agents, seed=s, name=f"{map_spec}#{s}"))
+            out.append((generate_instance(md, num_agents, seed=s, name=f"{map_spec}#{s}"), s))
         except ValueError:
             continue
     return out
+
+
+def held_out_instances(map_spec: str, num_agents: int, count: int, seed: int = 0) -> list:
+    """The fixed held-out instances of one (map spec, agent count)."""
+    return [inst for inst, _ in held_out_draw(map_spec, num_agents, count, seed)]
+
+
+def held_out_lifelong(map_spec: str, num_agents: int, count: int, seed: int = 0) -> list:
+    """The held-out instances as lifelong ones: their goals first, then POGEMA's seeded
+    generator seeded by the instance's seed."""
+    from mapf_gpt_core.lifelong import GoalGenerator, lifelong_instance
+
+    return [lifelong_instance(inst, GoalGenerator(s))
+            for inst, s in held_out_draw(map_spec, num_agents, count, seed)]
 
 
 def check_map_specs(specs: list[str]) -> None:
@@ -112,6 +134,9 @@ def check_map_specs(specs: list[str]) -> None:
 
 
 def _summary(metrics: list[dict]) -> dict:
+    if "avg_throughput" in metrics[0]:
+        return {"throughput": float(np.mean([m["avg_throughput"] for m in metrics])),
+                "goals": float(np.mean([m["goals_reached"] for m in metrics]))}
     return {"CSR": float(np.mean([m["CSR"] for m in metrics])),
             "ISR": float(np.mean([m["ISR"] for m in metrics])),
             "SoC": float(np.mean([m["SoC"] for m in metrics])),
@@ -143,15 +168,19 @@ def expert_metrics(instance, max_steps: int, algorithm: str, time_limit: float, 
 
 def evaluate_policy(policy, map_specs: list[str], agent_counts: list[int], instances: int,
                     max_steps: int = 128, seed: int = 0, expert: dict | None = None,
-                    progress: bool = False, shield=None) -> list[dict]:
+                    progress: bool = False, shield=None, lifelong: bool = False) -> list[dict]:
     """One row per (map, agents): the policy's CSR/ISR/SoC (through `shield`, a name or
-    ShieldConfig, when given), and the expert's with `expert` set."""
+    ShieldConfig, when given), and the expert's with `expert` set; with `lifelong` the
+    policy's throughput and goals reached per episode (no expert)."""
     from mapf_gpt_core.rollout import rollout_many
 
+    if lifelong and expert is not None:
+        raise OptionError("--expert scores one-shot plans; it does not combine with --lifelong")
+    draw = held_out_lifelong if lifelong else held_out_instances
     rows = []
     for spec in map_specs:
         for n in agent_counts:
-            insts = held_out_instances(spec, n, instances, seed)
+            insts = draw(spec, n, instances, seed)
             t0 = time.time()
             results = rollout_many(insts, policy, max_steps=max_steps, keep_trajectory=False,
                                    shield=shield)
@@ -171,6 +200,8 @@ def evaluate_policy(policy, map_specs: list[str], agent_counts: list[int], insta
 
 def format_row(row: dict) -> str:
     m = row["model"]
+    if "throughput" in m:
+        return f"| {row['map']} | {row['agents']} | {row['instances']} | {m['throughput']:.3f} | {m['goals']:.1f} |"
     text = (f"| {row['map']} | {row['agents']} | {row['instances']} | {m['CSR']:.3f} | {m['ISR']:.3f} | "
             f"{m['SoC']:.1f} |")
     if "expert" in row:
@@ -179,7 +210,9 @@ def format_row(row: dict) -> str:
     return text
 
 
-def table_header(expert: bool) -> str:
+def table_header(expert: bool, lifelong: bool = False) -> str:
+    if lifelong:
+        return "| map | agents | instances | throughput | goals |\n| --- | --- | --- | --- | --- |"
     head = "| map | agents | instances | CSR | ISR | SoC |"
     sep = "| --- | --- | --- | --- | --- | --- |"
     if expert:
@@ -191,12 +224,13 @@ def table_header(expert: bool) -> str:
 
 
 def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int = 128,
-                         seed: int = SELECTION_SEED) -> dict:
+                         seed: int = SELECTION_SEED, lifelong: bool = False) -> dict:
     """The small check used during training and to choose between weights: 21x21 mazes with 32
     agents and 20x20 random maps with 16 agents (the project's targets), sampled actions with a
     fixed seed (greedy actions deadlock far more often: CSR 0 vs 0.5 on random 16 agents at 400
     steps). `model` is a GPT or a checkpoint path. It draws from `--seed 1`, so choosing weights
-    by it never sees the reported set."""
+    by it never sees the reported set. With `lifelong` it also plays the same instances
+    lifelong and adds their throughput (`throughput_maze32`, `throughput_random16`)."""
     from mapf_gpt_core.policy import Policy
 
     policy = Policy(model, device=device, greedy=False, seed=0)
@@ -205,6 +239,9 @@ def evaluate_model_quick(model, device=None, instances: int = 8, max_steps: int 
         row = evaluate_policy(policy, [spec], [n], instances, max_steps, seed=seed)[0]
         out[f"CSR_{key}"] = row["model"]["CSR"]
         out[f"ISR_{key}"] = row["model"]["ISR"]
+        if lifelong:
+            row = evaluate_policy(policy, [spec], [n], instances, max_steps, seed=seed, lifelong=True)[0]
+            out[f"throughput_{key}"] = row["model"]["throughput"]
     return out
 
 
@@ -234,14 +271,14 @@ def main(args: argparse.Namespace) -> int:
     expert = {"algorithm": args.expert_algorithm, "time_limit": args.expert_time_limit} if args.expert else None
     print(f"weights {args.weights} (id {getattr(policy, 'checkpoint_id', '?')}), "
           f"{'greedy' if args.greedy else 'sampled'} actions, {args.max_steps} steps, "
-          f"shield {shield.describe()}")
-    print(table_header(expert is not None), flush=True)
+          f"{'lifelong, ' if args.lifelong else ''}shield {shield.describe()}")
+    print(table_header(expert is not None, args.lifelong), flush=True)
     rows = evaluate_policy(policy, specs, agents, args.instances, args.max_steps, args.seed,
-                           expert, progress=True, shield=shield)
+                           expert, progress=True, shield=shield, lifelong=args.lifelong)
     if args.json:
         atomic_write_json(args.json, {"weights": args.weights, "greedy": args.greedy,
                                       "max_steps": args.max_steps, "seed": args.seed, "rows": rows,
-                                      "shield": shield.describe()})
+                                      "shield": shield.describe(), "lifelong": args.lifelong})
     return 0
 
 

@@ -96,3 +96,11 @@ def test_lifelong_dagger_labels_are_the_expert_first_moves_towards_current_goals
         np.testing.assert_array_equal(actions[rows:rows + inst.num_agents], want)
         rows += inst.num_agents
     assert rows == len(actions) > 0
+
+
+def test_a_lifelong_run_keeps_the_iteration_with_the_best_throughput():
+    more_csr = {"CSR_maze32": 0.5, "CSR_random16": 1.0, "ISR_maze32": 0.9, "ISR_random16": 1.0,
+                "throughput_maze32": 1.0, "throughput_random16": 0.8}
+    more_goals = dict(more_csr, CSR_maze32=0.25, throughput_maze32=1.2)
+    assert max([more_csr, more_goals], key=lambda r: ddg.selection_key(r, True)) is more_goals
+    assert max([more_csr, more_goals], key=lambda r: ddg.selection_key(r, False)) is more_csr

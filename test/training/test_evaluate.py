@@ -97,3 +97,46 @@ def test_bad_options_are_one_line_and_bugs_surface(tmp_path, capsys, monkeypatch
     monkeypatch.setattr(ev, "evaluate_policy", broken)
     with pytest.raises(ValueError, match="a bug"):
         ev.main(p.parse_args(["--maps", "random:10x10:0.1", "--agents", "2", "--instances", "1"]))
+
+
+def test_lifelong_evaluation_scores_throughput_of_each_instance_played_alone(tmp_path, capsys):
+    from mapf_gpt_core.checkpoint import save_checkpoint
+    from mapf_gpt_core.model import random_model
+    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.rollout import rollout
+
+    weights = tmp_path / "w.pt"
+    save_checkpoint(weights, random_model("tiny", seed=0))
+    p = argparse.ArgumentParser()
+    ev.add_arguments(p)
+    out = tmp_path / "r.json"
+    args = p.parse_args(["--weights", str(weights), "--maps", "random:10x10:0.1", "--agents", "3",
+                         "--instances", "2", "--max-steps", "20", "--greedy", "--lifelong",
+                         "--shield", "cs-pibt", "--json", str(out)])
+    assert run_main(ev.main, args) == 0
+    row = json.loads(out.read_text())["rows"][0]
+    draw = ev.held_out_draw("random:10x10:0.1", 3, 2)
+    lifelong = ev.held_out_lifelong("random:10x10:0.1", 3, 2)
+    assert [i.source.seed for i in lifelong] == [s for _, s in draw]  # each instance its own generator
+    for (inst, _), life in zip(draw, lifelong):
+        np.testing.assert_array_equal(life.goals, inst.goals)  # the one-shot goals come first
+    policy = Policy(str(weights), greedy=True, seed=0)
+    episodes = [rollout(i, policy, max_steps=20, keep_trajectory=False, shield="cs-pibt").metrics
+                for i in lifelong]
+    assert row["model"]["throughput"] == pytest.approx(np.mean([m["avg_throughput"] for m in episodes]))
+    assert row["model"]["goals"] == pytest.approx(np.mean([m["goals_reached"] for m in episodes]))
+    assert row["model"]["throughput"] == pytest.approx(row["model"]["goals"] / 20)
+    assert row["model"]["goals"] > 0  # cs-pibt on an open 10x10 map reaches goals in 20 steps
+    assert "| random:10x10:0.1 | 3 | 2 |" in capsys.readouterr().out
+    args = p.parse_args(["--weights", str(weights), "--instances", "1", "--lifelong", "--expert"])
+    assert run_main(ev.main, args) == 2
+    assert "--expert" in capsys.readouterr().err
+
+
+def test_lifelong_quick_check_adds_throughput():
+    from mapf_gpt_core.model import random_model
+
+    out = ev.evaluate_model_quick(random_model("tiny", seed=0), "cpu", instances=1, max_steps=8,
+                                  lifelong=True)
+    assert {"throughput_maze32", "throughput_random16"} <= set(out)
+    assert all(v >= 0 for v in out.values())
