@@ -86,6 +86,10 @@ class ShieldConfig:
                                            "goal-distance fields), window (the policy's 11x11 "
                                            "window) or auto (table while it fits 256 MiB)")
     shield_seed: int = option(0, "seed of cs-pibt's tie-breaks and sampled orders")
+    shield_patience: int = option(0, "cs-pibt: an agent that has not come closer to its goal "
+                                     "for this many steps draws a fresh random priority below "
+                                     "every agent still on its way (breaks PIBT's livelocks in "
+                                     "dead ends); 0: PIBT's priorities alone; needs table distances")
 
     def __post_init__(self):
         _choice(self.shield, SHIELDS, "shield")
@@ -95,6 +99,9 @@ class ShieldConfig:
         if not np.isfinite(self.shield_weight) or self.shield_weight < 0:
             raise OptionError(f"shield weight must be a finite number >= 0, got "
                               f"{self.shield_weight!r}")
+        if (isinstance(self.shield_patience, bool) or int(self.shield_patience) != self.shield_patience
+                or self.shield_patience < 0):
+            raise OptionError(f"shield patience must be an integer >= 0, got {self.shield_patience!r}")
 
     def describe(self) -> str:
         """One line that names the shield and the ranking it uses."""
@@ -104,7 +111,8 @@ class ShieldConfig:
         if rank == "blend":
             rank = f"blend, weight {self.shield_weight:g}"
         order = "" if rank == "distance" else f", {self.shield_order} order"
-        return f"cs-pibt ({rank}{order}, {self.shield_distances} distances)"
+        patience = f", patience {self.shield_patience}" if self.shield_patience else ""
+        return f"cs-pibt ({rank}{order}, {self.shield_distances} distances{patience})"
 
 
 def shield_config(value) -> ShieldConfig:
@@ -321,6 +329,11 @@ class CSPIBTShield:
         if mode == "auto":
             mode = "table" if 4 * n * h * w <= TABLE_BUDGET_BYTES else "window"
         self.distances = mode
+        if config.shield_patience and mode == "window":
+            raise OptionError(f"shield patience measures progress on the goal-distance tables, which "
+                              f"would take {4 * n * h * w / 2**20:.0f} MiB here (more than "
+                              f"{TABLE_BUDGET_BYTES // 2**20} MiB, or window distances were asked for); "
+                              "use patience 0")
         start_cells = to_cells(starts, w)
         self.priorities = np.empty(n, dtype=np.float64)
         if mode == "table":
@@ -345,6 +358,11 @@ class CSPIBTShield:
         self._ci = np.zeros(n, dtype=np.int32)
         self._stack = np.empty(n + 1, dtype=np.int32)
         self._swap_with = np.full(n, -1, dtype=np.int32)
+        # stall rule (shield_patience): each agent's best distance to its goal and the steps since
+        self._best = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
+        self._stalled = np.zeros(n, dtype=np.int64)
+        self._stall_rng = np.random.default_rng([config.shield_seed, 1])
+        self._move = np.array([0, -w, w, -1, 1], dtype=np.int64)  # cell offset of each action
 
     def step(self, positions, actions, probabilities=None, tokens=None) -> np.ndarray:
         n = self.goals.shape[0]
@@ -368,7 +386,25 @@ class CSPIBTShield:
                       bias, dist_weight, self.width,
                       self._occ_now, self._occ_next, self._cand, self._ncand, self._ci,
                       self._stack, self._swap_with, self.rng, out)
+        if self.config.shield_patience:
+            self._redraw_stalled(q + self._move[out])
         return out
+
+    def _redraw_stalled(self, cells: np.ndarray) -> None:
+        """The stall rule: PIBT's priorities keep their order while every agent's grows by one a
+        step, so in a dead end or a corridor the same agent can block another for ever. An agent
+        whose distance to its goal has not improved for `shield_patience` steps gets a random
+        tie-breaker priority (as if it had just reached a goal): it yields to agents on their way,
+        and stalled agents among themselves change order at random."""
+        d = self.dist[np.arange(len(cells)), cells].astype(np.int64)
+        better = d < self._best
+        self._best[better] = d[better]
+        self._stalled = np.where(better, 0, self._stalled + 1)
+        stalled = (self._stalled >= self.config.shield_patience) & (d > 0)
+        if stalled.any():
+            self.priorities[stalled] = self._stall_rng.random(int(stalled.sum()))
+            self._stalled[stalled] = 0
+            self._best[stalled] = d[stalled]
 
 
     def retarget(self, agents, goals) -> None:
@@ -379,6 +415,8 @@ class CSPIBTShield:
         self.goals[agents] = to_cells(goals, self.width)
         if self.distances == "table":
             self.dist[agents] = goal_distance_table(self.grid, goals)
+        self._best[agents] = np.iinfo(np.int64).max
+        self._stalled[agents] = 0
 
 
 def make_shield(config, instance):

@@ -382,6 +382,9 @@ class BenchmarkOptions:
     policy_batch: int = option(1, "--lifelong policy: episodes of one suite, agent count and "
                                "algorithm played side by side through batched forward passes "
                                "(a sampling policy's draws then depend on the batch)")
+    shield_patience: int = option(0, "--lifelong policy+cs-pibt: the shield's stall rule (steps "
+                                  "without progress before an agent's priority is redrawn; "
+                                  "`mapf-gpt run --help`); 0: PIBT's priorities")
     search_window: int = option(8, "--lifelong search: steps planned ahead every step")
     search_iterations: int = option(48, "--lifelong search: LNS rounds per step")
     search_neighbourhood: int = option(8, "--lifelong search: agents replanned together per LNS "

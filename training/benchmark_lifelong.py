@@ -42,6 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from mapf_gpt_core.errors import MapfGptError
+from mapf_gpt_core.shield import ShieldConfig
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS_DIR = ROOT / "benchmarks" / "maps" / "pogema" / "lmapf"
 PUBLISHED_DIR = ROOT / "benchmarks" / "published" / "lmapf"
@@ -233,9 +235,12 @@ class LifelongSettings:
     search_iterations: int = 48
     search_neighbourhood: int = 8
     policy_batch: int = 1
+    shield_patience: int = 0
 
     def recorded(self) -> dict:
         extra = {"policy_batch": self.policy_batch} if self.policy_batch > 1 else {}
+        if self.shield_patience:
+            extra["shield_patience"] = self.shield_patience
         return {"lifelong": True, "greedy": self.greedy, "policy_seed": self.policy_seed,
                 "search_window": self.search_window, "search_iterations": self.search_iterations,
                 "search_neighbourhood": self.search_neighbourhood, **extra}
@@ -300,6 +305,8 @@ class LifelongRunner:
             from mapf_gpt_core.rollout import rollout, rollout_many
 
             shield = algorithm.partition("+")[2] or None
+            if shield == "cs-pibt":
+                shield = ShieldConfig(shield, shield_patience=self.settings.shield_patience)
             if len(instances) == 1:
                 return [rollout(instances[0], self.policy(), max_steps=max_steps, keep_trajectory=False,
                                 shield=shield).metrics]
@@ -438,8 +445,9 @@ def main(args) -> int:
     settings = LifelongSettings(weights, weights_id, bool(args.greedy), int(args.policy_seed),
                                 int(args.threads), int(args.search_window),
                                 int(args.search_iterations), int(args.search_neighbourhood),
-                                int(args.policy_batch))
+                                int(args.policy_batch), int(args.shield_patience))
     settings.search_config()  # SearchError on bad settings
+    ShieldConfig("cs-pibt", shield_patience=settings.shield_patience)  # OptionError on a bad one
     out = Path(args.out or DEFAULT_OUT)
     out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault(CACHE_ENV, str(out.resolve()))  # inherited by the workers

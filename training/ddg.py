@@ -386,11 +386,12 @@ def _run(args, backend, ahead) -> dict:
             manifest = collect(folder / "data", settings, args.instances, args.workers, not args.no_progress, pool())
         counts = manifest["counts"]["train"]
         shards = manifest["splits"]["train"]["shards"]
-        policy_csr = float(np.mean([s["policy_CSR"] for s in shards if s.get("policy_CSR") is not None] or [np.nan]))
-        seen = "" if np.isnan(policy_csr) else f" (policy CSR while collecting {policy_csr:.3f})"
-        print(f"ddg: iteration {it}: {counts['samples']:,} new pairs from {args.instances} instances{seen}", flush=True)
+        seen_key = "policy_throughput" if lifelong else "policy_CSR"   # lifelong episodes never finish
+        seen = float(np.mean([s[seen_key] for s in shards if s.get(seen_key) is not None] or [np.nan]))
+        note = "" if np.isnan(seen) else f" (policy {seen_key[7:]} while collecting {seen:.3f})"
+        print(f"ddg: iteration {it}: {counts['samples']:,} new pairs from {args.instances} instances{note}", flush=True)
         record = {"iteration": it, "data": str(folder / "data"), "samples": counts["samples"],
-                  "collect_policy_CSR": None if np.isnan(policy_csr) else policy_csr,
+                  f"collect_{seen_key}": None if np.isnan(seen) else seen,
                   "collected_with": str(collector)}
         if args.collect_only:  # not a finished iteration: a later run fine-tunes on this data
             state["collected"] = record

@@ -22,7 +22,9 @@ CS_PIBT_VARIANTS = [ShieldConfig("cs-pibt", ranking, 1.0, order, distances, seed
                     for ranking in ("blend", "policy", "distance")
                     for order in ("greedy", "sampled")
                     for distances in ("table", "window")
-                    for seed in (0,)]
+                    for seed in (0,)] + [
+    ShieldConfig("cs-pibt", ranking, 1.0, "greedy", "table", 0, shield_patience=patience)
+    for ranking in ("blend", "distance") for patience in (1, 4)]
 
 
 def grid_from(rows):
@@ -326,6 +328,41 @@ def test_float32_probabilities_from_a_softmax_are_accepted():
     logits = np.random.default_rng(0).normal(size=(100, 5)).astype(np.float32)
     p = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
     assert check_probabilities(p, 100).dtype == np.float64
+
+
+def test_a_blocked_agent_yields_after_the_patience_runs_out():
+    """A 1 x 3 corridor: agent 0 wants the far end, agent 1 was pushed there off its own goal.
+    PIBT keeps agent 0 first for ever (both frozen); with patience 3 both stop improving, draw
+    fresh priorities below 1, and the order changes until agent 1 gets home."""
+    grid = np.zeros((1, 3), bool)
+    starts, goals = np.array([[0, 0], [0, 1]]), np.array([[0, 2], [0, 1]])
+
+    def play(patience):
+        shield = CSPIBTShield(grid, starts, goals, ShieldConfig(
+            "cs-pibt", "distance", shield_distances="table", shield_patience=patience))
+        sim = Simulator(grid, starts, goals, max_episode_steps=16)
+        prios = []
+        while not sim.done:
+            sim.step(shield.step(sim.positions, np.zeros(2, np.int64), one_hot(np.zeros(2, np.int64))))
+            prios.append(shield.priorities.copy())
+        return sim.history, np.array(prios)
+
+    history, prios = play(0)
+    assert (history[2:] == history[1]).all() and (prios[:, 0] > prios[:, 1]).all()
+    history, prios = play(3)
+    assert (prios[3] < 1).all()                      # redrawn after 3 steps without progress
+    assert (prios[:, 1] > prios[:, 0]).any()         # agent 1 got ahead at some step ...
+    assert (history[2:, 1] == goals[1]).all(-1).any()  # ... and went back to its goal
+
+
+def test_patience_needs_distance_tables_and_a_count():
+    inst = make_instance("random:8x8:0.1", 2, 0)
+    with pytest.raises(ValueError, match="patience .* tables"):
+        make_shield(ShieldConfig("cs-pibt", shield_distances="window", shield_patience=4), inst)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="patience must be an integer >= 0"):
+            ShieldConfig("cs-pibt", shield_patience=bad)
+    assert ShieldConfig("cs-pibt", shield_patience=4).describe().endswith("patience 4)")
 
 
 def test_window_distances_need_tokens():

@@ -136,7 +136,27 @@ def test_policy_episodes_grouped_side_by_side_score_as_alone():
         [(r["map"], r["throughput"], r["SoC"]) for r in rows_alone]  # greedy: the same episodes
 
 
+def test_shield_patience_reaches_the_policys_shield_and_is_recorded():
+    from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
+    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.rollout import rollout
+    from mapf_gpt_core.shield import ShieldConfig
+
+    [task] = bl.plan_tasks(["puzzles"], [4], 1, ["policy+cs-pibt"])
+    settings = bl.LifelongSettings(str(DEFAULT_WEIGHTS), "w", True, 0, 1, shield_patience=2)
+    assert settings.recorded()["shield_patience"] == 2
+    assert "shield_patience" not in bl.LifelongSettings(None, "", True, 0, 1).recorded()  # older runs resume
+    [row] = bl.LifelongRunner(settings).run([task])
+    suite = bl.load_suite("puzzles")
+    inst = bl.build_instance("puzzles", suite.scenarios[task.index], 4)
+    alone = rollout(inst, Policy(str(DEFAULT_WEIGHTS), device="cpu", greedy=True, seed=0),
+                    max_steps=task.max_steps, keep_trajectory=False,
+                    shield=ShieldConfig("cs-pibt", shield_patience=2)).metrics
+    assert float(row["throughput"]) == pytest.approx(alone["avg_throughput"])
+
+
 @pytest.mark.parametrize("argv,message", [
+    (("--suite", "puzzles", "--shield-patience", "-1"), "patience must be an integer >= 0"),
     (("--suite", "forest"), "unknown suite 'forest'"),
     (("--algorithms", "search,lacam*"), "unknown lifelong algorithm 'lacam*'"),
     (("--algorithms", "pibt,pibt"), "names an algorithm twice"),
