@@ -48,6 +48,7 @@ from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.expert.grid import build_neighbors, goal_distance_table, to_cells
 from mapf_gpt_core.expert.pibt import (UNREACHABLE, initial_priorities, make_rng, ranked_config,
                                        update_priorities)
+from mapf_gpt_core.expert.stall import StallRule, check_patience
 from mapf_gpt_core.numba_cache import drop_stale
 
 SHIELDS = ("none", "naive", "cs-pibt")
@@ -99,9 +100,7 @@ class ShieldConfig:
         if not np.isfinite(self.shield_weight) or self.shield_weight < 0:
             raise OptionError(f"shield weight must be a finite number >= 0, got "
                               f"{self.shield_weight!r}")
-        if (isinstance(self.shield_patience, bool) or int(self.shield_patience) != self.shield_patience
-                or self.shield_patience < 0):
-            raise OptionError(f"shield patience must be an integer >= 0, got {self.shield_patience!r}")
+        check_patience(self.shield_patience, "shield patience", OptionError)
 
     def describe(self) -> str:
         """One line that names the shield and the ranking it uses."""
@@ -358,10 +357,8 @@ class CSPIBTShield:
         self._ci = np.zeros(n, dtype=np.int32)
         self._stack = np.empty(n + 1, dtype=np.int32)
         self._swap_with = np.full(n, -1, dtype=np.int32)
-        # stall rule (shield_patience): each agent's best distance to its goal and the steps since
-        self._best = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
-        self._stalled = np.zeros(n, dtype=np.int64)
-        self._stall_rng = np.random.default_rng([config.shield_seed, 1])
+        self._stall = (StallRule(n, config.shield_patience, config.shield_seed)
+                       if config.shield_patience else None)
         self._move = np.array([0, -w, w, -1, 1], dtype=np.int64)  # cell offset of each action
 
     def step(self, positions, actions, probabilities=None, tokens=None) -> np.ndarray:
@@ -386,25 +383,9 @@ class CSPIBTShield:
                       bias, dist_weight, self.width,
                       self._occ_now, self._occ_next, self._cand, self._ncand, self._ci,
                       self._stack, self._swap_with, self.rng, out)
-        if self.config.shield_patience:
-            self._redraw_stalled(q + self._move[out])
+        if self._stall is not None:  # the stall rule (mapf_gpt_core.expert.stall), after the move
+            self._stall.apply(self.dist[np.arange(n), q + self._move[out]], self.priorities)
         return out
-
-    def _redraw_stalled(self, cells: np.ndarray) -> None:
-        """The stall rule: PIBT's priorities keep their order while every agent's grows by one a
-        step, so in a dead end or a corridor the same agent can block another for ever. An agent
-        whose distance to its goal has not improved for `shield_patience` steps gets a random
-        tie-breaker priority (as if it had just reached a goal): it yields to agents on their way,
-        and stalled agents among themselves change order at random."""
-        d = self.dist[np.arange(len(cells)), cells].astype(np.int64)
-        better = d < self._best
-        self._best[better] = d[better]
-        self._stalled = np.where(better, 0, self._stalled + 1)
-        stalled = (self._stalled >= self.config.shield_patience) & (d > 0)
-        if stalled.any():
-            self.priorities[stalled] = self._stall_rng.random(int(stalled.sum()))
-            self._stalled[stalled] = 0
-            self._best[stalled] = d[stalled]
 
 
     def retarget(self, agents, goals) -> None:
@@ -415,8 +396,8 @@ class CSPIBTShield:
         self.goals[agents] = to_cells(goals, self.width)
         if self.distances == "table":
             self.dist[agents] = goal_distance_table(self.grid, goals)
-        self._best[agents] = np.iinfo(np.int64).max
-        self._stalled[agents] = 0
+        if self._stall is not None:
+            self._stall.reset(agents)
 
 
 def make_shield(config, instance):

@@ -385,6 +385,8 @@ class BenchmarkOptions:
     shield_patience: int = option(0, "--lifelong policy+cs-pibt: the shield's stall rule (steps "
                                   "without progress before an agent's priority is redrawn; "
                                   "`mapf-gpt run --help`); 0: PIBT's priorities")
+    planner_patience: int = option(0, "--lifelong pibt and search: the same stall rule over their "
+                                   "PIBT priorities (mapf_gpt_core.expert.stall); 0: off")
     search_window: int = option(8, "--lifelong search: steps planned ahead every step")
     search_iterations: int = option(48, "--lifelong search: LNS rounds per step")
     search_neighbourhood: int = option(8, "--lifelong search: agents replanned together per LNS "

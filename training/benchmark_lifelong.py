@@ -236,18 +236,22 @@ class LifelongSettings:
     search_neighbourhood: int = 8
     policy_batch: int = 1
     shield_patience: int = 0
+    planner_patience: int = 0
 
     def recorded(self) -> dict:
         extra = {"policy_batch": self.policy_batch} if self.policy_batch > 1 else {}
         if self.shield_patience:
             extra["shield_patience"] = self.shield_patience
+        if self.planner_patience:
+            extra["planner_patience"] = self.planner_patience
         return {"lifelong": True, "greedy": self.greedy, "policy_seed": self.policy_seed,
                 "search_window": self.search_window, "search_iterations": self.search_iterations,
                 "search_neighbourhood": self.search_neighbourhood, **extra}
 
     def search_config(self):
         from mapf_gpt_core.expert.lifelong_search import SearchConfig
-        return SearchConfig(self.search_window, self.search_iterations, self.search_neighbourhood)
+        return SearchConfig(self.search_window, self.search_iterations, self.search_neighbourhood,
+                            patience=self.planner_patience)
 
 
 @dataclass(frozen=True)
@@ -279,7 +283,7 @@ def make_planner(algorithm: str, grid, settings: LifelongSettings):
     from mapf_gpt_core.expert.lifelong_search import LifelongPIBT, WindowedSearch
 
     if algorithm == "pibt":
-        return LifelongPIBT(grid, seed=0)
+        return LifelongPIBT(grid, seed=0, patience=settings.planner_patience)
     if algorithm == "search":
         return WindowedSearch(grid, settings.search_config())
     raise LifelongBenchmarkError(f"{algorithm!r} is not a planner")
@@ -445,7 +449,8 @@ def main(args) -> int:
     settings = LifelongSettings(weights, weights_id, bool(args.greedy), int(args.policy_seed),
                                 int(args.threads), int(args.search_window),
                                 int(args.search_iterations), int(args.search_neighbourhood),
-                                int(args.policy_batch), int(args.shield_patience))
+                                int(args.policy_batch), int(args.shield_patience),
+                                int(args.planner_patience))
     settings.search_config()  # SearchError on bad settings
     ShieldConfig("cs-pibt", shield_patience=settings.shield_patience)  # OptionError on a bad one
     out = Path(args.out or DEFAULT_OUT)

@@ -26,6 +26,8 @@ executes the first one.
 
 Lifelong PIBT (`LifelongPIBT`) is PIBT run one step at a time: an agent's priority grows by one
 every step and falls back to its tie-breaker when it reaches a goal (and is given the next one).
+Both take the stall rule with `patience` > 0 (mapf_gpt_core.expert.stall): an agent whose distance
+to its goal has not improved for that many steps draws a fresh random tie-breaker priority.
 
 Distances are BFS tables per goal cell, computed when a goal is first seen and cached for the
 episode (mapf_gpt_core.expert.grid).
@@ -40,6 +42,7 @@ from numba import njit
 from mapf_gpt_core.errors import MapfGptError
 from .grid import build_neighbors, goal_distance_table
 from .pibt import make_rng, pibt_config, rand_below
+from .stall import StallRule, check_patience
 
 ACTIONS_OF_DIRECTION = np.array([1, 2, 3, 4], dtype=np.int64)  # nbr order up, down, left, right
 _BIG = np.int64(1) << np.int64(40)
@@ -56,6 +59,7 @@ class SearchConfig:
     iterations: int = 48      # LNS rounds per step
     neighbourhood: int = 8    # agents replanned together in one round
     seed: int = 0             # the planner's own random stream
+    patience: int = 0         # the stall rule over its PIBT priorities (0: off; .stall)
 
     def __post_init__(self):
         if int(self.window) < 1:
@@ -64,6 +68,7 @@ class SearchConfig:
             raise SearchError(f"iterations must be >= 0, got {self.iterations}")
         if int(self.neighbourhood) < 1:
             raise SearchError(f"neighbourhood must be >= 1, got {self.neighbourhood}")
+        check_patience(self.patience, "patience", SearchError)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -375,7 +380,11 @@ def _moves_to_actions(q, q1, width):
 class _Lifelong:
     """Shared state: the grid's neighbour table, per-goal distance rows, lifelong priorities."""
 
-    def __init__(self, grid, seed: int = 0):
+    def __init__(self, grid, seed: int = 0, patience: int = 0):
+        check_patience(patience, "patience", SearchError)
+        self.patience = patience
+        self.seed = seed
+        self._stall: StallRule | None = None
         self.grid = np.asarray(grid, dtype=bool)
         if self.grid.ndim != 2 or self.grid.size == 0:
             raise SearchError(f"grid must be a non-empty 2-D array, got shape {self.grid.shape}")
@@ -415,6 +424,7 @@ class _Lifelong:
             d0 = self.dist[np.arange(n), q].astype(np.float64)
             self.prio = d0 / (d0.max(initial=0.0) + 1.0)
             self._goals = g.copy()
+            self._stall = StallRule(n, self.patience, self.seed) if self.patience else None
             self._new_episode(n)
             return
         changed = np.flatnonzero(g != self._goals)
@@ -424,6 +434,9 @@ class _Lifelong:
         self.prio += 1.0
         self.prio[changed] -= np.floor(self.prio[changed])
         self._goals = g.copy()
+        if self._stall is not None:
+            self._stall.reset(changed)
+            self._stall.apply(self.dist[np.arange(n), q], self.prio)
 
     def _new_episode(self, n: int) -> None:
         pass
@@ -446,7 +459,8 @@ class _Lifelong:
 
 
 class LifelongPIBT(_Lifelong):
-    """PIBT one step at a time with lifelong priorities (module docstring)."""
+    """PIBT one step at a time with lifelong priorities (module docstring); `patience` > 0
+    adds the stall rule (mapf_gpt_core.expert.stall)."""
 
     def _next(self, q, g):
         return lifelong_pibt_step(q, g, self.nbr, self.dist, self.prio, self.rng, self.occ_now,
@@ -458,7 +472,7 @@ class WindowedSearch(_Lifelong):
 
     def __init__(self, grid, config: SearchConfig | None = None):
         self.config = config or SearchConfig()
-        super().__init__(grid, self.config.seed)
+        super().__init__(grid, self.config.seed, self.config.patience)
         w = int(self.config.window)
         c = self.h * self.w
         self.res = np.full((w + 1, c), -1, dtype=np.int32)

@@ -28,11 +28,13 @@ def _check_joint_move(before, actions, grid):
 
 
 @pytest.mark.parametrize("planner", ["pibt", "search"])
+@pytest.mark.parametrize("patience", [0, 2])
 @pytest.mark.parametrize("spec,n", [("maze:15x15", 24), ("random:12x12:0.25", 30), ("warehouse:2x2", 20)])
-def test_planners_drive_the_lifelong_simulator_without_conflicts(planner, spec, n):
+def test_planners_drive_the_lifelong_simulator_without_conflicts(planner, patience, spec, n):
     inst = lifelong_instance(make_instance(spec, n, seed=7), GoalGenerator(11))
-    p = (LifelongPIBT(inst.grid, seed=3) if planner == "pibt"
-         else WindowedSearch(inst.grid, SearchConfig(window=4, iterations=8, neighbourhood=4)))
+    p = (LifelongPIBT(inst.grid, seed=3, patience=patience) if planner == "pibt"
+         else WindowedSearch(inst.grid, SearchConfig(window=4, iterations=8, neighbourhood=4,
+                                                     patience=patience)))
     sim = LifelongSimulator(inst, 40, keep_history=False)
     while not sim.done:
         before = sim.positions.copy()
@@ -168,10 +170,31 @@ def test_search_outscores_pibt_in_a_crowded_maze():
 
 @pytest.mark.parametrize("bad,message", [
     (dict(window=0), "window"), (dict(iterations=-1), "iterations"),
-    (dict(neighbourhood=0), "neighbourhood")])
+    (dict(neighbourhood=0), "neighbourhood"), (dict(patience=-1), "patience"),
+    (dict(patience=1.5), "patience")])
 def test_bad_settings_are_named(bad, message):
     with pytest.raises(SearchError, match=message):
         SearchConfig(**bad)
+    if "patience" in bad:
+        with pytest.raises(SearchError, match=message):
+            LifelongPIBT(np.zeros((3, 3), bool), patience=bad["patience"])
+
+
+def test_the_stall_rule_redraws_only_agents_that_stopped_improving():
+    from mapf_gpt_core.expert.stall import StallRule
+
+    rule = StallRule(3, patience=2, seed=0)
+    prio = np.array([5.5, 7.25, 0.5])
+    # agent 0 comes closer every step, agent 1 stands still, agent 2 stays on its goal
+    for step, d0 in enumerate((5, 4, 3)):
+        redrawn = rule.apply(np.array([d0, 6, 0]), prio)
+        prio[:2] += 1.0
+        assert list(redrawn) == ([1] if step == 2 else [])
+    assert prio[0] == 8.5 and 0 <= prio[1] < 2 and prio[2] == 0.5
+    rule.reset([0])                      # a new goal: agent 0 counts afresh
+    for _ in range(2):
+        assert 0 not in rule.apply(np.array([9, 6, 0]), prio)
+    assert 0 in rule.apply(np.array([9, 6, 0]), prio)
 
 
 def test_bad_positions_and_goals_are_named():
