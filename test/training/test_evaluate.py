@@ -41,17 +41,24 @@ def test_weight_selection_never_sees_the_reported_set(monkeypatch):
     assert set(out) == {"CSR_maze32", "ISR_maze32", "CSR_random16", "ISR_random16"}
 
 
-def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
+def _weights_and_parser(tmp_path):
+    """A random tiny checkpoint in tmp_path and evaluate's argument parser."""
     from mapf_gpt_core.checkpoint import save_checkpoint
-    from mapf_gpt_core.expert import solve
     from mapf_gpt_core.model import random_model
-    from mapf_gpt_core.policy import Policy
-    from mapf_gpt_core.rollout import rollout
 
     weights = tmp_path / "w.pt"
     save_checkpoint(weights, random_model("tiny", seed=0))
     p = argparse.ArgumentParser()
     ev.add_arguments(p)
+    return weights, p
+
+
+def test_evaluate_scores_policy_and_expert(tmp_path, capsys):
+    from mapf_gpt_core.expert import solve
+    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.rollout import rollout
+
+    weights, p = _weights_and_parser(tmp_path)
     out = tmp_path / "r.json"
     args = p.parse_args(["--weights", str(weights), "--maps", "random:10x10:0.1", "--agents", "2,4",
                          "--instances", "2", "--max-steps", "24", "--expert", "--expert-time-limit", "0.2",
@@ -100,15 +107,10 @@ def test_bad_options_are_one_line_and_bugs_surface(tmp_path, capsys, monkeypatch
 
 
 def test_lifelong_evaluation_scores_throughput_of_each_instance_played_alone(tmp_path, capsys):
-    from mapf_gpt_core.checkpoint import save_checkpoint
-    from mapf_gpt_core.model import random_model
     from mapf_gpt_core.policy import Policy
     from mapf_gpt_core.rollout import rollout
 
-    weights = tmp_path / "w.pt"
-    save_checkpoint(weights, random_model("tiny", seed=0))
-    p = argparse.ArgumentParser()
-    ev.add_arguments(p)
+    weights, p = _weights_and_parser(tmp_path)
     out = tmp_path / "r.json"
     args = p.parse_args(["--weights", str(weights), "--maps", "random:10x10:0.1", "--agents", "3",
                          "--instances", "2", "--max-steps", "20", "--greedy", "--lifelong",
