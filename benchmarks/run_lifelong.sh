@@ -11,7 +11,10 @@
 # written from them with
 #   python -m training.benchmark_lifelong_views runs/lifelong/*/results.csv --out benchmarks/results/lifelong
 # Usage: nohup nice -n 5 bash benchmarks/run_lifelong.sh [PART] > runs/lifelong/log.txt 2>&1 &
-# PART: all (default), search-a, search-b, search-c, pibt, policy-a or policy-b.
+# PART: all (default), search-a, search-b, search-c, pibt, policy-a or policy-b; or stall, the
+# stall rule's runs (not in all): pibt with --planner-patience 4 everywhere, the shielded policy
+# with --shield-patience 4 on puzzles, mazes and the warehouse at 32 agents
+# (benchmarks/results/lifelong/stall/).
 set -u
 cd "$(dirname "$0")/.."
 OUT=runs/lifelong
@@ -63,6 +66,15 @@ if [ "$part" = all ] || [ "$part" = policy-b ]; then
     for n in 8 16 32; do run plain-wc policy $n --suite warehouse,cities; done
     echo "policy-b done $(date -u +%H:%M:%S)"
   ) > "$OUT/policy-b.log" 2>&1 &
+fi
+if [ "$part" = stall ]; then
+  (
+    run pibt-patience pibt 32 --planner-patience 4
+    run patience policy+cs-pibt 32 --shield-patience 4 --policy-batch 32 --suite puzzles
+    run patience policy+cs-pibt 32 --shield-patience 4 --suite mazes
+    run patience policy+cs-pibt 32 --shield-patience 4 --suite warehouse --agents 32
+    echo "stall done $(date -u +%H:%M:%S)"
+  ) > "$OUT/stall.log" 2>&1 &
 fi
 wait
 echo "$part done $(date -u +%H:%M:%S)"
