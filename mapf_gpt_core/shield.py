@@ -329,10 +329,11 @@ class CSPIBTShield:
             mode = "table" if 4 * n * h * w <= TABLE_BUDGET_BYTES else "window"
         self.distances = mode
         if config.shield_patience and mode == "window":
-            raise OptionError(f"shield patience measures progress on the goal-distance tables, which "
-                              f"would take {4 * n * h * w / 2**20:.0f} MiB here (more than "
-                              f"{TABLE_BUDGET_BYTES // 2**20} MiB, or window distances were asked for); "
-                              "use patience 0")
+            why = ("window distances have none" if config.shield_distances == "window" else
+                   f"they would take {4 * n * h * w / 2**20:.0f} MiB here, more than the "
+                   f"{TABLE_BUDGET_BYTES // 2**20} MiB budget")
+            raise OptionError(f"shield patience measures progress on the goal-distance tables and "
+                              f"{why}; use table distances or patience 0")
         start_cells = to_cells(starts, w)
         self.priorities = np.empty(n, dtype=np.float64)
         if mode == "table":

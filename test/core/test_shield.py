@@ -355,10 +355,15 @@ def test_a_blocked_agent_yields_after_the_patience_runs_out():
     assert (history[2:, 1] == goals[1]).all(-1).any()  # ... and went back to its goal
 
 
-def test_patience_needs_distance_tables_and_a_count():
+def test_patience_needs_distance_tables_and_a_count(monkeypatch):
+    from mapf_gpt_core import shield as shield_module
+
     inst = make_instance("random:8x8:0.1", 2, 0)
-    with pytest.raises(ValueError, match="patience .* tables"):
+    with pytest.raises(ValueError, match="patience .* tables and window distances have none"):
         make_shield(ShieldConfig("cs-pibt", shield_distances="window", shield_patience=4), inst)
+    monkeypatch.setattr(shield_module, "TABLE_BUDGET_BYTES", 4 * 2 * 64 - 1)  # auto falls back
+    with pytest.raises(ValueError, match="more than the 0 MiB budget"):
+        make_shield(ShieldConfig("cs-pibt", shield_patience=4), inst)
     for bad in (-1, 2.5, True):
         with pytest.raises(ValueError, match="patience must be an integer >= 0"):
             ShieldConfig("cs-pibt", shield_patience=bad)
