@@ -386,9 +386,10 @@ def _run(args, backend, ahead) -> dict:
             manifest = collect(folder / "data", settings, args.instances, args.workers, not args.no_progress, pool())
         counts = manifest["counts"]["train"]
         shards = manifest["splits"]["train"]["shards"]
-        seen_key = "policy_throughput" if lifelong else "policy_CSR"   # lifelong episodes never finish
+        seen_key, label = (("policy_throughput", "throughput") if lifelong  # lifelong episodes never finish
+                           else ("policy_CSR", "CSR"))
         seen = float(np.mean([s[seen_key] for s in shards if s.get(seen_key) is not None] or [np.nan]))
-        note = "" if np.isnan(seen) else f" (policy {seen_key[7:]} while collecting {seen:.3f})"
+        note = "" if np.isnan(seen) else f" (policy {label} while collecting {seen:.3f})"
         print(f"ddg: iteration {it}: {counts['samples']:,} new pairs from {args.instances} instances{note}", flush=True)
         record = {"iteration": it, "data": str(folder / "data"), "samples": counts["samples"],
                   f"collect_{seen_key}": None if np.isnan(seen) else seen,

@@ -1,4 +1,5 @@
-"""`mapf-gpt evaluate`: CSR, ISR and SoC of weights on a fixed, seeded held-out instance set (throughput with --lifelong).
+"""`mapf-gpt evaluate`: CSR, ISR and SoC of weights on a fixed, seeded held-out instance set
+(throughput with --lifelong).
 
 The held-out set is maze and random-map instances whose seeds come from a range that dataset
 generation never uses, so scores are comparable across runs and never measured on training
