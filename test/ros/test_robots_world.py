@@ -86,12 +86,14 @@ def test_sixteen_fake_robots_that_lag_drop_repeat_and_stop(ros, helpers, tmp_pat
     reports = Reports(n)
     logs = tmp_path / "logs"
     try:
+        # --stop-prob 0.05 over the ~185 targets of the episode: about 9 stops, so every kind of
+        # misbehaviour below happens (0.02 gave about 4, and none at all in some runs)
         fleet = helpers["Fleet"](
             ["--world", "robots", "--fake-robots", "--fake-robot-processes", "4",
              "--agents", str(n), "--map", MAP, "--seed", str(SEED), "--shield", "cs-pibt",
              "--greedy", "--max-steps", "128", "--report-wait", "0.5", "--robot-timeout", "1.5",
              "--delay-prob", "0.2", "--delay-min", "0.2", "--delay-max", "1.0",
-             "--drop-prob", "0.1", "--repeat-prob", "0.1", "--stop-prob", "0.02",
+             "--drop-prob", "0.1", "--repeat-prob", "0.1", "--stop-prob", "0.05",
              "--stop-seconds", "3", "--log-dir", str(logs)],
             ros["env"], tmp_path / "out.json")
         rc, out = run_with(reports, fleet, 400)
