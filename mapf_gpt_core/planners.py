@@ -5,7 +5,8 @@
   (none / naive / cs-pibt), mapf_gpt_core.rollout;
 - `pibt`: PIBT alone (Okumura et al.), the project's kernel with its goal-distance ranking and
   no model: the cs-pibt shield ranking by distance over waits. In lifelong episodes it gets
-  each new goal on arrival (its distance table row is recomputed);
+  each new goal on arrival (its distance table row is recomputed); `--shield-patience K` adds
+  the stall rule (mapf_gpt_core.expert.stall);
 - `search`: windowed PIBT + LNS (mapf_gpt_core.search over
   mapf_gpt_core.expert.lifelong_search.WindowedSearch).
 
@@ -22,7 +23,7 @@ import numpy as np
 from mapf_gpt_core.errors import OptionError
 from mapf_gpt_core.config import option
 from mapf_gpt_core.episode import Episode, RolloutResult, drive
-from mapf_gpt_core.shield import ShieldConfig
+from mapf_gpt_core.shield import ShieldConfig, shield_config
 
 PLANNERS: dict[str, Callable[..., RolloutResult]] = {}
 NEEDS_POLICY = {"policy"}
@@ -41,14 +42,17 @@ def _policy(instance, max_steps, *, policy, shield, seed, keep_trajectory, progr
                    progress=progress, shield=shield)
 
 
-def pibt_config(seed: int = 0, distances: str = "auto") -> ShieldConfig:
+def pibt_config(seed: int = 0, distances: str = "auto", patience: int = 0) -> ShieldConfig:
     return ShieldConfig("cs-pibt", shield_ranking="distance", shield_distances=distances,
-                        shield_seed=seed)
+                        shield_seed=seed, shield_patience=patience)
 
 
 def _pibt(instance, max_steps, *, policy=None, shield=None, seed=0, keep_trajectory=True,
           progress=False):
-    episode = Episode(instance, max_steps, keep_trajectory, shield=pibt_config(seed))
+    # PIBT is the cs-pibt shield ranking by distance: of the shield options only the stall rule's
+    # patience applies
+    patience = shield_config(shield).shield_patience
+    episode = Episode(instance, max_steps, keep_trajectory, shield=pibt_config(seed, patience=patience))
     waits = np.zeros(episode.num_agents, dtype=np.int64)
     window = episode.shield.distances == "window"   # ranks by the observation's windows
 

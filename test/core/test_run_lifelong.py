@@ -107,3 +107,19 @@ def test_goals_without_lifelong_and_a_shield_with_pibt_are_usage_errors(capsys):
     assert "--goals needs --lifelong" in capsys.readouterr().err
     assert _run("--lifelong", "--planner", "pibt", "--shield", "naive") == 2
     assert "--shield applies to the policy planner" in capsys.readouterr().err
+
+
+def test_the_pibt_planner_takes_the_stall_rule_from_the_shield_options():
+    from mapf_gpt_core.episode import Episode
+    from mapf_gpt_core.planners import pibt_config, run_planner
+    from mapf_gpt_core.shield import ShieldConfig
+    from training.evaluate import held_out_lifelong
+
+    [inst] = held_out_lifelong("maze:21x21", 32, 1, seed=3)
+    runs = {k: run_planner("pibt", inst, 96, shield=ShieldConfig(shield_patience=k), seed=1).trajectory
+            for k in (0, 4)}
+    episode = Episode(inst, 96, True, shield=pibt_config(1, patience=4))
+    while not episode.done:
+        episode.step(np.zeros(inst.num_agents, np.int64))
+    assert np.array_equal(episode.result().trajectory, runs[4])
+    assert not np.array_equal(runs[0], runs[4])   # the rule changed who yields in the crowd
