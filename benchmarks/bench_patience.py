@@ -19,27 +19,20 @@ MAPS = (("random:6x6:0.3", 2), ("random:6x6:0.3", 3), ("random:6x6:0.3", 4),
         ("maze:21x21", 32), ("maze:21x21", 64), ("random:20x20:0.2", 32), ("random:20x20:0.2", 64))
 
 
-def pibt_throughput(instance, steps: int, patience: int) -> float:
-    from mapf_gpt_core.episode import Episode
+def throughput(planner: str, instance, steps: int, patience: int) -> float:
+    """One lifelong episode's throughput: `shield` is `mapf-gpt run --planner pibt` (cs-pibt
+    ranking by distance, mapf_gpt_core.planners), `pibt` / `search` the benchmark's planners."""
+    from mapf_gpt_core.planners import run_planner
     from mapf_gpt_core.shield import ShieldConfig
+    from training.benchmark_lifelong import LifelongSettings, make_planner, planner_episode
 
-    config = ShieldConfig("cs-pibt", "distance", shield_distances="table", shield_patience=patience)
-    episode = Episode(instance, steps, False, shield=config)
-    waits = np.zeros(episode.num_agents, dtype=np.int64)   # the distance ranking ignores them
-    while not episode.done:
-        episode.step(waits)
-    return float(episode.metrics()["avg_throughput"])
-
-
-def planner_throughput(planner: str, instance, steps: int, patience: int) -> float:
-    from mapf_gpt_core.expert.lifelong_search import LifelongPIBT, SearchConfig, WindowedSearch
-    from training.benchmark_lifelong import planner_episode
-
-    if planner == "pibt":
-        chosen = LifelongPIBT(instance.grid, seed=0, patience=patience)
-    else:
-        chosen = WindowedSearch(instance.grid, SearchConfig(patience=patience))
-    return float(planner_episode(instance, chosen, steps)["avg_throughput"])
+    if planner == "shield":
+        result = run_planner("pibt", instance, steps, shield=ShieldConfig(shield_patience=patience),
+                             keep_trajectory=False)
+        return float(result.metrics["avg_throughput"])
+    settings = LifelongSettings(None, "", False, 0, 1, planner_patience=patience)
+    return float(planner_episode(instance, make_planner(planner, instance.grid, settings),
+                                 steps)["avg_throughput"])
 
 
 def main() -> None:
@@ -62,11 +55,8 @@ def main() -> None:
     print("| --- | ---: | " + " | ".join("---:" for _ in ks) + " |")
     for spec, n in MAPS:
         draw = held_out_lifelong(spec, n, args.instances, seed=3)
-        if args.planner == "shield":
-            means = [np.mean([pibt_throughput(inst, args.steps, k) for inst in draw]) for k in ks]
-        else:
-            means = [np.mean([planner_throughput(args.planner, inst, args.steps, k) for inst in draw])
-                     for k in ks]
+        means = [np.mean([throughput(args.planner, inst, args.steps, k) for inst in draw])
+                 for k in ks]
         print(f"| {spec} | {n} | " + " | ".join(f"{m:.3f}" for m in means) + " |", flush=True)
     print(f"\nload average after: {load_average()}")
 
