@@ -153,6 +153,8 @@ def test_shield_patience_reaches_the_policys_shield_and_is_recorded():
                     max_steps=task.max_steps, keep_trajectory=False,
                     shield=ShieldConfig("cs-pibt", shield_patience=2)).metrics
     assert float(row["throughput"]) == pytest.approx(alone["avg_throughput"])
+    [without] = bl.LifelongRunner(bl.LifelongSettings(str(DEFAULT_WEIGHTS), "w", True, 0, 1)).run([task])
+    assert without["throughput"] != row["throughput"]  # the rule changes this puzzle's episode
 
 
 @pytest.mark.parametrize("argv,message", [
