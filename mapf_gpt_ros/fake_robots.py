@@ -66,7 +66,6 @@ def _serve(serving: FakeRobotServing, behaviour: FakeRobotOptions) -> int:
     from nav_msgs.msg import OccupancyGrid
     from geometry_msgs.msg import PoseStamped
     from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
 
     from mapf_gpt_core.fake_robots import FakeRobots
     from mapf_gpt_msgs.msg import EpisodeResult
@@ -75,20 +74,14 @@ def _serve(serving: FakeRobotServing, behaviour: FakeRobotOptions) -> int:
     from mapf_gpt_ros.naming import agent_topic, fleet_namespace
     from mapf_gpt_ros.robot_interface import (FRAME_ID, REPORT_QOS, REPORT_TOPIC, TARGET_QOS,
                                               TARGET_TOPIC, CellGeometry, seconds_stamp)
+    from mapf_gpt_ros.signals import init_ros, shutdown_ros
 
     apply_fleet_environment(domain_id=serving.domain_id, allow_network=serving.allow_network)
     namespace = fleet_namespace(serving.namespace)
     lo = serving.first_id
     hi = (serving.agents - 1 if serving.last_id is None else serving.last_id) + 1
     ids = np.arange(lo, hi)
-    rclpy.init(args=["fake_robots", "--ros-args", "-r", f"__ns:={namespace}"],
-               signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"now": False}
-
-    def on_signal(signum, _frame):
-        stop["now"] = True
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = init_ros("fake_robots", ["--ros-args", "-r", f"__ns:={namespace}"])
     node = Node(f"fake_robots_{lo}")
     robots = FakeRobots(np.full((len(ids), 2), -1), behaviour, seed=serving.seed + lo)
     state = {"geometry": None, "result_at": None}
@@ -112,7 +105,7 @@ def _serve(serving: FakeRobotServing, behaviour: FakeRobotOptions) -> int:
             lambda msg, j=j: inbox.append((j, msg.pose.position.x, msg.pose.position.y)), TARGET_QOS)
     clock = node.get_clock()
     try:
-        while not stop["now"] and rclpy.ok():
+        while not stop.requested:
             rclpy.spin_once(node, timeout_sec=0.01)
             geometry = state["geometry"]
             if geometry is None:
@@ -133,8 +126,7 @@ def _serve(serving: FakeRobotServing, behaviour: FakeRobotOptions) -> int:
     finally:
         print(json.dumps({"robots": [int(lo), int(hi - 1)], **robots.stats()}), flush=True)
         node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        shutdown_ros()
     return 0
 
 

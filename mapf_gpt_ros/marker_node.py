@@ -7,7 +7,6 @@ that stays off the simulator's step.
 """
 from __future__ import annotations
 
-import signal
 import sys
 
 from rclpy.node import Node
@@ -59,28 +58,21 @@ class MarkerNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     _, ros_args = COMMAND.parse(argv)
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=["marker_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"flag": False}
+    from mapf_gpt_ros.signals import init_ros, shutdown_ros
 
-    def on_signal(signum, _frame):
-        stop["flag"] = True
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = init_ros("marker_node", ros_args)
     node = MarkerNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not stop["flag"]:
+        while not stop.requested:
             executor.spin_once(timeout_sec=0.1)
         return 0
     finally:
         node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        shutdown_ros()
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ parameter requests, the watch timer).
 from __future__ import annotations
 
 import os
-import signal
 import sys
 
 from mapf_gpt_core.errors import OptionError
@@ -80,23 +79,16 @@ def build_nodes(serving: ServingOptions, flags: dict, executor=None) -> list:
 
 def main(argv: list[str] | None = None) -> int:
     flags, ros_args = COMMAND.parse(argv)
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
+    from rclpy.executors import SingleThreadedExecutor
 
     from mapf_gpt_core.checkpoint import CheckpointError
     from mapf_gpt_ros.agent_batcher import AgentBatcher
     from mapf_gpt_ros.name_guard import NAME_TAKEN, NameTakenError
+    from mapf_gpt_ros.signals import init_ros, shutdown_ros
     from mapf_gpt_ros.step_wait import StepWaiter
 
-    rclpy.init(args=["policy_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    stop = init_ros("policy_node", ros_args)
     nodes = []
-    stop = {"flag": False}
-
-    def on_signal(signum, _frame):
-        stop["flag"] = True
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
         executor = SingleThreadedExecutor()
         try:
@@ -109,12 +101,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"policy_node: {exc}", file=sys.stderr)
             return NAME_TAKEN
         if serving.lifecycle:  # topics come and go with the transitions: the executor serves
-            while not stop["flag"]:
+            while not stop.requested:
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT)
             return 0
         batcher = AgentBatcher(nodes) if len(nodes) > 1 else None
         waiter = StepWaiter(nodes[0].context, [node.obs_sub for node in nodes], nodes)
-        while not stop["flag"]:
+        while not stop.requested:
             _, others = waiter.wait(SPIN_TIMEOUT)
             if others:
                 executor.spin_once(timeout_sec=0)
@@ -122,13 +114,10 @@ def main(argv: list[str] | None = None) -> int:
                 batcher.gather(waiter, executor)
                 batcher.flush()
         return 0
-    except ExternalShutdownException:
-        return 0
     finally:
         for node in nodes:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        shutdown_ros()
 
 
 if __name__ == "__main__":

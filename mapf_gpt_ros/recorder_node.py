@@ -14,7 +14,6 @@ forged final state cannot end the recording.
 """
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ from mapf_gpt_ros import conversions as conv
 from mapf_gpt_ros import qos
 from mapf_gpt_ros.nodecli import NodeCommand, params_of, to_options
 from mapf_gpt_ros.publisher_registry import MatchCounter, SenderGate
+from mapf_gpt_ros.signals import StopSignals, init_ros, shutdown_ros
 from nav_msgs.msg import OccupancyGrid
 
 
@@ -153,14 +153,14 @@ class RecorderNode(Node):
             return
         self.result = conv.read_episode_result(msg)
 
-    def run(self, executor, stop: dict) -> int:
+    def run(self, executor, stop: StopSignals) -> int:
         recording, options = self.recording, self.options
-        while not stop["flag"]:
+        while not stop.requested:
             executor.spin_once(timeout_sec=0.1)
             if options.exit_on_episode_end and recording.final_status is not None:
                 break
         deadline = time.monotonic() + float(options.result_timeout)
-        while not stop["flag"] and not self.result and recording.final_status is not None \
+        while not stop.requested and not self.result and recording.final_status is not None \
                 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
         if recording.recorder is None:
@@ -179,17 +179,9 @@ class RecorderNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     flags, ros_args = COMMAND.parse(argv)
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=["recorder_node", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"flag": False}
-
-    def on_signal(signum, _frame):
-        stop["flag"] = True
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = init_ros("recorder_node", ros_args)
     node = None
     try:
         try:
@@ -208,8 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        shutdown_ros()
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ non-zero when the episode was aborted.
 """
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -647,11 +646,11 @@ def serve(name: str, command, node_class, argv, episode_line) -> int:
     wait for the peers, play the episode, publish and write its summary, log
     `episode_line(summary)`. Exit 0 on success or truncation, 1 otherwise."""
     flags, ros_args = command.parse(argv)
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=[name, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    from mapf_gpt_ros.signals import init_ros, shutdown_ros
+
+    stop = init_ros(name, ros_args)
     node = None
     try:
         try:
@@ -668,12 +667,7 @@ def serve(name: str, command, node_class, argv, episode_line) -> int:
         except OutputError as exc:
             print(f"{name}: {exc}", file=sys.stderr)
             return 2
-
-        def stop(signum, _frame):
-            node.stop_requested = True
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
-
+        stop.on_stop(lambda: setattr(node, "stop_requested", True))
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
@@ -696,8 +690,7 @@ def serve(name: str, command, node_class, argv, episode_line) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        shutdown_ros()
 
 
 def _episode_line(summary: dict) -> str:

@@ -430,6 +430,8 @@ def train(cfg: TrainConfig) -> dict:
         summary["stopped_by_signal"] = signalled
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
+        if ddp:  # tear down together: a rank that destroyed its group while the master still
+            dist.barrier()  # saved was seen to abort (SIGABRT) on a loaded machine
         return summary
     finally:
         if ddp and dist.is_initialized():

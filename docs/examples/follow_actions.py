@@ -8,7 +8,6 @@ or SIGTERM (exit 0, no traceback).
 import argparse
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 
@@ -16,6 +15,7 @@ from mapf_gpt_msgs.msg import AgentAction
 from mapf_gpt_ros import qos                       # the fleet's QoS profiles and names
 from mapf_gpt_ros.environment import apply_fleet_environment
 from mapf_gpt_ros.naming import agent_topic, fleet_namespace
+from mapf_gpt_ros.signals import init_ros, shutdown_ros
 
 # The fleet's action QoS, but volatile: only actions published from now on, no old history
 # (a volatile reader matches the fleet's transient-local writers).
@@ -47,21 +47,17 @@ def main():
     parser.add_argument("--domain-id", type=int, default=None)
     args = parser.parse_args()
     apply_fleet_environment(domain_id=args.domain_id)   # same domain and loopback profile
-    # rclpy's default signal handlers turn SIGINT and SIGTERM into a context shutdown.
     namespace = fleet_namespace(args.namespace)         # "docs" -> "/docs"
-    rclpy.init(args=["follow_actions", "--ros-args", "-r", f"__ns:={namespace}"])
+    # Ctrl-C and SIGTERM set a flag instead of rclpy's default (a context shutdown from inside
+    # the signal, which a spin in progress can meet as an RCLError): see mapf_gpt_ros/signals.py.
+    stop = init_ros("follow_actions", ["--ros-args", "-r", f"__ns:={namespace}"])
     node = Follower(args.agents, args.agent)
     try:
-        # Bounded waits rather than rclpy.spin(node): SIGTERM shuts the context down, and the
-        # timeout notices that even when the wake-up is lost (seen under heavy load, where
-        # rclpy.spin then waited forever).
-        while rclpy.ok():
+        while not stop.requested:                       # bounded waits: the flag is seen
             rclpy.spin_once(node, timeout_sec=0.5)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_ros()
 
 
 if __name__ == "__main__":

@@ -13,12 +13,12 @@ import argparse
 
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mapf_gpt_ros.environment import apply_fleet_environment
 from mapf_gpt_ros.naming import fleet_namespace
+from mapf_gpt_ros.signals import init_ros, shutdown_ros
 
 # The fleet's QoS for the two topics (mapf_gpt_ros.robot_interface): reports reliable with a
 # deep history, targets reliable and transient local (a robot that connects late gets its
@@ -69,17 +69,15 @@ def main():
     parser.add_argument("--domain-id", type=int, default=None)
     args = parser.parse_args()
     apply_fleet_environment(domain_id=args.domain_id)   # same domain and loopback profile
-    rclpy.init(args=["robot_adapter", "--ros-args", "-r",
-                     f"__ns:={fleet_namespace(args.namespace)}"])
+    # Ctrl-C and SIGTERM set a flag the loop polls: see follow_actions.py
+    stop = init_ros("robot_adapter", ["--ros-args", "-r", f"__ns:={fleet_namespace(args.namespace)}"])
     node = RobotAdapter(args.robot)
     try:
-        while rclpy.ok():                               # bounded waits: see follow_actions.py
+        while not stop.requested:
             rclpy.spin_once(node, timeout_sec=0.5)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_ros()
 
 
 if __name__ == "__main__":
