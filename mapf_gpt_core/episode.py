@@ -138,6 +138,11 @@ class Episode:
     def on_goal(self) -> np.ndarray:
         return self.sim.on_goal
 
+    @property
+    def reached(self) -> np.ndarray | None:
+        """Lifelong: (N,) goals reached per agent; None for a one-shot episode."""
+        return self.sim.reached if self.lifelong else None
+
     def observe(self, out: np.ndarray | None = None) -> np.ndarray:
         t0 = time.perf_counter()
         tokens = self.tokenizer.update(self.sim.positions, self.sim.goals, self.last_actions,

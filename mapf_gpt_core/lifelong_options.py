@@ -16,7 +16,7 @@ from mapf_gpt_core.config import option
 class LifelongOptions:
     lifelong: bool = option(False, "lifelong MAPF (POGEMA's on_target=restart): an agent on its "
                                    "goal scores one and gets its next goal at once; the episode "
-                                   "runs --max-steps steps (fleet: 0 = until stopped) and "
+                                   "runs --max-steps steps (simulated fleet: 0 = until stopped) and "
                                    "reports avg_throughput (goals reached per step). Next goals "
                                    "from POGEMA's seeded generator (--seed), or from --goals",
                       group="lifelong")

@@ -15,6 +15,12 @@ would enter each other's cells in a cycle) is the one joint move a real fleet ca
 so its robots wait instead. The shield sees lost robots' cells and the targets of robots still
 on their way as obstacles, so it routes the ready robots around them.
 
+With a LifelongInstance (mapf_gpt_core.lifelong) the world is lifelong, POGEMA's rule where
+robots report: a robot scores when it reports arriving on its goal (or, its new goal being the
+cell it stands on, when it stays there for a step) and gets its next goal from the instance's
+source at once, so the next observation and the shield see it. With robots that report at once
+this is the in-process lifelong Episode step for step (tested). It ends at max_steps only.
+
 Bad reports never reach the graph: `check_report` names what is wrong (outside the map, on an
 obstacle, a stamp from the future or too old, older than the robot's last report), the caller
 counts and logs it and the robot's last good state stays.
@@ -31,6 +37,7 @@ from mapf_gpt_core.config import option
 from mapf_gpt_core.execution import DependencyExecutor
 from mapf_gpt_core.expert.grid import build_neighbors
 from mapf_gpt_core.instances import Instance
+from mapf_gpt_core.lifelong import LifelongInstance
 from mapf_gpt_core.shield import check_probabilities, make_shield, one_hot, shield_config
 from mapf_gpt_core.simulator import soft_step
 from mapf_gpt_core.tokenizer import Tokenizer
@@ -91,21 +98,21 @@ class RobotWorld:
     `observe()`, `decide(actions, probabilities=None) -> admitted`, `release(now) -> (ids,
     (K, 2) target cells)`, `check_report(robot, row, col, stamp, now) -> None | reason`,
     `report(ids, cells (K, 2), stamps, now)`, `update(now)` (losses), `done`, `finished`,
-    `result()`."""
+    `result()`. Lifelong: `reached` (N,) goals reached per robot, `goal_log` [[step, robot,
+    row, col], ...] every goal handed out after the first ones."""
 
-    lifelong = False  # one-shot MAPF: each robot has one goal (what the simulator node asks)
-
-    def __init__(self, instance: Instance, max_steps: int = 256, shield=None,
+    def __init__(self, instance: Instance | LifelongInstance, max_steps: int = 256, shield=None,
                  options: ExecutionOptions | None = None, now: float = 0.0):
-        if not isinstance(instance, Instance):
+        if not isinstance(instance, (Instance, LifelongInstance)):
             raise TypeError(f"expected an Instance, got {type(instance).__name__}")
         self.instance = instance
+        self.lifelong = isinstance(instance, LifelongInstance)
         self.options = options or ExecutionOptions()
         self.max_steps = int(max_steps)
         self.grid = np.asarray(instance.grid, dtype=bool)
         self.width = self.grid.shape[1]
         n = self.num_agents = instance.num_agents
-        self.goals = np.asarray(instance.goals, dtype=np.int64)
+        self.goals = np.array(instance.goals, dtype=np.int64)
         self.goal_cells = self.goals[:, 0] * self.width + self.goals[:, 1]
         self.executor = DependencyExecutor(self.grid, instance.starts, self.options.robot_timeout, now)
         self.tokenizer = Tokenizer(self.grid)
@@ -128,6 +135,9 @@ class RobotWorld:
         self.goal_step = np.zeros(n, dtype=np.int64)
         self.moves_done = 0
         self.withdrawn = 0
+        self.reached = np.zeros(n, dtype=np.int64) if self.lifelong else None
+        self.goal_log: list[list[int]] = []
+        self._stream = instance.goal_stream() if self.lifelong else None
         self._update_goals(now)
 
     # ------------------------------------------------------------------ state
@@ -141,7 +151,9 @@ class RobotWorld:
 
     @property
     def done(self) -> bool:
-        """No more decisions: every robot reported on its goal, or the step limit."""
+        """No more decisions: every robot reported on its goal (one-shot), or the step limit."""
+        if self.lifelong:
+            return self.step_count >= self.max_steps
         return bool(self.on_goal.all()) or self.step_count >= self.max_steps
 
     @property
@@ -191,7 +203,23 @@ class RobotWorld:
         self.ready_log.append(ready)
         self.last_actions = actions.copy()                # intended, as Episode keeps them
         self.step_count += 1
+        if self.lifelong:  # stayed on a goal that is the cell it stands on: scores this step
+            self._score(np.flatnonzero(ready & (self.actions[-1] == 0) & self.on_goal))
         return admitted
+
+    def _score(self, robots: np.ndarray) -> None:
+        """Lifelong: `robots` reached their goals; each gets its next one now."""
+        if robots.size == 0:
+            return
+        self.reached[robots] += 1
+        new = np.asarray(self._stream.next_goals(robots, self.positions), dtype=np.int64)
+        self.goals[robots] = new
+        self.goal_cells[robots] = new[:, 0] * self.width + new[:, 1]
+        self.goal_log.extend([self.step_count, int(a), int(g[0]), int(g[1])]
+                             for a, g in zip(robots, new))
+        retarget = getattr(self.shield, "retarget", None)
+        if retarget is not None:
+            retarget(robots, new)
 
     def _block_for_shield(self) -> None:
         """The shield sees lost robots' cells and the targets of robots on their way as
@@ -243,6 +271,9 @@ class RobotWorld:
         lost_before = ex.lost[ids].copy()
         outcome = ex.report(ids, flat, stamps, now)
         arrived = outcome == 1
+        if self.lifelong and arrived.any():
+            came = np.unique(ids[arrived])
+            self._score(came[self.on_goal[came]])
         if arrived.any():
             delays = np.asarray(stamps, dtype=np.float64)[arrived] - sent_at[arrived]
             self.arrival_delays.extend(delays.tolist())
@@ -302,6 +333,9 @@ class RobotWorld:
             "lost_robots": len({e["robot"] for e in self.lost_events}),
             "refused_reports": int(sum(self.refusals.values())),
             "withdrawn_moves": int(self.withdrawn),
+            **({} if not self.lifelong else {
+                "goals_reached": int(self.reached.sum()),
+                "avg_throughput": float(self.reached.sum() / self.max_steps)}),
         }
 
     def execution_summary(self) -> dict:

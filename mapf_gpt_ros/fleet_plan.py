@@ -177,7 +177,12 @@ def plan_fleet(config: FleetConfig) -> FleetPlan:
             raise OptionError("--stream needs --lifelong")
         check_writable(lifelong_fleet.stream, "--stream")
     if lifelong.lifelong and config.part(RobotsOptions).world != "simulator":
-        raise OptionError("--lifelong runs with --world simulator only")
+        if instance_options.max_steps == 0:
+            raise OptionError("--max-steps 0 (until stopped) runs with --world simulator only: "
+                              "the robots world keeps its episode's log, give it a step limit")
+        if lifelong_fleet.stream is not None:
+            raise OptionError("--stream runs with --world simulator only: the robots world "
+                              "writes every step in its --output")
     # before the instance, the weights or any process: a result that cannot be written, or that
     # would overwrite an input, is refused
     check_distinct({"--output": fleet.output, "--record": fleet.record, "--log-dir": fleet.log_dir},

@@ -414,7 +414,7 @@ class SimulatorNode(Node):
         self.publish_clock(episode.step_count)
         stamp = self.stamp_now()
         inbox = self.inbox
-        reached = episode.sim.reached if episode.lifelong else None
+        reached = episode.reached  # lifelong: goals reached per agent, else None
         self.state_pub.publish(conv.make_fleet_state(
             episode.step_count, episode.positions, episode.goals, episode.on_goal, executed,
             status, inbox.missed, inbox.rejected, inbox.late, latency_ms, stamp=stamp,

@@ -14,6 +14,9 @@ send every target whose dependencies are reported done, as soon as they are, and
 cells and the next step is decided without them. A robot silent for `robot_timeout` seconds is
 lost (its cells stay blocked, the others route around it) and rejoins when it reports again.
 
+Lifelong (`--lifelong`, a step limit needed): a robot scores when it reports arriving on its
+goal and gets its next one (RobotWorld's rule); the record's `lifelong` part lists them.
+
 Refused and counted (the robot's last good state kept, one log line per reason and robot):
 a pose outside the map or on an obstacle, in another frame, stamped in the future or too far
 in the past or before the robot's last report, of a cell the robot was not sent to; every
@@ -66,9 +69,12 @@ class RobotWorldNode(sim.SimulatorNode):
             self.execution = to_options(ExecutionOptions, values)
         except OptionError as exc:
             raise OptionError(str(exc)) from None
-        if self.lifelong.lifelong:
-            raise OptionError("the robots world runs one-shot episodes: --lifelong is for "
-                                 "the simulated world")
+        if self.lifelong.lifelong and int(self.instance_options.max_steps) == 0:
+            raise OptionError("max_steps 0 (until stopped) is for the simulated world: the "
+                              "robots world keeps its episode's log, give it a step limit")
+        if self.lifelong_fleet.stream:
+            raise OptionError("stream is for the simulated world: the robots world writes "
+                              "every step in its output")
         if self.get_parameter("use_sim_time").value:
             raise OptionError("the robots world runs on the robots' clock (their stamps are "
                                  "wall time): --use-sim-time is for the simulated world")
@@ -262,6 +268,11 @@ class RobotWorldNode(sim.SimulatorNode):
         self.publish_state(world, status, None, 0.0)
         return self._robot_summary(world, status, latencies, missed_log)
 
+    def _final_status(self, world) -> int:
+        if world.lifelong:  # a lifelong episode has no success, it ends at its step limit
+            return FleetState.STATUS_TRUNCATED
+        return super()._final_status(world)
+
     def _robot_summary(self, world, status, latencies, missed_log) -> dict:
         inbox = self.inbox
         now = self.now()
@@ -294,14 +305,21 @@ class RobotWorldNode(sim.SimulatorNode):
             "step_latency_ms": [round(x, 4) for x in latencies],
             "step0_unix_time": self.step0_unix_time,
         })
+        if world.lifelong:
+            record["lifelong"] = {"goal_source": self.instance.source.describe(),
+                                  "goals_reached": world.reached.tolist(),
+                                  "final_goals": world.goals.tolist(),
+                                  "goal_changes": world.goal_log}
         return record
 
 
 def _episode_line(summary: dict) -> str:
     m = summary["metrics"]
-    return (f"episode {summary['status']}: ISR {m['ISR']:.3f} makespan {m['makespan']} steps "
-            f"({m['makespan_s']:.1f} s), late arrivals {m['late_arrivals']}, lost robots "
-            f"{m['lost_robots']}, refused reports {m['refused_reports']}")
+    done = (f"{m['goals_reached']} goals reached in {m['ep_length']} steps (throughput "
+            f"{m['avg_throughput']:.3f})" if "avg_throughput" in m else
+            f"ISR {m['ISR']:.3f} makespan {m['makespan']} steps ({m['makespan_s']:.1f} s)")
+    return (f"episode {summary['status']}: {done}, late arrivals {m['late_arrivals']}, lost "
+            f"robots {m['lost_robots']}, refused reports {m['refused_reports']}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -141,3 +141,50 @@ def test_the_shield_routes_around_a_lost_robot(shield):
         world.report([0], [world.positions[0]], [2.0 + step], 2.0 + step)
         assert (world.shield.nbr[:, :] != lost_cell).all()   # nobody's neighbour any more
     assert world.positions[1].tolist() == [1, 2]
+
+
+@pytest.mark.parametrize("shield", ["none", "cs-pibt"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_on_time_robots_follow_the_lifelong_episode_step_for_step(shield, seed):
+    """Lifelong: the same moves, the same goals handed out at the same steps, the same
+    throughput as the in-process lifelong Episode (POGEMA's rule)."""
+    from mapf_gpt_core.lifelong import GoalGenerator, lifelong_instance
+
+    instance = lifelong_instance(make_instance("random:8x8:0.1", 8, seed), GoalGenerator(seed))
+    policy = lambda: Policy(DEFAULT_WEIGHTS, device="cpu", greedy=True)  # noqa: E731
+    reference = rollout(instance, policy(), max_steps=40, shield=shield)
+    robots = FakeRobots(instance.starts, FakeRobotOptions(move_time=0.0, heartbeat=0.0))
+    world = robot_rollout(instance, policy(), robots, max_steps=40, shield=shield)
+    ours, ref = world.trajectory_array(), reference.trajectory
+    rotations = [t for t in range(len(ref) - 1) if has_rotation(ref[t], ref[t + 1])]
+    upto = (rotations[0] + 1) if rotations else len(ref)
+    np.testing.assert_array_equal(ours[:upto], ref[:upto])
+    assert sorted(c for c in world.goal_log if c[0] < upto) == \
+        sorted(c for c in reference.goal_changes if c[0] < upto)   # (robots report in any order)
+    assert reference.metrics["goals_reached"] > 8, "robots must reach goals, some more than once"
+    if not rotations:
+        assert sorted(world.goal_log) == sorted(reference.goal_changes)
+        metrics = world.metrics(world.clock)
+        assert metrics["goals_reached"] == reference.metrics["goals_reached"]
+        assert metrics["avg_throughput"] == pytest.approx(reference.metrics["avg_throughput"])
+
+
+def test_a_lifelong_world_ends_at_its_step_limit_only():
+    """One robot shuttling between the ends of a corridor scores on every arrival and the
+    world goes on until its step limit."""
+    from mapf_gpt_core.lifelong import GoalSequences, LifelongInstance
+
+    grid = np.zeros((1, 4), dtype=bool)
+    instance = LifelongInstance(grid, [[0, 0]], None, GoalSequences([[[0, 3], [0, 0]]]))
+    world = RobotWorld(instance, 12)
+    now = 0.0
+    while not world.done:
+        world.observe()
+        world.decide(np.array([4 if world.goals[0, 1] > world.positions[0, 1] else 3]))
+        now += 1.0
+        ids, cells = world.release(now)
+        world.report(ids, cells, np.full(len(ids), now), now)
+    assert world.step_count == 12
+    assert world.reached.tolist() == [4]          # 3 steps a leg: 0->3, 3->0, 0->3, 3->0
+    assert [c[0] for c in world.goal_log] == [3, 6, 9, 12]
+    assert world.metrics(now)["avg_throughput"] == pytest.approx(4 / 12)

@@ -257,6 +257,41 @@ def test_robots_on_time_follow_the_in_process_rollout(ros, helpers, tmp_path, sh
     assert result["metrics"]["missed_actions"] == 0
 
 
+def test_lifelong_robots_on_time_follow_the_in_process_lifelong_rollout(ros, helpers, tmp_path):
+    """A lifelong robots world: the same moves, the same goals handed out at the same steps
+    and the same throughput as the in-process lifelong rollout; FleetState and the record
+    carry the goals reached."""
+    from mapf_gpt_core.instances import make_instance
+    from mapf_gpt_core.lifelong import GoalGenerator, lifelong_instance
+    from mapf_gpt_core.policy import Policy
+    from mapf_gpt_core.rollout import rollout
+
+    weights = helpers["random_checkpoint"](tmp_path / "random.pt", seed=1)
+    n, steps, spec, seed = 6, 30, "random:8x8:0.1", 2
+    rc, out, result = helpers["run_fleet"](
+        ["--world", "robots", "--fake-robots", "--move-time", "0", "--map", spec, "--lifelong",
+         "--agents", str(n), "--seed", str(seed), "--max-steps", str(steps),
+         "--weights", str(weights), "--greedy", "--shield", "cs-pibt"],
+        ros["env"], tmp_path / "out.json", timeout=300)
+    assert rc == 0, out
+    inst = lifelong_instance(make_instance(spec, n, seed=seed), GoalGenerator(seed))
+    reference = rollout(inst, Policy(str(weights), greedy=True), max_steps=steps, shield="cs-pibt")
+    ref = reference.trajectory
+    rotations = [t for t in range(len(ref) - 1) if has_rotation(ref[t], ref[t + 1])]
+    upto = rotations[0] + 1 if rotations else len(ref)
+    np.testing.assert_array_equal(np.asarray(result["trajectory"])[:upto], ref[:upto])
+    changes = result["lifelong"]["goal_changes"]
+    assert sorted(c for c in changes if c[0] < upto) == \
+        sorted(c for c in reference.goal_changes if c[0] < upto)
+    assert reference.metrics["goals_reached"] > n, "robots must reach goals, some more than once"
+    assert result["status"] == "truncated"
+    m = result["metrics"]
+    assert sum(result["lifelong"]["goals_reached"]) == m["goals_reached"] == len(changes)
+    assert m["avg_throughput"] == pytest.approx(m["goals_reached"] / steps)
+    if not rotations:
+        assert m["goals_reached"] == reference.metrics["goals_reached"]
+
+
 def test_the_docs_show_the_adapter_as_it_is_in_the_example_file():
     doc = (REPO / "docs" / "ROS.md").read_text()
     section = doc.split("## Driving real robots", 1)[1]
@@ -270,6 +305,10 @@ def test_the_docs_show_the_adapter_as_it_is_in_the_example_file():
     (["fleet", "--world", "robots", "--robot-timeout", "0"], "robot_timeout must be > 0"),
     (["fake-robots", "--delay-prob", "2"], "delay_prob must be a probability"),
     (["fake-robots", "--agents", "4", "--first-id", "5"], "not within 0..3"),
+    (["fleet", "--world", "robots", "--lifelong", "--max-steps", "0"],
+     "--max-steps 0 (until stopped) runs with --world simulator only"),
+    (["fleet", "--world", "robots", "--lifelong", "--stream", "/tmp/steps.jsonl"],
+     "--stream runs with --world simulator only"),
 ])
 def test_bad_robot_options_are_one_line_errors(argv, message):
     proc = subprocess.run([sys.executable, "-m", "mapf_gpt_core.cli", *argv], cwd=REPO,
