@@ -102,12 +102,13 @@ def main(argv=None) -> int:
 
 
 NOTES = """
-Reading it: both executions take the same number of decisions; lockstep waits for every robot
-each step, so a late move stretches the whole fleet's step and its goals per second fall with
-the delay probability, while its goals per step stay those of the undisturbed episode. The
-dependency graph decides again once the on-time robots have arrived and moves the late ones
-later, so it spends fewer seconds per decision; its goals per step can differ (a late robot
-skips decisions), goals per second is what a warehouse sees.
+Reading it: both executions take the same number of decisions. Lockstep waits for every robot
+each step, so its decisions (and goals per step) are the undisturbed episode's at every
+probability, and each step lasts as long as its slowest robot: even without delays a robot that
+follows another into the cell it is leaving needs two move times, above the wait, and every late
+move stretches the whole fleet's step. The dependency graph decides again once the on-time
+robots have arrived; the late ones are decided for later (fewer goals per decision, since they
+skip decisions) while the rest keep moving. Goals per second is what a warehouse sees.
 """
 
 
