@@ -14,7 +14,8 @@
 # PART: all (default), search-a, search-b, search-c, pibt, policy-a or policy-b; or stall, the
 # stall rule's runs (not in all): pibt with --planner-patience 4 everywhere, the shielded policy
 # with --shield-patience 4 on puzzles, mazes and the warehouse at 32 agents
-# (benchmarks/results/lifelong/stall/).
+# (benchmarks/results/lifelong/stall/); stall-b, the shielded policy with the rule at the points
+# where it fell below a published peer without it (warehouse 64, cities tiles 64 and 128).
 set -u
 cd "$(dirname "$0")/.."
 OUT=runs/lifelong
@@ -75,6 +76,15 @@ if [ "$part" = stall ]; then
     run patience policy+cs-pibt 32 --shield-patience 4 --suite warehouse --agents 32
     echo "stall done $(date -u +%H:%M:%S)"
   ) > "$OUT/stall.log" 2>&1 &
+fi
+if [ "$part" = stall-b ]; then  # the shielded policy's points below a peer without the rule
+  (
+    run patience-w policy+cs-pibt 32 --shield-patience 4 --suite warehouse --agents 64
+    run patience-w policy+cs-pibt 32 --shield-patience 4 --suite cities --agents 64
+  ) > "$OUT/stall-b1.log" 2>&1 &
+  (
+    run patience-c policy+cs-pibt 32 --shield-patience 4 --suite cities --agents 128
+  ) > "$OUT/stall-b2.log" 2>&1 &
 fi
 wait
 echo "$part done $(date -u +%H:%M:%S)"
