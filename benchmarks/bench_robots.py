@@ -66,8 +66,8 @@ def commit() -> str:
         return "?"
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def add_robot_arguments(p: argparse.ArgumentParser) -> None:
+    """The fleet and its delays (this benchmark's and bench_robots_lifelong.py's)."""
     p.add_argument("--instances", type=int, default=8)
     p.add_argument("--agents", type=int, default=24)
     p.add_argument("--delay-probs", default="0,0.1,0.3")
@@ -77,6 +77,18 @@ def main(argv=None) -> int:
     p.add_argument("--report-wait", type=float, default=1.5,
                    help="seconds a step waits for the robots it sent (above --move-time: "
                         "on-time robots are waited for, late ones are not)")
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_robot_arguments(p)
     p.add_argument("--max-steps", type=int, default=128)
     p.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "robots"))
     p.add_argument("--ros", action="store_true", help="over real DDS (see the module docstring)")
@@ -128,10 +140,7 @@ def main(argv=None) -> int:
                 print(f"[{done}/{total}] p={prob} {mode} seed {seed}: success {m['CSR']:.0f}, "
                       f"makespan {m['makespan_s']:.1f} s, {m['ep_length']} steps, "
                       f"{m['throughput_moves_per_s']:.2f} moves/s", flush=True)
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_rows(out / "results.csv", rows)
     table = summarize(rows, probs)
     summary = (f"# Robots in the loop: throughput and makespan against delay probability\n\n"
                f"`benchmarks/bench_robots.py --instances {args.instances} --agents {args.agents} "
@@ -212,10 +221,7 @@ def run_ros(args, probs, out: Path) -> int:
                       f"makespan {m['makespan_s']:.1f} s, {m['ep_length']} steps, "
                       f"{m['throughput_moves_per_s']:.2f} moves/s; load "
                       f"{os.getloadavg()[0]:.1f}", flush=True)
-    with open(out / "ros_results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_rows(out / "ros_results.csv", rows)
     table = summarize(rows, probs)
     (out / "ros_summary.md").write_text(
         f"# Robots in the loop over DDS: throughput and makespan against delay probability\n\n"

@@ -16,14 +16,13 @@ and load are printed anyway. Writes results.csv, summary.md and goals_per_s.png 
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench_robots import MAP, MODES, SEED_OFFSET, commit
+from bench_robots import MAP, MODES, SEED_OFFSET, add_robot_arguments, commit, write_rows
 from machine import description, header, load_average
 
 from mapf_gpt_core.commands.options import DEFAULT_WEIGHTS
@@ -38,14 +37,7 @@ from mapf_gpt_core.robot_world import ExecutionOptions
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--instances", type=int, default=8)
-    p.add_argument("--agents", type=int, default=24)
-    p.add_argument("--delay-probs", default="0,0.1,0.3")
-    p.add_argument("--delay-min", type=float, default=0.5)
-    p.add_argument("--delay-max", type=float, default=3.0)
-    p.add_argument("--move-time", type=float, default=1.0)
-    p.add_argument("--report-wait", type=float, default=1.5,
-                   help="seconds a step waits for the robots it sent (above --move-time)")
+    add_robot_arguments(p)
     p.add_argument("--max-steps", type=int, default=96, help="decisions per episode")
     p.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "robots_lifelong"))
     args = p.parse_args(argv)
@@ -80,10 +72,7 @@ def main(argv=None) -> int:
                 print(f"[{done}/{total}] p={prob} {mode} seed {seed}: {goals} goals in "
                       f"{m['wall_s']:.1f} s ({goals / m['wall_s']:.3f} /s, "
                       f"{m['avg_throughput']:.3f} /step)", flush=True)
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_rows(out / "results.csv", rows)
     table = summarize(rows, probs)
     (out / "summary.md").write_text(
         f"# Lifelong robots in the loop: goals reached against delay probability\n\n"
