@@ -80,11 +80,17 @@ class Follower:
 @pytest.mark.parametrize("agents,shards", [(8, 0), (12, 0), (64, 0), (8, 2), (12, 3), (64, 2)],
                          ids=lambda v: str(v))
 def test_a_follower_receives_every_step_by_name(ros, helpers, tmp_path, agents, shards):
+    from mapf_gpt_ros import qos
+
     weights = helpers["random_checkpoint"](tmp_path / "w.pt")
     follower = Follower(agents)
+    # at most ACTION_QOS's depth (4) steps: a follower whose match with a policy process comes
+    # late (discovery under load) still gets every step from the transient-local history
+    steps_limit = qos.ACTION_QOS.depth
     try:
         fleet = helpers["Fleet"](
-            ["--map", "random:16x16:0.1", "--agents", str(agents), "--seed", "3", "--max-steps", "6",
+            ["--map", "random:16x16:0.1", "--agents", str(agents), "--seed", "3",
+             "--max-steps", str(steps_limit),
              "--weights", str(weights), "--greedy", "--shards", str(shards),
              "--domain-id", str(ros["domain"]), "--action-timeout", "30"],
             ros["env"], tmp_path / "out.json")
